@@ -44,10 +44,12 @@ pub struct HapticSample {
 }
 
 /// What a haptic device is and can do.
-#[derive(Clone, Debug, PartialEq)]
+///
+/// `Copy` and allocation-free, so the controller may read it in its cycle.
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct HapticInfo {
     /// The device model, for people (for example "Phantom Omni").
-    pub model: String,
+    pub model: &'static str,
     /// Half extents of the reachable box centred on the `mo` origin, metres, along `mo`'s X, Y
     /// and Z. Nominal: real devices reach slightly beyond it at some orientations.
     pub workspace_half_extents: Vector3<f64>,
@@ -76,7 +78,7 @@ pub trait HapticDevice: ErrorType {
     /// the previous force stays in both cases.
     fn set_force(&mut self, force: Vector3<f64>) -> Result<(), Self::Error>;
 
-    /// What the device is; cheap, but not meant for every cycle.
+    /// What the device is; cheap and allocation-free.
     fn info(&self) -> HapticInfo;
 
     /// Queues `force`, scaled down to `max_force` if it is longer (direction kept); a

@@ -163,16 +163,23 @@ impl WheelLayout {
         Ok(layout)
     }
 
-    /// Three identical wheels at 120 degrees, the first on the base's +X axis, each
-    /// `distance` m from the centre, driving tangentially (counter-clockwise), radius `radius`
-    /// m: the default layout.
+    /// `count` identical wheels spaced evenly around the centre, the first on the base's +X
+    /// axis, each `distance` m from the centre, driving tangentially (counter-clockwise), of
+    /// radius `radius` m.
     ///
     /// # Errors
-    /// As [`new`](WheelLayout::new) for a non-positive radius or distance.
-    pub fn three_wheel(distance: f64, radius: f64) -> Result<Self, LayoutError> {
-        let mut wheels = [Wheel::default(); 3];
-        for (i, wheel) in wheels.iter_mut().enumerate() {
-            let azimuth = i as f64 * 2.0 * core::f64::consts::PI / 3.0;
+    /// As [`new`](WheelLayout::new) for too few or too many wheels, or a non-positive radius
+    /// or distance.
+    pub fn symmetric(count: usize, distance: f64, radius: f64) -> Result<Self, LayoutError> {
+        if count > MAX_WHEELS {
+            return Err(LayoutError::TooManyWheels {
+                count,
+                max: MAX_WHEELS,
+            });
+        }
+        let mut wheels = [Wheel::default(); MAX_WHEELS];
+        for (i, wheel) in wheels.iter_mut().enumerate().take(count) {
+            let azimuth = i as f64 * core::f64::consts::TAU / count as f64;
             let (s, c) = azimuth.sin_cos();
             *wheel = Wheel {
                 position: [distance * c, distance * s],
@@ -180,7 +187,16 @@ impl WheelLayout {
                 radius,
             };
         }
-        Self::new(&wheels)
+        Self::new(wheels.get(..count).unwrap_or(&[]))
+    }
+
+    /// Three wheels at 120 degrees (see [`symmetric`](WheelLayout::symmetric)): the default
+    /// layout, since BMM1's is not published.
+    ///
+    /// # Errors
+    /// As [`symmetric`](WheelLayout::symmetric).
+    pub fn three_wheel(distance: f64, radius: f64) -> Result<Self, LayoutError> {
+        Self::symmetric(3, distance, radius)
     }
 
     /// The wheels, normalised, in configuration order.

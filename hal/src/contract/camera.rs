@@ -24,6 +24,8 @@ pub struct CameraOptions {
     pub settle_timeout: Duration,
     /// The test velocity as a fraction of the limits (default 0.3).
     pub fraction_of_limits: f64,
+    /// How far the estimated position of a drone at rest may wander (noise), m (default 0.05).
+    pub rest_tolerance: f64,
 }
 
 impl Default for CameraOptions {
@@ -35,6 +37,7 @@ impl Default for CameraOptions {
             motion_time: Duration::from_millis(1500),
             settle_timeout: Duration::from_secs(5),
             fraction_of_limits: 0.3,
+            rest_tolerance: 0.05,
         }
     }
 }
@@ -244,7 +247,7 @@ where
     let still = ok(check, "state()", drone.state())?;
     ensure(
         check,
-        (still.pose.translation.vector - landed.pose.translation.vector).norm() < 1e-3,
+        (still.pose.translation.vector - landed.pose.translation.vector).norm() < options.rest_tolerance,
         || "a landed drone moved under set_velocity".to_string(),
     )?;
     report.pass(check);

@@ -25,7 +25,7 @@
 //! #         tandem_hal::haptic::check_force(&f, 3.3)?; self.force = f; Ok(())
 //! #     }
 //! #     fn info(&self) -> HapticInfo {
-//! #         HapticInfo { model: "still".into(), workspace_half_extents: Vector3::repeat(0.1),
+//! #         HapticInfo { model: "still", workspace_half_extents: Vector3::repeat(0.1),
 //! #             max_force: 3.3, renders_torque: false, rate_hz: 1000.0 }
 //! #     }
 //! # }
