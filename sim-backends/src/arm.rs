@@ -88,7 +88,8 @@ impl<const N: usize> ArmModel<N> {
         }
         let mut torque = [0.0; N];
         for (i, t) in torque.iter_mut().enumerate() {
-            let err = self.target.get(i).copied().unwrap_or(0.0) - self.position.get(i).copied().unwrap_or(0.0);
+            let err = self.target.get(i).copied().unwrap_or(0.0)
+                - self.position.get(i).copied().unwrap_or(0.0);
             let max = self.limits.max_torque.get(i).copied().unwrap_or(0.0);
             *t = (self.stiffness * err).clamp(-max, max);
         }
@@ -118,9 +119,11 @@ impl<const N: usize> Model for ArmModel<N> {
             for i in 0..N {
                 let (min, max) = self.limits.bounds(i);
                 let vmax = self.limits.max_velocity.get(i).copied().unwrap_or(0.0);
-                let (Some(q), Some(v), Some(&target)) =
-                    (self.position.get_mut(i), self.velocity.get_mut(i), self.target.get(i))
-                else {
+                let (Some(q), Some(v), Some(&target)) = (
+                    self.position.get_mut(i),
+                    self.velocity.get_mut(i),
+                    self.target.get(i),
+                ) else {
                     continue;
                 };
                 let ideal = target + (*q - target) * decay;
@@ -148,7 +151,9 @@ pub type SimLwr = SimArm<7>;
 
 impl<const N: usize> core::fmt::Debug for SimArm<N> {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.debug_struct("SimArm").field("positions", &self.true_positions()).finish()
+        f.debug_struct("SimArm")
+            .field("positions", &self.true_positions())
+            .finish()
     }
 }
 

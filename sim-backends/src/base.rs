@@ -7,8 +7,8 @@ use serde::Deserialize;
 use tandem_hal::base::MAX_WHEELS;
 use tandem_hal::wheels::{Wheel, WheelLayout};
 use tandem_hal::{
-    BaseLimits, BaseState, DriveFault, DriveStatus, ErrorType, MonoTime, OmniBase, Pose2,
-    Twist2, WheelState, Wheels, types::wrap_angle,
+    BaseLimits, BaseState, DriveFault, DriveStatus, ErrorType, MonoTime, OmniBase, Pose2, Twist2,
+    WheelState, Wheels, types::wrap_angle,
 };
 
 use crate::config::{InvalidConfig, finite, non_negative, positive};
@@ -99,7 +99,10 @@ impl SimBaseConfig {
         positive("max_linear_acceleration", self.max_linear_acceleration)?;
         positive("max_angular_acceleration", self.max_angular_acceleration)?;
         positive("quick_stop_deceleration", self.quick_stop_deceleration)?;
-        positive("quick_stop_angular_deceleration", self.quick_stop_angular_deceleration)?;
+        positive(
+            "quick_stop_angular_deceleration",
+            self.quick_stop_angular_deceleration,
+        )?;
         non_negative("enable_delay", self.enable_delay)?;
         finite("initial_pose", &self.initial_pose)?;
         non_negative("odometry_position_noise", self.odometry_position_noise)?;
@@ -120,7 +123,10 @@ impl SimBaseConfig {
             if self.wheels.len() > MAX_WHEELS {
                 return Err(InvalidConfig::new(
                     "wheels",
-                    format!("at most {MAX_WHEELS} wheels are supported, got {}", self.wheels.len()),
+                    format!(
+                        "at most {MAX_WHEELS} wheels are supported, got {}",
+                        self.wheels.len()
+                    ),
                 ));
             }
             for (slot, w) in wheels.iter_mut().zip(&self.wheels) {
@@ -218,7 +224,9 @@ impl BaseModel {
 
     fn set_twist(&mut self, twist: Twist2) -> Result<(), SimError> {
         self.check_link()?;
-        self.limits.check(&twist).map_err(SimError::command(DEVICE))?;
+        self.limits
+            .check(&twist)
+            .map_err(SimError::command(DEVICE))?;
         if !twist.is_zero() {
             if let Some(f) = self.fault {
                 return Err(SimError::DriveFault {
@@ -255,12 +263,13 @@ impl Model for BaseModel {
         let dt = seconds_between(self.last, now);
         self.last = now;
         if let Some(since) = self.enabling_since
-            && seconds_between(since, now) >= self.enable_delay {
-                self.enabling_since = None;
-                self.enabled = true;
-                self.quick_stop = false;
-                self.fault = None;
-            }
+            && seconds_between(since, now) >= self.enable_delay
+        {
+            self.enabling_since = None;
+            self.enabled = true;
+            self.quick_stop = false;
+            self.fault = None;
+        }
         if dt > 0.0 {
             let stopping = self.quick_stop || self.fault.is_some();
             let target = if self.enabled && !stopping {
@@ -269,15 +278,25 @@ impl Model for BaseModel {
                 Twist2::ZERO
             };
             let (lin_rate, ang_rate) = if stopping {
-                (self.quick_stop_deceleration, self.quick_stop_angular_deceleration)
+                (
+                    self.quick_stop_deceleration,
+                    self.quick_stop_angular_deceleration,
+                )
             } else {
-                (self.limits.max_linear_acceleration, self.limits.max_angular_acceleration)
+                (
+                    self.limits.max_linear_acceleration,
+                    self.limits.max_angular_acceleration,
+                )
             };
             let old = self.twist;
             // Planar acceleration limited as a vector, so the path keeps its direction.
             let (dvx, dvy) = (target.vx - old.vx, target.vy - old.vy);
             let dv = dvx.hypot(dvy);
-            let scale = if dv > lin_rate * dt { lin_rate * dt / dv } else { 1.0 };
+            let scale = if dv > lin_rate * dt {
+                lin_rate * dt / dv
+            } else {
+                1.0
+            };
             let new = Twist2::new(
                 old.vx + dvx * scale,
                 old.vy + dvy * scale,
@@ -294,11 +313,8 @@ impl Model for BaseModel {
             let mut speeds = [0.0; MAX_WHEELS];
             self.layout.wheel_speeds(&mean, &mut speeds);
             let mut travel = 0.0;
-            for ((wheel, speed), geometry) in self
-                .wheels
-                .iter_mut()
-                .zip(speeds)
-                .zip(self.layout.wheels())
+            for ((wheel, speed), geometry) in
+                self.wheels.iter_mut().zip(speeds).zip(self.layout.wheels())
             {
                 wheel.velocity = speed;
                 wheel.position += speed * dt;
@@ -311,7 +327,8 @@ impl Model for BaseModel {
                 let sd = per_wheel.sqrt();
                 odometry.x += self.noise.gaussian(self.position_noise * sd);
                 odometry.y += self.noise.gaussian(self.position_noise * sd);
-                odometry.theta = wrap_angle(odometry.theta + self.noise.gaussian(self.heading_noise * sd));
+                odometry.theta =
+                    wrap_angle(odometry.theta + self.noise.gaussian(self.heading_noise * sd));
             }
             self.odometry = odometry;
         }
@@ -319,9 +336,10 @@ impl Model for BaseModel {
             wheel.fault_code = None;
         }
         if let Some(f) = self.fault
-            && let Some(w) = self.wheels.get_mut(f.wheel) {
-                w.fault_code = Some(f.code);
-            }
+            && let Some(w) = self.wheels.get_mut(f.wheel)
+        {
+            w.fault_code = Some(f.code);
+        }
         self.publish(now);
     }
 }
@@ -338,7 +356,9 @@ pub struct SimOmniBase {
 
 impl core::fmt::Debug for SimOmniBase {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.debug_struct("SimOmniBase").field("true_pose", &self.true_pose()).finish()
+        f.debug_struct("SimOmniBase")
+            .field("true_pose", &self.true_pose())
+            .finish()
     }
 }
 

@@ -44,7 +44,10 @@ pub(crate) fn positive(key: &str, value: f64) -> Result<(), InvalidConfig> {
     if value.is_finite() && value > 0.0 {
         Ok(())
     } else {
-        Err(InvalidConfig::new(key, format!("must be a positive number, got {value}")))
+        Err(InvalidConfig::new(
+            key,
+            format!("must be a positive number, got {value}"),
+        ))
     }
 }
 
@@ -53,7 +56,10 @@ pub(crate) fn non_negative(key: &str, value: f64) -> Result<(), InvalidConfig> {
     if value.is_finite() && value >= 0.0 {
         Ok(())
     } else {
-        Err(InvalidConfig::new(key, format!("must be zero or positive, got {value}")))
+        Err(InvalidConfig::new(
+            key,
+            format!("must be zero or positive, got {value}"),
+        ))
     }
 }
 
@@ -62,7 +68,10 @@ pub(crate) fn in_range(key: &str, value: f64, min: f64, max: f64) -> Result<(), 
     if value.is_finite() && (min..=max).contains(&value) {
         Ok(())
     } else {
-        Err(InvalidConfig::new(key, format!("must lie in [{min}, {max}], got {value}")))
+        Err(InvalidConfig::new(
+            key,
+            format!("must lie in [{min}, {max}], got {value}"),
+        ))
     }
 }
 
@@ -71,6 +80,9 @@ pub(crate) fn finite(key: &str, values: &[f64]) -> Result<(), InvalidConfig> {
     if values.iter().all(|v| v.is_finite()) {
         Ok(())
     } else {
-        Err(InvalidConfig::new(key, format!("must be finite numbers, got {values:?}")))
+        Err(InvalidConfig::new(
+            key,
+            format!("must be finite numbers, got {values:?}"),
+        ))
     }
 }

@@ -119,16 +119,41 @@ impl SimDroneConfig {
         positive("yaw_time_constant", self.yaw_time_constant)?;
         positive("max_altitude", self.max_altitude)?;
         non_negative("min_altitude", self.min_altitude)?;
-        in_range("takeoff_altitude", self.takeoff_altitude, self.min_altitude.max(1e-3), self.max_altitude)?;
-        in_range("takeoff_climb_rate", self.takeoff_climb_rate, 1e-3, self.max_vertical_speed)?;
-        in_range("landing_descent_rate", self.landing_descent_rate, 1e-3, self.max_vertical_speed)?;
-        in_range("camera_pitch", self.camera_pitch, -core::f64::consts::FRAC_PI_2, core::f64::consts::FRAC_PI_2)?;
+        in_range(
+            "takeoff_altitude",
+            self.takeoff_altitude,
+            self.min_altitude.max(1e-3),
+            self.max_altitude,
+        )?;
+        in_range(
+            "takeoff_climb_rate",
+            self.takeoff_climb_rate,
+            1e-3,
+            self.max_vertical_speed,
+        )?;
+        in_range(
+            "landing_descent_rate",
+            self.landing_descent_rate,
+            1e-3,
+            self.max_vertical_speed,
+        )?;
+        in_range(
+            "camera_pitch",
+            self.camera_pitch,
+            -core::f64::consts::FRAC_PI_2,
+            core::f64::consts::FRAC_PI_2,
+        )?;
         finite("camera_offset", &self.camera_offset)?;
         finite("initial_pose", &self.initial_pose)?;
         in_range("battery_initial", self.battery_initial, 0.0, 1.0)?;
         non_negative("battery_drain_flying", self.battery_drain_flying)?;
         non_negative("battery_drain_landed", self.battery_drain_landed)?;
-        in_range("battery_low_threshold", self.battery_low_threshold, 0.0, 1.0)?;
+        in_range(
+            "battery_low_threshold",
+            self.battery_low_threshold,
+            0.0,
+            1.0,
+        )?;
         non_negative("position_noise", self.position_noise)?;
         non_negative("yaw_noise", self.yaw_noise)?;
         non_negative("position_drift", self.position_drift)?;
@@ -260,7 +285,8 @@ impl DroneModel {
                 let cmd = self.command;
                 self.velocity.x = first_order(self.velocity.x, cmd.vx, dt, tau);
                 self.velocity.y = first_order(self.velocity.y, cmd.vy, dt, tau);
-                self.velocity.z = first_order(self.velocity.z, cmd.vz, dt, cfg.vertical_time_constant);
+                self.velocity.z =
+                    first_order(self.velocity.z, cmd.vz, dt, cfg.vertical_time_constant);
                 self.yaw_rate = first_order(self.yaw_rate, cmd.yaw_rate, dt, cfg.yaw_time_constant);
                 self.flight = if cmd.is_zero() {
                     FlightState::Hovering
@@ -337,17 +363,24 @@ impl DroneModel {
         // estimated yaw, with optional random-walk drift; altitude from the altimeter.
         let airborne = !matches!(self.flight, FlightState::Landed | FlightState::Init);
         let drift = if airborne { dt.sqrt() } else { 0.0 };
+        let (s, c) = (self.estimate_yaw + 0.5 * self.yaw_rate * dt).sin_cos();
+        self.estimate.x +=
+            (v.x * c - v.y * s) * dt + self.noise.gaussian(self.config.position_drift * drift);
+        self.estimate.y +=
+            (v.x * s + v.y * c) * dt + self.noise.gaussian(self.config.position_drift * drift);
         self.estimate_yaw = wrap_angle(
-            self.estimate_yaw + self.yaw_rate * dt + self.noise.gaussian(self.config.yaw_drift * drift),
+            self.estimate_yaw
+                + self.yaw_rate * dt
+                + self.noise.gaussian(self.config.yaw_drift * drift),
         );
-        let (s, c) = self.estimate_yaw.sin_cos();
-        self.estimate.x += (v.x * c - v.y * s) * dt + self.noise.gaussian(self.config.position_drift * drift);
-        self.estimate.y += (v.x * s + v.y * c) * dt + self.noise.gaussian(self.config.position_drift * drift);
         self.estimate.z = self.position.z;
 
         let running = matches!(
             self.flight,
-            FlightState::TakingOff | FlightState::Hovering | FlightState::Flying | FlightState::Landing
+            FlightState::TakingOff
+                | FlightState::Hovering
+                | FlightState::Flying
+                | FlightState::Landing
         );
         let drain = if running {
             self.config.battery_drain_flying
@@ -414,7 +447,9 @@ pub struct SimDrone {
 
 impl core::fmt::Debug for SimDrone {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.debug_struct("SimDrone").field("true_pose", &self.true_pose()).finish()
+        f.debug_struct("SimDrone")
+            .field("true_pose", &self.true_pose())
+            .finish()
     }
 }
 
@@ -554,7 +589,9 @@ impl FlyingCamera for SimDrone {
     fn set_velocity(&mut self, velocity: DroneVelocity) -> Result<(), SimError> {
         let mut m = self.model.lock();
         m.check_link()?;
-        m.limits.check(&velocity).map_err(SimError::command(DEVICE))?;
+        m.limits
+            .check(&velocity)
+            .map_err(SimError::command(DEVICE))?;
         if m.flight.is_airborne() {
             m.command = velocity;
         }

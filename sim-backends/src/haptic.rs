@@ -8,8 +8,8 @@ use nalgebra::{UnitQuaternion, Vector3};
 use parking_lot::Mutex;
 use serde::Deserialize;
 use tandem_hal::{
-    Buttons, ErrorType, HapticDevice, HapticInfo, HapticSample, Isometry3, MonoTime,
-    Translation3, haptic::check_force,
+    Buttons, ErrorType, HapticDevice, HapticInfo, HapticSample, Isometry3, MonoTime, Translation3,
+    haptic::check_force,
 };
 
 use crate::config::{InvalidConfig, non_negative, positive};
@@ -34,7 +34,9 @@ impl HapticInput {
     pub const fn rest() -> Self {
         HapticInput {
             position: Vector3::new(0.0, 0.0, 0.0),
-            orientation: UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(1.0, 0.0, 0.0, 0.0)),
+            orientation: UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(
+                1.0, 0.0, 0.0, 0.0,
+            )),
             buttons: Buttons::NONE,
         }
     }
@@ -120,7 +122,16 @@ pub struct HapticRecording {
 }
 
 const COLUMNS: [&str; 10] = [
-    "t", "x", "y", "z", "roll", "pitch", "yaw", "primary", "secondary", "docked",
+    "t",
+    "x",
+    "y",
+    "z",
+    "roll",
+    "pitch",
+    "yaw",
+    "primary",
+    "secondary",
+    "docked",
 ];
 
 fn parse_flag(text: &str) -> Option<bool> {
@@ -176,19 +187,25 @@ impl HapticRecording {
         for (line, row) in lines {
             let cells: Vec<&str> = row.split(',').map(str::trim).collect();
             let cell = |k: usize| -> Option<&str> {
-                index.get(k).copied().flatten().map(|p| cells.get(p).copied().unwrap_or(""))
+                index
+                    .get(k)
+                    .copied()
+                    .flatten()
+                    .map(|p| cells.get(p).copied().unwrap_or(""))
             };
             let mut numbers = [0.0; 7];
             for (k, value) in numbers.iter_mut().enumerate() {
                 if let Some(text) = cell(k) {
                     let column = COLUMNS.get(k).copied().unwrap_or("?");
-                    *value = text.parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| {
-                        RecordingError::Row {
+                    *value = text
+                        .parse::<f64>()
+                        .ok()
+                        .filter(|v| v.is_finite())
+                        .ok_or_else(|| RecordingError::Row {
                             line,
                             column: column.to_string(),
                             reason: format!("`{text}` is not a finite number"),
-                        }
-                    })?;
+                        })?;
                 }
             }
             let mut flags = [false; 3];
@@ -203,13 +220,14 @@ impl HapticRecording {
             }
             let [t, x, y, z, roll, pitch, yaw] = numbers;
             if let Some(&previous) = recording.times.last()
-                && t <= previous {
-                    return Err(RecordingError::Row {
-                        line,
-                        column: "t".into(),
-                        reason: format!("time {t} s does not increase (previous {previous} s)"),
-                    });
-                }
+                && t <= previous
+            {
+                return Err(RecordingError::Row {
+                    line,
+                    column: "t".into(),
+                    reason: format!("time {t} s does not increase (previous {previous} s)"),
+                });
+            }
             recording.times.push(t);
             recording.inputs.push(HapticInput {
                 position: Vector3::new(x, y, z),
@@ -265,10 +283,15 @@ impl HapticRecording {
         // The first sample later than t.
         let next = self.times.partition_point(|&s| s <= t);
         let (Some(a), Some(b)) = (
-            next.checked_sub(1).and_then(|i| self.inputs.get(i).zip(self.times.get(i))),
+            next.checked_sub(1)
+                .and_then(|i| self.inputs.get(i).zip(self.times.get(i))),
             self.inputs.get(next).zip(self.times.get(next)),
         ) else {
-            let held = if next == 0 { self.inputs.first() } else { self.inputs.last() };
+            let held = if next == 0 {
+                self.inputs.first()
+            } else {
+                self.inputs.last()
+            };
             return held.copied().unwrap_or(HapticInput::rest());
         };
         let ((ia, ta), (ib, tb)) = (a, b);
@@ -412,7 +435,9 @@ pub struct SimHaptic {
 
 impl core::fmt::Debug for SimHaptic {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.debug_struct("SimHaptic").field("force", &self.force()).finish()
+        f.debug_struct("SimHaptic")
+            .field("force", &self.force())
+            .finish()
     }
 }
 

@@ -16,7 +16,6 @@ pub use config::InvalidConfig;
 pub use drone::{SimDrone, SimDroneConfig};
 pub use error::SimError;
 pub use haptic::{
-    HapticInput, HapticRecording, HapticSource, RecordingError, SimHaptic, SimHapticConfig,
-    Still,
+    HapticInput, HapticRecording, HapticSource, RecordingError, SimHaptic, SimHapticConfig, Still,
 };
 pub use world::{MAX_SUBSTEP, SimLink, SimWorld};

@@ -73,9 +73,12 @@ fn sim_lwr_with_shrunk_velocity_limits_passes_the_contract() {
 fn sim_drone_passes_the_contract() {
     let mut world = world();
     let mut drone = world.add_drone(&SimDroneConfig::default()).unwrap();
-    let report =
-        contract::flying_camera(&mut drone, &mut |dt| world.step(dt), &CameraOptions::default())
-            .unwrap();
+    let report = contract::flying_camera(
+        &mut drone,
+        &mut |dt| world.step(dt),
+        &CameraOptions::default(),
+    )
+    .unwrap();
     assert_eq!(report.checks, 8, "{:?}", report.passed);
 }
 
@@ -89,8 +92,12 @@ fn sim_drone_with_noise_and_drift_passes_the_contract() {
     config.yaw_drift = 0.002;
     config.initial_pose = [2.0, -1.0, 2.5];
     let mut drone = world.add_drone(&config).unwrap();
-    contract::flying_camera(&mut drone, &mut |dt| world.step(dt), &CameraOptions::default())
-        .unwrap();
+    contract::flying_camera(
+        &mut drone,
+        &mut |dt| world.step(dt),
+        &CameraOptions::default(),
+    )
+    .unwrap();
 }
 
 #[test]
@@ -200,30 +207,48 @@ mod broken {
         let failure =
             contract::omni_base(&mut base, &mut |dt| world.step(dt), &BaseOptions::default())
                 .unwrap_err();
-        assert_eq!(failure.check, "base.rejects_twist_beyond_limits", "{failure}");
+        assert_eq!(
+            failure.check, "base.rejects_twist_beyond_limits",
+            "{failure}"
+        );
     }
 
     #[test]
     fn a_stale_haptic_fails_the_stamp_check() {
         let mut world = world();
         let haptic = world
-            .add_haptic(&SimHapticConfig::default(), tandem_sim::Still(HapticInput::rest()))
+            .add_haptic(
+                &SimHapticConfig::default(),
+                tandem_sim::Still(HapticInput::rest()),
+            )
             .unwrap();
         let mut stale = StaleHaptic(haptic, None);
-        let failure =
-            contract::haptic_device(&mut stale, &mut |dt| world.step(dt), &HapticOptions::default())
-                .unwrap_err();
-        assert_eq!(failure.check, "haptic.samples_are_finite_and_stamps_advance");
+        let failure = contract::haptic_device(
+            &mut stale,
+            &mut |dt| world.step(dt),
+            &HapticOptions::default(),
+        )
+        .unwrap_err();
+        assert_eq!(
+            failure.check,
+            "haptic.samples_are_finite_and_stamps_advance"
+        );
     }
 
     #[test]
     fn a_mirrored_drone_fails_the_heading_check() {
         let mut world = world();
         let mut drone = MirroredDrone(world.add_drone(&SimDroneConfig::default()).unwrap());
-        let failure =
-            contract::flying_camera(&mut drone, &mut |dt| world.step(dt), &CameraOptions::default())
-                .unwrap_err();
-        assert_eq!(failure.check, "camera.forward_velocity_moves_along_heading", "{failure}");
+        let failure = contract::flying_camera(
+            &mut drone,
+            &mut |dt| world.step(dt),
+            &CameraOptions::default(),
+        )
+        .unwrap_err();
+        assert_eq!(
+            failure.check, "camera.forward_velocity_moves_along_heading",
+            "{failure}"
+        );
     }
 
     #[test]

@@ -247,7 +247,8 @@ where
     let still = ok(check, "state()", drone.state())?;
     ensure(
         check,
-        (still.pose.translation.vector - landed.pose.translation.vector).norm() < options.rest_tolerance,
+        (still.pose.translation.vector - landed.pose.translation.vector).norm()
+            < options.rest_tolerance,
         || "a landed drone moved under set_velocity".to_string(),
     )?;
     report.pass(check);
