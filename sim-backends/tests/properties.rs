@@ -1,6 +1,11 @@
 //! Property tests: whatever is commanded, in whatever order, no simulated device ever exceeds a
 //! limit it documents.
-#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic, clippy::needless_range_loop)]
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::panic,
+    clippy::needless_range_loop
+)]
 
 use core::time::Duration;
 
