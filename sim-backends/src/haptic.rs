@@ -326,6 +326,67 @@ pub struct SimHapticConfig {
     pub rate_hz: f64,
     /// Position quantisation, m (default 0: none; the Omni resolves about 0.055 mm).
     pub position_resolution: f64,
+    /// Where the stylus input comes from when the device is built from configuration.
+    pub input: HapticInputConfig,
+}
+
+/// Which [`HapticSource`] a configured simulated haptic device replays.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[non_exhaustive]
+pub enum InputSource {
+    /// The tip held at the workspace origin, no button pressed.
+    #[default]
+    Still,
+    /// A [`HapticRecording`] CSV file.
+    Recording,
+}
+
+/// The input section of [`SimHapticConfig`] (TOML `[haptic.sim.input]`).
+#[derive(Clone, Debug, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+#[non_exhaustive]
+pub struct HapticInputConfig {
+    /// The kind of source (default `still`).
+    pub source: InputSource,
+    /// The recording file, for `source = "recording"` (a relative path is resolved against
+    /// the configuration file's folder by the loader).
+    pub recording: Option<std::path::PathBuf>,
+    /// Whether the recording starts over at its end (default false: it holds its last sample).
+    pub looped: bool,
+}
+
+impl HapticInputConfig {
+    /// Checks the section.
+    ///
+    /// # Errors
+    /// [`InvalidConfig`] at `recording` when a recording is asked for without a file.
+    pub fn validate(&self) -> Result<(), InvalidConfig> {
+        if self.source == InputSource::Recording && self.recording.is_none() {
+            return Err(InvalidConfig::new(
+                "recording",
+                "`source = \"recording\"` needs the path of a CSV recording",
+            ));
+        }
+        Ok(())
+    }
+
+    /// Builds the source: for a recording, reads and parses the file.
+    ///
+    /// # Errors
+    /// [`InvalidConfig`] at `recording` naming the file and what is wrong with it.
+    pub fn build(&self) -> Result<Box<dyn HapticSource>, InvalidConfig> {
+        self.validate()?;
+        match (self.source, &self.recording) {
+            (InputSource::Recording, Some(path)) => {
+                let recording = HapticRecording::from_file(path).map_err(|e| {
+                    InvalidConfig::new("recording", format!("{}: {e}", path.display()))
+                })?;
+                Ok(Box::new(recording.looped(self.looped)))
+            }
+            _ => Ok(Box::new(Still(HapticInput::rest()))),
+        }
+    }
 }
 
 impl Default for SimHapticConfig {
@@ -335,6 +396,7 @@ impl Default for SimHapticConfig {
             max_force: 3.3,
             rate_hz: 1000.0,
             position_resolution: 0.0,
+            input: HapticInputConfig::default(),
         }
     }
 }
@@ -351,7 +413,8 @@ impl SimHapticConfig {
         }
         positive("max_force", self.max_force)?;
         positive("rate_hz", self.rate_hz)?;
-        non_negative("position_resolution", self.position_resolution)
+        non_negative("position_resolution", self.position_resolution)?;
+        self.input.validate().map_err(|e| e.within("input"))
     }
 
     /// The info the simulated device reports.
@@ -442,6 +505,20 @@ impl core::fmt::Debug for SimHaptic {
 }
 
 impl SimWorld {
+    /// Adds a simulated haptic device driven by the source its configuration names
+    /// (`input`): held still, or a recording read from its file.
+    ///
+    /// # Errors
+    /// [`InvalidConfig`] naming the first bad key, `input.recording` for an unreadable file.
+    pub fn add_configured_haptic(
+        &mut self,
+        config: &SimHapticConfig,
+    ) -> Result<SimHaptic, InvalidConfig> {
+        config.validate()?;
+        let source = config.input.build().map_err(|e| e.within("input"))?;
+        self.add_haptic(config, source)
+    }
+
     /// Adds a simulated haptic device driven by `source`.
     ///
     /// # Errors
@@ -475,6 +552,12 @@ impl SimWorld {
         let model = Arc::new(Mutex::new(model));
         self.register(&model);
         Ok(SimHaptic { model })
+    }
+}
+
+impl HapticSource for Box<dyn HapticSource> {
+    fn input_at(&mut self, time: f64, force: &Vector3<f64>) -> HapticInput {
+        (**self).input_at(time, force)
     }
 }
 

@@ -16,6 +16,7 @@ pub use config::InvalidConfig;
 pub use drone::{SimDrone, SimDroneConfig};
 pub use error::SimError;
 pub use haptic::{
-    HapticInput, HapticRecording, HapticSource, RecordingError, SimHaptic, SimHapticConfig, Still,
+    HapticInput, HapticInputConfig, HapticRecording, HapticSource, InputSource, RecordingError,
+    SimHaptic, SimHapticConfig, Still,
 };
 pub use world::{MAX_SUBSTEP, SimLink, SimWorld};
