@@ -206,29 +206,22 @@ pub trait JointArm<const N: usize>: ErrorType {
     fn limits(&self) -> JointLimits<N>;
 }
 
-impl<const N: usize, T: JointArm<N> + ?Sized> JointArm<N> for &mut T {
-    fn state(&mut self) -> Result<ArmState<N>, Self::Error> {
-        (**self).state()
-    }
-    fn command_positions(&mut self, positions: [f64; N]) -> Result<(), Self::Error> {
-        (**self).command_positions(positions)
-    }
-    fn limits(&self) -> JointLimits<N> {
-        (**self).limits()
-    }
+macro_rules! forward_joint_arm {
+    ($($ty:ty),*) => {$(
+        impl<const N: usize, T: JointArm<N> + ?Sized> JointArm<N> for $ty {
+            fn state(&mut self) -> Result<ArmState<N>, Self::Error> {
+                (**self).state()
+            }
+            fn command_positions(&mut self, positions: [f64; N]) -> Result<(), Self::Error> {
+                (**self).command_positions(positions)
+            }
+            fn limits(&self) -> JointLimits<N> {
+                (**self).limits()
+            }
+        }
+    )*};
 }
-
-impl<const N: usize, T: JointArm<N> + ?Sized> JointArm<N> for Box<T> {
-    fn state(&mut self) -> Result<ArmState<N>, Self::Error> {
-        (**self).state()
-    }
-    fn command_positions(&mut self, positions: [f64; N]) -> Result<(), Self::Error> {
-        (**self).command_positions(positions)
-    }
-    fn limits(&self) -> JointLimits<N> {
-        (**self).limits()
-    }
-}
+forward_joint_arm!(&mut T, Box<T>);
 
 #[cfg(test)]
 mod tests {

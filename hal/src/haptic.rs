@@ -114,26 +114,19 @@ pub fn check_force(force: &Vector3<f64>, max_force: f64) -> Result<(), CommandEr
     crate::error::check_magnitude("force", force.norm(), max_force)
 }
 
-impl<T: HapticDevice + ?Sized> HapticDevice for &mut T {
-    fn sample(&mut self) -> Result<HapticSample, Self::Error> {
-        (**self).sample()
-    }
-    fn set_force(&mut self, force: Vector3<f64>) -> Result<(), Self::Error> {
-        (**self).set_force(force)
-    }
-    fn info(&self) -> HapticInfo {
-        (**self).info()
-    }
+macro_rules! forward_haptic_device {
+    ($($ty:ty),*) => {$(
+        impl<T: HapticDevice + ?Sized> HapticDevice for $ty {
+            fn sample(&mut self) -> Result<HapticSample, Self::Error> {
+                (**self).sample()
+            }
+            fn set_force(&mut self, force: Vector3<f64>) -> Result<(), Self::Error> {
+                (**self).set_force(force)
+            }
+            fn info(&self) -> HapticInfo {
+                (**self).info()
+            }
+        }
+    )*};
 }
-
-impl<T: HapticDevice + ?Sized> HapticDevice for Box<T> {
-    fn sample(&mut self) -> Result<HapticSample, Self::Error> {
-        (**self).sample()
-    }
-    fn set_force(&mut self, force: Vector3<f64>) -> Result<(), Self::Error> {
-        (**self).set_force(force)
-    }
-    fn info(&self) -> HapticInfo {
-        (**self).info()
-    }
-}
+forward_haptic_device!(&mut T, Box<T>);

@@ -254,17 +254,13 @@ fn mode_name(mode: LinkMode) -> &'static str {
 impl<const N: usize> JointArm<N> for SimArm<N> {
     fn state(&mut self) -> Result<ArmState<N>, SimError> {
         let m = self.model.lock();
-        if m.link.disconnected {
-            return Err(SimError::Disconnected { device: DEVICE });
-        }
+        m.link.check(DEVICE)?;
         Ok(m.published)
     }
 
     fn command_positions(&mut self, positions: [f64; N]) -> Result<(), SimError> {
         let mut m = self.model.lock();
-        if m.link.disconnected {
-            return Err(SimError::Disconnected { device: DEVICE });
-        }
+        m.link.check(DEVICE)?;
         m.limits
             .check_positions(&positions)
             .map_err(SimError::command(DEVICE))?;

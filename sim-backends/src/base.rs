@@ -215,11 +215,7 @@ impl BaseModel {
     }
 
     fn check_link(&self) -> Result<(), SimError> {
-        if self.link.disconnected {
-            Err(SimError::Disconnected { device: DEVICE })
-        } else {
-            Ok(())
-        }
+        self.link.check(DEVICE)
     }
 
     fn set_twist(&mut self, twist: Twist2) -> Result<(), SimError> {

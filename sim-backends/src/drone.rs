@@ -244,11 +244,7 @@ struct DroneModel {
 
 impl DroneModel {
     fn check_link(&self) -> Result<(), SimError> {
-        if self.link.disconnected {
-            Err(SimError::Disconnected { device: DEVICE })
-        } else {
-            Ok(())
-        }
+        self.link.check(DEVICE)
     }
 
     fn battery_low(&self) -> bool {

@@ -585,17 +585,13 @@ impl ErrorType for SimHaptic {
 impl HapticDevice for SimHaptic {
     fn sample(&mut self) -> Result<HapticSample, SimError> {
         let m = self.model.lock();
-        if m.link.disconnected {
-            return Err(SimError::Disconnected { device: DEVICE });
-        }
+        m.link.check(DEVICE)?;
         Ok(m.published)
     }
 
     fn set_force(&mut self, force: Vector3<f64>) -> Result<(), SimError> {
         let mut m = self.model.lock();
-        if m.link.disconnected {
-            return Err(SimError::Disconnected { device: DEVICE });
-        }
+        m.link.check(DEVICE)?;
         check_force(&force, m.info.max_force).map_err(SimError::command(DEVICE))?;
         m.force = force;
         Ok(())

@@ -139,6 +139,17 @@ pub struct SimLink {
     pub frozen: bool,
 }
 
+impl SimLink {
+    /// `Disconnected` for `device` while the link is severed.
+    pub(crate) fn check(&self, device: &'static str) -> Result<(), crate::SimError> {
+        if self.disconnected {
+            Err(crate::SimError::Disconnected { device })
+        } else {
+            Ok(())
+        }
+    }
+}
+
 /// Seconds from `earlier` to `later` (0 when `later` is not later).
 pub(crate) fn seconds_between(earlier: MonoTime, later: MonoTime) -> f64 {
     later.saturating_duration_since(earlier).as_secs_f64()
