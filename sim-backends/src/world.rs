@@ -117,7 +117,7 @@ impl SimWorld {
         }
     }
 
-    /// Registers a model to be stepped, returning its noise stream and the current time.
+    /// Registers a model to be stepped from now on, after the models added before it.
     pub(crate) fn register<M: Model + 'static>(&mut self, model: &Arc<Mutex<M>>) {
         let erased: Arc<Mutex<dyn Model>> = model.clone();
         self.models.push(erased);
