@@ -20,13 +20,12 @@ pub use time::{Clock, ManualClock, MonoTime, MonotonicClock};
 pub use types::{Buttons, Isometry3, Pose2, Translation3, Twist2, UnitQuaternion, Vector3};
 pub use wheels::{Wheel, WheelLayout};
 
-/// Compile-time contract: the value types cross threads (drivers own their I/O threads).
-#[allow(dead_code)]
-fn value_types_are_send_and_sync() {
-    fn check<T: Send + Sync + Copy>() {}
+// Compile-time contract: the value types cross threads (drivers own their I/O threads).
+const _: () = {
+    const fn check<T: Send + Sync + Copy>() {}
     check::<HapticSample>();
     check::<BaseState>();
     check::<ArmState<7>>();
     check::<DroneState>();
     check::<MonoTime>();
-}
+};

@@ -30,14 +30,4 @@ impl Noise {
             0.0
         }
     }
-
-    /// A uniform sample in `[low, high)`.
-    pub fn uniform(&mut self, low: f64, high: f64) -> f64 {
-        use rand::RngExt;
-        if high > low {
-            self.rng.random_range(low..high)
-        } else {
-            low
-        }
-    }
 }
