@@ -4,6 +4,7 @@
 pub mod arm;
 pub mod base;
 pub mod camera;
+pub mod config;
 pub mod contract;
 pub mod error;
 pub mod haptic;
@@ -14,6 +15,7 @@ pub mod wheels;
 pub use arm::{ArmLink, ArmState, JointArm, JointLimits, LWR4_LIMITS, LinkMode, LinkQuality};
 pub use base::{BaseLimits, BaseState, DriveFault, DriveStatus, OmniBase, WheelState, Wheels};
 pub use camera::{CameraLimits, DroneState, DroneVelocity, FlightState, FlyingCamera};
+pub use config::InvalidConfig;
 pub use error::{CommandError, Error, ErrorKind, ErrorType};
 pub use haptic::{HapticDevice, HapticInfo, HapticSample};
 pub use time::{Clock, ManualClock, MonoTime, MonotonicClock};

@@ -3,7 +3,7 @@
 
 mod arm;
 mod base;
-pub mod config;
+mod config;
 mod drone;
 mod error;
 mod haptic;
@@ -12,11 +12,11 @@ mod world;
 
 pub use arm::{SimArm, SimLwr, SimLwrConfig};
 pub use base::{SimBaseConfig, SimOmniBase, WheelConfig};
-pub use config::InvalidConfig;
 pub use drone::{SimDrone, SimDroneConfig};
 pub use error::SimError;
 pub use haptic::{
     HapticInput, HapticInputConfig, HapticRecording, HapticSource, InputSource, RecordingError,
     SimHaptic, SimHapticConfig, Still,
 };
+pub use tandem_hal::InvalidConfig;
 pub use world::{MAX_SUBSTEP, SimLink, SimWorld};
