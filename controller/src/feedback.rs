@@ -131,7 +131,8 @@ impl FeedbackConfig {
 /// is a vertical cylinder).
 ///
 /// The result's norm is capped at `min(feedback.max_force, device_max_force)` (direction kept).
-/// It is never NaN: non-finite input, or a cap that is not positive, gives zero. It renders in
+/// It is never NaN: non-finite input (or input so large the force overflows), or a cap that
+/// is not positive, gives zero. It renders in
 /// `mo`, not rotated by `R_so` as the paper prints. No torque is rendered for the yaw boundary
 /// (see the module documentation). Allocation-free.
 pub fn boundary_force(
