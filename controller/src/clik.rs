@@ -1,1 +1,912 @@
-//! (in progress)
+//! Closed-loop inverse kinematics of the whole body, the paper's Eq. 7 (DESIGN 4.3):
+//!
+//! `q_dot = J+ [ p_dot_d + K_P e_p ; L^-1 (L^T w_d + K_o e_o) ]`
+//!
+//! with `e_p = p_d - p` and the orientation error of Siciliano and Caccavale, for
+//! `R = [n s a]` and `R_d = [n_d s_d a_d]`:
+//! `e_o = 1/2 (n x n_d + s x s_d + a x a_d)`,
+//! `L = -1/2 (S(n_d) S(n) + S(s_d) S(s) + S(a_d) S(a))`, so that
+//! `e_o_dot = L^T w_d - L w` and Eq. 7 gives `e_o_dot = -K_o e_o`.
+//!
+//! Everything is in the world frame `s` (m, rad, m/s, rad/s); `q = [x, y, theta, q1..q7]`
+//! (see [`crate::kinematics`]).
+//!
+//! # Orientation errors beyond 90 degrees
+//! For an error of angle `theta` about the unit axis `r` (`R_d R^T = Rot(r, theta)`),
+//! `e_o = sin(theta) r` and `L r = cos(theta) r`; `det L = cos(theta) cos^2(theta / 2)`. So `L`
+//! is singular at 90 degrees, and beyond it Eq. 7 drives the error to 180 degrees, where
+//! `e_o = 0` again. While `cos(theta) >= `[`L_MIN_COS`] Eq. 7 is used exactly; beyond, the
+//! feedback along `r` is held at the value Eq. 7 has at the threshold, `K_o tan(theta_min)`,
+//! with `r` taken from the quaternion of `R_d R^T` (defined up to and at 180 degrees), so the
+//! command is continuous in the error, always turns toward the target and never stalls.
+//!
+//! # Pseudo-inverse
+//! `J+` comes from a one-sided Jacobi (Hestenes) SVD of `J^T` ([`JacobiSvd`]): fixed-size, no
+//! allocation, about twice as fast as nalgebra's general SVD for 6x10 and warm-started from
+//! the previous cycle's basis in [`Clik::step`]. Singular values below a threshold are dropped
+//! (the paper's choice, [`Pseudoinverse::Truncated`]) or every one is damped
+//! ([`Pseudoinverse::Damped`]).
+//!
+//! # Limits
+//! [`Clik::step`] never exceeds a limit of [`ClikLimits`]:
+//! 1. joint speeds, base planar speed and yaw rate: the free part of `q_dot` is scaled down
+//!    uniformly by the smallest ratio (direction kept, reported as `velocity_scale`);
+//! 2. base acceleration: a base rate changing faster than the base's acceleration times `dt`
+//!    from the previous cycle is fixed at the reachable rate nearest along the change;
+//! 3. arm positions: a joint that would leave `[min + margin, max - margin]` is fixed at the
+//!    rate that reaches the bound exactly (a joint already outside may only move inward).
+//!
+//! Fixed components are removed from the Jacobian (their contribution moved to the right-hand
+//! side) and the task is solved again for the rest, so the arm makes up for a saturated joint
+//! or a slowly accelerating base; at most [`MAX_SOLVES`] solves a cycle, then whatever is still
+//! violated is clamped component by component.
+
+use nalgebra::{Matrix3, Rotation3, SMatrix, SVector, UnitQuaternion, Vector3, Vector6};
+use serde::{Deserialize, Serialize};
+use tandem_hal::config::{InvalidConfig, non_negative, positive};
+use tandem_hal::{BaseLimits, JointLimits, LWR4_LIMITS};
+
+use crate::kinematics::{ARM_DOF, BASE_DOF, WHOLE_BODY_DOF, WholeBody, split};
+
+/// The smallest `cos(theta)` of the orientation error for which Eq. 7 is used as printed
+/// (theta about 78 degrees); beyond, see the module documentation.
+pub const L_MIN_COS: f64 = 0.2;
+
+/// The most pseudo-inverse solves in one [`Clik::step`] (one plus the re-solves after joints
+/// are fixed at a limit).
+pub const MAX_SOLVES: usize = 4;
+
+/// The most sweeps of the Jacobi SVD; a cold start on a 6x10 Jacobian converges in 5 to 7,
+/// a warm start in 1 to 3.
+pub const MAX_SWEEPS: usize = 16;
+
+/// Two columns count as orthogonal when `|b_i . b_j| <= tol |b_i| |b_j|`.
+const ORTHOGONALITY_TOLERANCE: f64 = 1e-15;
+
+/// The 15 column pairs of a cyclic Jacobi sweep over 6 columns.
+const PAIRS: [(usize, usize); 15] = [
+    (0, 1),
+    (0, 2),
+    (0, 3),
+    (0, 4),
+    (0, 5),
+    (1, 2),
+    (1, 3),
+    (1, 4),
+    (1, 5),
+    (2, 3),
+    (2, 4),
+    (2, 5),
+    (3, 4),
+    (3, 5),
+    (4, 5),
+];
+
+const IDENTITY_6: [[f64; 6]; 6] = [
+    [1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    [0.0, 1.0, 0.0, 0.0, 0.0, 0.0],
+    [0.0, 0.0, 1.0, 0.0, 0.0, 0.0],
+    [0.0, 0.0, 0.0, 1.0, 0.0, 0.0],
+    [0.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+    [0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+];
+
+/// How the pseudo-inverse treats small singular values.
+///
+/// In TOML: `pseudoinverse = { kind = "truncated", min_singular_value = 1e-3 }` or
+/// `pseudoinverse = { kind = "damped", damping = 0.05 }`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Pseudoinverse {
+    /// Singular values at or below `min_singular_value` are removed (the paper's choice):
+    /// `J+ x = sum_{sigma_i > min} v_i (u_i . x) / sigma_i`.
+    Truncated {
+        /// The smallest singular value kept, in the Jacobian's mixed units (m or 1 per rad).
+        min_singular_value: f64,
+    },
+    /// Damped least squares, `J^T (J J^T + lambda^2 I)^-1`:
+    /// `J+ x = sum_i v_i (u_i . x) sigma_i / (sigma_i^2 + lambda^2)`.
+    Damped {
+        /// `lambda`, in the Jacobian's units.
+        damping: f64,
+    },
+}
+
+impl Default for Pseudoinverse {
+    fn default() -> Self {
+        Pseudoinverse::Truncated {
+            min_singular_value: 1e-3,
+        }
+    }
+}
+
+impl Pseudoinverse {
+    /// Checks the threshold or damping is positive.
+    ///
+    /// # Errors
+    /// [`InvalidConfig`] at `min_singular_value` or `damping`.
+    pub fn validate(&self) -> Result<(), InvalidConfig> {
+        match *self {
+            Pseudoinverse::Truncated { min_singular_value } => {
+                positive("min_singular_value", min_singular_value)
+            }
+            Pseudoinverse::Damped { damping } => positive("damping", damping),
+        }
+    }
+}
+
+/// Gains and options of the CLIK.
+///
+/// In TOML: `position_gain = 20.0`, `orientation_gain = 20.0`,
+/// `joint_position_margin = 0.0175`, `pseudoinverse = { kind = "truncated", .. }`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+#[non_exhaustive]
+pub struct ClikConfig {
+    /// `K_P`, 1/s: the position error decays as `exp(-K_P t)`. Stable in discrete time while
+    /// `K_P dt < 2`; the default 20 is 0.02 at 1 kHz.
+    pub position_gain: f64,
+    /// `K_o`, 1/s: the orientation error decays as `exp(-K_o t)`; same bound as `K_P`.
+    pub orientation_gain: f64,
+    /// How `J+` treats small singular values.
+    pub pseudoinverse: Pseudoinverse,
+    /// Kept inside each arm joint's position limit, rad (default 1 degree).
+    pub joint_position_margin: f64,
+}
+
+impl Default for ClikConfig {
+    fn default() -> Self {
+        ClikConfig {
+            position_gain: 20.0,
+            orientation_gain: 20.0,
+            pseudoinverse: Pseudoinverse::default(),
+            joint_position_margin: 0.0175,
+        }
+    }
+}
+
+impl ClikConfig {
+    /// Checks every value: positive gains, a valid pseudo-inverse, a non-negative margin.
+    ///
+    /// # Errors
+    /// [`InvalidConfig`] with the key relative to this struct, e.g. `pseudoinverse.damping`.
+    pub fn validate(&self) -> Result<(), InvalidConfig> {
+        positive("position_gain", self.position_gain)?;
+        positive("orientation_gain", self.orientation_gain)?;
+        self.pseudoinverse
+            .validate()
+            .map_err(|e| e.within("pseudoinverse"))?;
+        non_negative("joint_position_margin", self.joint_position_margin)
+    }
+}
+
+/// The limits the CLIK keeps to.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ClikLimits {
+    /// Base speed and acceleration, applied to `(x_dot, y_dot)` (planar norm, m/s and m/s^2)
+    /// and `theta_dot` (rad/s, rad/s^2); the norms are the same in the world and base frames.
+    pub base: BaseLimits,
+    /// Arm joint positions (rad) and speeds (rad/s); torques are not used.
+    pub arm: JointLimits<ARM_DOF>,
+}
+
+impl ClikLimits {
+    /// The LWR 4+ data-sheet limits ([`LWR4_LIMITS`]) with the given base.
+    pub fn lwr4(base: BaseLimits) -> Self {
+        ClikLimits {
+            base,
+            arm: LWR4_LIMITS,
+        }
+    }
+}
+
+/// The CLIK target: the desired TCP pose and velocity in the world `s`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ClikTarget {
+    /// `T_r^s` desired (m).
+    pub pose: nalgebra::Isometry3<f64>,
+    /// `p_dot_d`, m/s, world frame.
+    pub linear_velocity: Vector3<f64>,
+    /// `w_d`, rad/s, world frame.
+    pub angular_velocity: Vector3<f64>,
+}
+
+impl ClikTarget {
+    /// A target standing still at `pose`.
+    pub fn at(pose: nalgebra::Isometry3<f64>) -> Self {
+        ClikTarget {
+            pose,
+            linear_velocity: Vector3::zeros(),
+            angular_velocity: Vector3::zeros(),
+        }
+    }
+}
+
+/// The outcome of one [`Clik::step`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ClikSolution {
+    /// Joint rates `[x_dot, y_dot, theta_dot, q1_dot..q7_dot]` (m/s, m/s, rad/s, rad/s), world
+    /// frame for the base; within every limit.
+    pub qdot: [f64; WHOLE_BODY_DOF],
+    /// `q + q_dot dt`: the next joint positions to command (m, rad).
+    pub q_next: [f64; WHOLE_BODY_DOF],
+    /// The TCP pose `T_r^s` at `q` (before the step).
+    pub tcp: nalgebra::Isometry3<f64>,
+    /// `e_p = p_d - p` at `q`, m, world frame.
+    pub position_error: Vector3<f64>,
+    /// `e_o` at `q` (dimensionless, `sin(angle) axis`), world frame.
+    pub orientation_error: Vector3<f64>,
+    /// The uniform factor the free rates were scaled by to meet the speed limits (1 =
+    /// unscaled).
+    pub velocity_scale: f64,
+    /// Bit `i` set: component `i` of `q` (3..=9 for the arm joints A1..A6) is held at a
+    /// position limit this cycle.
+    pub saturated: u16,
+    /// Singular values the pseudo-inverse used (for `Damped`: the numerical rank).
+    pub rank: usize,
+    /// The smallest singular value used (for `Damped`: the smallest of all).
+    pub smallest_singular_value: f64,
+}
+
+/// One joint-velocity solution for a TCP twist, without the position and acceleration limits
+/// (see [`Clik::solve_velocity`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct VelocitySolution {
+    /// Joint rates `[x_dot, y_dot, theta_dot, q1_dot..q7_dot]` (m/s, m/s, rad/s, rad/s).
+    pub qdot: [f64; WHOLE_BODY_DOF],
+    /// The TCP pose `T_r^s` at `q`.
+    pub tcp: nalgebra::Isometry3<f64>,
+    /// The uniform factor applied to meet the speed limits (1 = unscaled).
+    pub velocity_scale: f64,
+    /// Singular values used.
+    pub rank: usize,
+    /// The smallest singular value used.
+    pub smallest_singular_value: f64,
+}
+
+/// The orientation error `e_o` and the matrix `L` of Eq. 7 for the rotation `r` (present) and
+/// `r_d` (desired), both in the world frame: `e_o = 1/2 (n x n_d + s x s_d + a x a_d)`,
+/// `L = -1/2 (S(n_d) S(n) + S(s_d) S(s) + S(a_d) S(a))`. `L = I` when `r == r_d`.
+pub fn orientation_error(r: &Matrix3<f64>, r_d: &Matrix3<f64>) -> (Vector3<f64>, Matrix3<f64>) {
+    let mut e_o = Vector3::zeros();
+    let mut sum = Matrix3::zeros();
+    for (c, c_d) in r.column_iter().zip(r_d.column_iter()) {
+        let c = c.into_owned();
+        let c_d = c_d.into_owned();
+        e_o += c.cross(&c_d);
+        sum += c_d.cross_matrix() * c.cross_matrix();
+    }
+    (0.5 * e_o, -0.5 * sum)
+}
+
+/// The angular part of Eq. 7, `L^-1 (L^T w_d + K_o e_o)`, with the large-error continuation
+/// of the module documentation.
+fn angular_command(
+    r: &Matrix3<f64>,
+    r_d: &Matrix3<f64>,
+    e_o: &Vector3<f64>,
+    l: &Matrix3<f64>,
+    w_d: &Vector3<f64>,
+    gain: f64,
+) -> Vector3<f64> {
+    // cos(theta) = (tr(R^T R_d) - 1) / 2, and tr(R^T R_d) = n.n_d + s.s_d + a.a_d.
+    let trace: f64 = r
+        .column_iter()
+        .zip(r_d.column_iter())
+        .map(|(c, c_d)| c.dot(&c_d))
+        .sum();
+    let cos_theta = 0.5 * (trace - 1.0);
+    if cos_theta >= L_MIN_COS {
+        let rhs = l.transpose() * w_d + gain * e_o;
+        // det L >= L_MIN_COS (1 + L_MIN_COS) / 2 here, so the LU solve succeeds; the fallback
+        // only guards against a non-rotation input.
+        return l.lu().solve(&rhs).unwrap_or(w_d + gain * e_o);
+    }
+    let error = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
+        r_d * r.transpose(),
+    ));
+    match error.axis() {
+        Some(axis) => {
+            let tan_min = (1.0 - L_MIN_COS * L_MIN_COS).sqrt() / L_MIN_COS;
+            w_d + gain * tan_min * axis.into_inner()
+        }
+        None => w_d + gain * e_o,
+    }
+}
+
+/// A one-sided Jacobi (Hestenes) SVD of `J^T` for a `6 x C` Jacobian `J`.
+///
+/// The 6 columns of `B = J^T W` (each of length `C`) are orthogonalised by plane rotations,
+/// accumulated in the orthogonal 6x6 `W`. At convergence `b_i = sigma_i u_i`, so
+/// `J = W Sigma U^T` and `J+ x = sum_i b_i (w_i . x) / sigma_i^2`. Fixed-size, no
+/// allocation; at most [`MAX_SWEEPS`] sweeps.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct JacobiSvd<const C: usize> {
+    b: [[f64; C]; 6],
+    w: [[f64; 6]; 6],
+    sigma: [f64; 6],
+    sweeps: usize,
+}
+
+fn dot<const N: usize>(a: &[f64; N], b: &[f64; N]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+fn rotate<const N: usize>(a: &mut [f64; N], b: &mut [f64; N], c: f64, s: f64) {
+    for (x, y) in a.iter_mut().zip(b.iter_mut()) {
+        let (xi, yi) = (*x, *y);
+        *x = c * xi - s * yi;
+        *y = s * xi + c * yi;
+    }
+}
+
+/// Mutable references to elements `i < j` of `items`.
+fn pair_mut<T>(items: &mut [T], i: usize, j: usize) -> Option<(&mut T, &mut T)> {
+    let (low, high) = items.split_at_mut_checked(j)?;
+    Some((low.get_mut(i)?, high.first_mut()?))
+}
+
+impl<const C: usize> JacobiSvd<C> {
+    /// The SVD of `j`, from the identity basis.
+    pub fn new(j: &SMatrix<f64, 6, C>) -> Self {
+        Self::warm(j, &IDENTITY_6)
+    }
+
+    /// The SVD of `j`, starting from the orthogonal basis `w0` (columns; e.g. the
+    /// [`basis`](Self::basis) of the previous cycle, which leaves little to rotate).
+    pub fn warm(j: &SMatrix<f64, 6, C>, w0: &[[f64; 6]; 6]) -> Self {
+        let mut b = [[0.0; C]; 6];
+        for (b_i, w_i) in b.iter_mut().zip(w0) {
+            for (slot, column) in b_i.iter_mut().zip(j.column_iter()) {
+                *slot = column.iter().zip(w_i).map(|(x, y)| x * y).sum();
+            }
+        }
+        let mut w = *w0;
+        let mut norms = [0.0; 6];
+        let mut sweeps = 0;
+        while sweeps < MAX_SWEEPS {
+            sweeps += 1;
+            // Squared norms are carried through the rotations in closed form and refreshed
+            // once a sweep, so rounding cannot accumulate.
+            for (n, b_i) in norms.iter_mut().zip(&b) {
+                *n = dot(b_i, b_i);
+            }
+            let mut rotated = false;
+            for &(i, j) in &PAIRS {
+                let (Some((b_i, b_j)), Some((w_i, w_j)), Some((n_i, n_j))) = (
+                    pair_mut(&mut b, i, j),
+                    pair_mut(&mut w, i, j),
+                    pair_mut(&mut norms, i, j),
+                ) else {
+                    continue;
+                };
+                let (alpha, beta) = (*n_i, *n_j);
+                let gamma = dot(b_i, b_j);
+                // Written so that a NaN skips the pair.
+                let coupled = gamma.abs() > ORTHOGONALITY_TOLERANCE * (alpha * beta).sqrt();
+                if !coupled {
+                    continue;
+                }
+                // The rotation that zeroes the off-diagonal of [[alpha, gamma], [gamma, beta]]
+                // (Golub and Van Loan, symmetric Schur 2x2), the smaller angle.
+                let zeta = (beta - alpha) / (2.0 * gamma);
+                let t = zeta.signum() / (zeta.abs() + (1.0 + zeta * zeta).sqrt());
+                let c = 1.0 / (1.0 + t * t).sqrt();
+                let s = c * t;
+                rotate(b_i, b_j, c, s);
+                rotate(w_i, w_j, c, s);
+                *n_i = alpha - t * gamma;
+                *n_j = beta + t * gamma;
+                rotated = true;
+            }
+            if !rotated {
+                break;
+            }
+        }
+        let mut sigma = [0.0; 6];
+        for (s, b_i) in sigma.iter_mut().zip(&b) {
+            *s = dot(b_i, b_i).sqrt();
+        }
+        JacobiSvd {
+            b,
+            w,
+            sigma,
+            sweeps,
+        }
+    }
+
+    /// The singular values, largest first.
+    pub fn singular_values(&self) -> [f64; 6] {
+        let mut sorted = self.sigma;
+        sorted.sort_unstable_by(|a, b| b.total_cmp(a));
+        sorted
+    }
+
+    /// The sweeps used (a sweep with no rotation ends the iteration).
+    pub fn sweeps(&self) -> usize {
+        self.sweeps
+    }
+
+    /// The orthogonal basis `W` (columns, left singular vectors of `J` in no particular order),
+    /// to warm-start the next decomposition.
+    pub fn basis(&self) -> &[[f64; 6]; 6] {
+        &self.w
+    }
+
+    /// `J+ x` with small singular values treated per `mode`; also the number of singular
+    /// values used (for `Damped`: the numerical rank) and the smallest used (for `Damped`:
+    /// the smallest of all; 0 when none is used).
+    pub fn solve(
+        &self,
+        x: &SVector<f64, 6>,
+        mode: &Pseudoinverse,
+    ) -> (SVector<f64, C>, usize, f64) {
+        let mut out = SVector::<f64, C>::zeros();
+        let largest = self.sigma.iter().copied().fold(0.0, f64::max);
+        let rank_tolerance = f64::EPSILON * (C.max(6) as f64) * largest;
+        let mut rank = 0;
+        let mut smallest = f64::INFINITY;
+        for ((b_i, w_i), &sigma) in self.b.iter().zip(&self.w).zip(&self.sigma) {
+            let projection: f64 = w_i.iter().zip(x.iter()).map(|(a, b)| a * b).sum();
+            let factor = match *mode {
+                Pseudoinverse::Truncated { min_singular_value } => {
+                    let kept = sigma > min_singular_value;
+                    if !kept {
+                        continue;
+                    }
+                    rank += 1;
+                    smallest = smallest.min(sigma);
+                    projection / (sigma * sigma)
+                }
+                Pseudoinverse::Damped { damping } => {
+                    if sigma > rank_tolerance {
+                        rank += 1;
+                    }
+                    smallest = smallest.min(sigma);
+                    let denominator = sigma * sigma + damping * damping;
+                    let usable = denominator > 0.0;
+                    if !usable {
+                        continue;
+                    }
+                    projection / denominator
+                }
+            };
+            for (o, b) in out.iter_mut().zip(b_i) {
+                *o += factor * b;
+            }
+        }
+        if !smallest.is_finite() {
+            smallest = 0.0;
+        }
+        (out, rank, smallest)
+    }
+}
+
+/// `J+ x` for a `6 x C` Jacobian, by [`JacobiSvd`]: the solution, the number of singular values
+/// used and the smallest used (see [`JacobiSvd::solve`]).
+pub fn pseudo_inverse_solve<const C: usize>(
+    j: &SMatrix<f64, 6, C>,
+    x: &SVector<f64, 6>,
+    mode: &Pseudoinverse,
+) -> (SVector<f64, C>, usize, f64) {
+    JacobiSvd::new(j).solve(x, mode)
+}
+
+/// Which limit groups of `q_dot` are fixed this cycle: `(x_dot, y_dot)` together, then one per
+/// remaining component.
+#[derive(Clone, Copy)]
+struct Fixed {
+    fixed: [bool; WHOLE_BODY_DOF],
+    rate: [f64; WHOLE_BODY_DOF],
+}
+
+/// The factor that brings the components of `qdot` not in `fixed` within the speed limits.
+fn speed_scale(
+    qdot: &[f64; WHOLE_BODY_DOF],
+    fixed: &[bool; WHOLE_BODY_DOF],
+    limits: &ClikLimits,
+) -> f64 {
+    let ([xd, yd, td], arm) = split(qdot);
+    let ([fx, _, ft], arm_fixed) = split_flags(fixed);
+    let mut scale = 1.0_f64;
+    let mut limit = |value: f64, max: f64| {
+        if value > max {
+            // A non-positive or NaN limit stops the joint: the ratio is taken as zero.
+            let ratio = max / value;
+            scale = scale.min(if ratio.is_finite() && ratio > 0.0 {
+                ratio
+            } else {
+                0.0
+            });
+        }
+    };
+    if !fx {
+        limit(xd.hypot(yd), limits.base.max_linear_speed);
+    }
+    if !ft {
+        limit(td.abs(), limits.base.max_angular_speed);
+    }
+    for ((v, f), max) in arm.iter().zip(&arm_fixed).zip(&limits.arm.max_velocity) {
+        if !f {
+            limit(v.abs(), *max);
+        }
+    }
+    scale
+}
+
+fn split_flags(f: &[bool; WHOLE_BODY_DOF]) -> ([bool; BASE_DOF], [bool; ARM_DOF]) {
+    let [a, b, c, d, e, g, h, i, j, k] = *f;
+    ([a, b, c], [d, e, g, h, i, j, k])
+}
+
+/// The rates that keep arm joint `q` (rad) inside `[lo, hi]` over `dt`, or moving toward it
+/// when it is already outside: `(min rate, max rate)`, rad/s, an interval containing 0.
+fn position_rate_bounds(q: f64, lo: f64, hi: f64, dt: f64) -> (f64, f64) {
+    ((lo.min(q) - q) / dt, (hi.max(q) - q) / dt)
+}
+
+/// `value` brought into `[lo, hi]` without `f64::clamp`'s panic on a bad interval.
+fn clamp(value: f64, lo: f64, hi: f64) -> f64 {
+    value.max(lo).min(hi)
+}
+
+/// The closed-loop inverse kinematics of the whole body (Eq. 7) with its limits.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Clik {
+    config: ClikConfig,
+    body: WholeBody,
+    limits: ClikLimits,
+    previous_qdot: [f64; WHOLE_BODY_DOF],
+    /// The SVD basis of the previous cycle: the Jacobian changes little in 1 ms, so starting
+    /// from it saves most Jacobi sweeps.
+    basis: [[f64; 6]; 6],
+}
+
+impl Clik {
+    /// A CLIK for `body` with `config` (validate it first) and `limits`, at rest.
+    pub fn new(config: ClikConfig, body: WholeBody, limits: ClikLimits) -> Self {
+        Clik {
+            config,
+            body,
+            limits,
+            previous_qdot: [0.0; WHOLE_BODY_DOF],
+            basis: IDENTITY_6,
+        }
+    }
+
+    /// Forgets the previous rates (the base acceleration limit then starts from rest); call
+    /// on engagement.
+    pub fn reset(&mut self) {
+        self.previous_qdot = [0.0; WHOLE_BODY_DOF];
+        self.basis = IDENTITY_6;
+    }
+
+    /// The whole-body kinematics.
+    pub fn body(&self) -> &WholeBody {
+        &self.body
+    }
+
+    /// The gains and options.
+    pub fn config(&self) -> &ClikConfig {
+        &self.config
+    }
+
+    /// The limits.
+    pub fn limits(&self) -> &ClikLimits {
+        &self.limits
+    }
+
+    /// The rates of the previous step (m/s, rad/s), zero after [`reset`](Self::reset).
+    pub fn previous_qdot(&self) -> &[f64; WHOLE_BODY_DOF] {
+        &self.previous_qdot
+    }
+
+    /// One CLIK cycle (Eq. 7) at joint positions `q` toward `target` over `dt` seconds, within
+    /// every limit (module documentation, "Limits"). Remembers the rates for the next cycle's
+    /// acceleration limit. A non-positive or non-finite `dt` holds the arm and keeps the base
+    /// rates. Never allocates, never panics.
+    pub fn step(
+        &mut self,
+        q: &[f64; WHOLE_BODY_DOF],
+        target: &ClikTarget,
+        dt: f64,
+    ) -> ClikSolution {
+        let (tcp, jac) = self.body.jacobian_frame(q);
+        let position_error = target.pose.translation.vector - tcp.translation;
+        let r_d = target.pose.rotation.to_rotation_matrix().into_inner();
+        let (e_o, l) = orientation_error(&tcp.rotation, &r_d);
+        let v = target.linear_velocity + self.config.position_gain * position_error;
+        let w = angular_command(
+            &tcp.rotation,
+            &r_d,
+            &e_o,
+            &l,
+            &target.angular_velocity,
+            self.config.orientation_gain,
+        );
+        let x = Vector6::new(v.x, v.y, v.z, w.x, w.y, w.z);
+
+        let mut solution = ClikSolution {
+            qdot: [0.0; WHOLE_BODY_DOF],
+            q_next: *q,
+            tcp: tcp.to_isometry(),
+            position_error,
+            orientation_error: e_o,
+            velocity_scale: 0.0,
+            saturated: 0,
+            rank: 0,
+            smallest_singular_value: 0.0,
+        };
+        if !(dt.is_finite() && dt > 0.0) {
+            let ([xd, yd, td], _) = split(&self.previous_qdot);
+            solution.qdot = crate::kinematics::join([xd, yd, td], [0.0; ARM_DOF]);
+            self.previous_qdot = solution.qdot;
+            return solution;
+        }
+
+        let (qdot, scale, saturated, rank, smallest) = self.limited_solve(q, &jac, &x, dt);
+        solution.qdot = qdot;
+        solution.velocity_scale = scale;
+        solution.saturated = saturated;
+        solution.rank = rank;
+        solution.smallest_singular_value = smallest;
+
+        let margin = self.config.joint_position_margin;
+        for (k, ((next, &qk), &rate)) in solution
+            .q_next
+            .iter_mut()
+            .zip(q)
+            .zip(&solution.qdot)
+            .enumerate()
+        {
+            *next = qk + rate * dt;
+            if let Some(arm_index) = k.checked_sub(BASE_DOF) {
+                // Rounding of `q + ((bound - q) / dt) dt` must not step past the bound.
+                let (lo, hi) = self.limits.arm.bounds(arm_index);
+                *next = clamp(*next, (lo + margin).min(qk), (hi - margin).max(qk));
+            }
+        }
+        self.previous_qdot = solution.qdot;
+        solution
+    }
+
+    /// Eq. 7's right-hand side `x` solved with the limits; returns
+    /// `(q_dot, velocity scale, saturated bits, rank, smallest singular value)`.
+    fn limited_solve(
+        &mut self,
+        q: &[f64; WHOLE_BODY_DOF],
+        jac: &SMatrix<f64, 6, WHOLE_BODY_DOF>,
+        x: &Vector6<f64>,
+        dt: f64,
+    ) -> ([f64; WHOLE_BODY_DOF], f64, u16, usize, f64) {
+        let limits = self.limits;
+        let margin = self.config.joint_position_margin;
+        let ([px, py, pt], _) = split(&self.previous_qdot);
+        let max_dv = limits.base.max_linear_acceleration * dt;
+        let max_dw = limits.base.max_angular_acceleration * dt;
+        let mut fixed = Fixed {
+            fixed: [false; WHOLE_BODY_DOF],
+            rate: [0.0; WHOLE_BODY_DOF],
+        };
+        let mut qdot = [0.0; WHOLE_BODY_DOF];
+        let mut scale = 1.0;
+        let mut saturated = 0u16;
+        let mut rank = 0;
+        let mut smallest = 0.0;
+
+        for _ in 0..MAX_SOLVES {
+            // Fixed components leave the Jacobian; their motion moves to the right-hand side.
+            let mut masked = *jac;
+            let mut fixed_rates = SVector::<f64, WHOLE_BODY_DOF>::zeros();
+            for ((mut column, &f), (slot, &rate)) in masked
+                .column_iter_mut()
+                .zip(&fixed.fixed)
+                .zip(fixed_rates.iter_mut().zip(&fixed.rate))
+            {
+                if f {
+                    column.fill(0.0);
+                    *slot = rate;
+                }
+            }
+            let residual = x - jac * fixed_rates;
+            let svd = JacobiSvd::warm(&masked, &self.basis);
+            self.basis = *svd.basis();
+            let (free, r, s) = svd.solve(&residual, &self.config.pseudoinverse);
+            rank = r;
+            smallest = s;
+            for ((out, &f), (&rate, &solved)) in qdot
+                .iter_mut()
+                .zip(&fixed.fixed)
+                .zip(fixed.rate.iter().zip(free.iter()))
+            {
+                *out = if f { rate } else { solved };
+            }
+            scale = speed_scale(&qdot, &fixed.fixed, &limits);
+            for (out, &f) in qdot.iter_mut().zip(&fixed.fixed) {
+                if !f {
+                    *out *= scale;
+                }
+            }
+
+            let mut changed = false;
+            let [xd, yd, td, ..] = qdot;
+            let [fx, fy, ft, ..] = &mut fixed.fixed;
+            let [rx, ry, rt, ..] = &mut fixed.rate;
+            if !*fx {
+                let (dx, dy) = (xd - px, yd - py);
+                let change = dx.hypot(dy);
+                if change > max_dv {
+                    // The nearest reachable rate along the change; between two rates within
+                    // the speed limit, so within it too.
+                    let k = if change > 0.0 {
+                        max_dv.max(0.0) / change
+                    } else {
+                        0.0
+                    };
+                    (*rx, *ry) = (px + k * dx, py + k * dy);
+                    (*fx, *fy) = (true, true);
+                    changed = true;
+                }
+            }
+            if !*ft {
+                let change = td - pt;
+                if change.abs() > max_dw {
+                    *rt = pt + clamp(change, -max_dw.max(0.0), max_dw.max(0.0));
+                    *ft = true;
+                    changed = true;
+                }
+            }
+            for (arm_index, ((f, rate), (&qk, &vk))) in fixed
+                .fixed
+                .iter_mut()
+                .zip(fixed.rate.iter_mut())
+                .zip(q.iter().zip(&qdot))
+                .skip(BASE_DOF)
+                .enumerate()
+            {
+                if *f {
+                    continue;
+                }
+                let (lo, hi) = limits.arm.bounds(arm_index);
+                let (min_rate, max_rate) = position_rate_bounds(qk, lo + margin, hi - margin, dt);
+                if vk > max_rate || vk < min_rate {
+                    *rate = clamp(vk, min_rate, max_rate);
+                    *f = true;
+                    saturated |= 1 << (arm_index + BASE_DOF);
+                    changed = true;
+                }
+            }
+            if !changed {
+                break;
+            }
+            // Fixed rates found on the last allowed solve take effect without a re-solve.
+            for ((out, &f), &rate) in qdot.iter_mut().zip(&fixed.fixed).zip(&fixed.rate) {
+                if f {
+                    *out = rate;
+                }
+            }
+        }
+        self.enforce(&mut qdot, q, dt, &mut scale);
+        (qdot, scale, saturated, rank, smallest)
+    }
+
+    /// The last line of defence: every limit component by component (a no-op but for
+    /// rounding when the solve loop finished), and a controlled stop on non-finite rates.
+    fn enforce(
+        &self,
+        qdot: &mut [f64; WHOLE_BODY_DOF],
+        q: &[f64; WHOLE_BODY_DOF],
+        dt: f64,
+        scale: &mut f64,
+    ) {
+        let limits = &self.limits;
+        let margin = self.config.joint_position_margin;
+        let ([px, py, pt], _) = split(&self.previous_qdot);
+        if !qdot.iter().all(|v| v.is_finite()) {
+            // Decelerate the base as fast as allowed, stop the arm.
+            let speed = px.hypot(py);
+            let k = if speed > 0.0 {
+                (1.0 - limits.base.max_linear_acceleration * dt / speed).max(0.0)
+            } else {
+                0.0
+            };
+            let wt = pt.signum() * (pt.abs() - limits.base.max_angular_acceleration * dt).max(0.0);
+            *qdot = crate::kinematics::join([k * px, k * py, wt], [0.0; ARM_DOF]);
+            *scale = 0.0;
+            if !qdot.iter().all(|v| v.is_finite()) {
+                *qdot = [0.0; WHOLE_BODY_DOF];
+            }
+            return;
+        }
+        let [xd, yd, td, ..] = qdot;
+        let speed = xd.hypot(*yd);
+        if speed > limits.base.max_linear_speed {
+            let k = (limits.base.max_linear_speed / speed).max(0.0);
+            *xd *= k;
+            *yd *= k;
+        }
+        let max_dv = (limits.base.max_linear_acceleration * dt).max(0.0);
+        let (dx, dy) = (*xd - px, *yd - py);
+        let change = dx.hypot(dy);
+        if change > max_dv {
+            let k = max_dv / change;
+            (*xd, *yd) = (px + k * dx, py + k * dy);
+        }
+        let max_w = limits.base.max_angular_speed.max(0.0);
+        *td = clamp(*td, -max_w, max_w);
+        let max_dw = (limits.base.max_angular_acceleration * dt).max(0.0);
+        *td = pt + clamp(*td - pt, -max_dw, max_dw);
+        for (arm_index, (v, &qk)) in qdot.iter_mut().zip(q).skip(BASE_DOF).enumerate() {
+            let (lo, hi) = limits.arm.bounds(arm_index);
+            let max_v = limits
+                .arm
+                .max_velocity
+                .get(arm_index)
+                .copied()
+                .unwrap_or(0.0)
+                .max(0.0);
+            let (min_rate, max_rate) = position_rate_bounds(qk, lo + margin, hi - margin, dt);
+            *v = clamp(*v, min_rate.max(-max_v), max_rate.min(max_v));
+        }
+    }
+
+    /// One pseudo-inverse solution `q_dot = J+ twist` at `q` for a TCP twist `[v; w]` (m/s,
+    /// rad/s, world frame), scaled uniformly into the speed limits; position and acceleration
+    /// limits are not applied (for `tandem kin ik` and inspection).
+    pub fn solve_velocity(
+        &self,
+        q: &[f64; WHOLE_BODY_DOF],
+        twist: &SVector<f64, 6>,
+    ) -> VelocitySolution {
+        let (tcp, jac) = self.body.jacobian_frame(q);
+        let (solution, rank, smallest) =
+            JacobiSvd::new(&jac).solve(twist, &self.config.pseudoinverse);
+        let mut qdot = [0.0; WHOLE_BODY_DOF];
+        for (out, v) in qdot.iter_mut().zip(solution.iter()) {
+            *out = *v;
+        }
+        let scale = speed_scale(&qdot, &[false; WHOLE_BODY_DOF], &self.limits);
+        for v in &mut qdot {
+            *v *= scale;
+        }
+        VelocitySolution {
+            qdot,
+            tcp: tcp.to_isometry(),
+            velocity_scale: scale,
+            rank,
+            smallest_singular_value: smallest,
+        }
+    }
+
+    /// The arm-only variant of [`solve_velocity`](Self::solve_velocity): joint rates (rad/s)
+    /// for a TCP twist `[v; w]` (m/s, rad/s) in the arm base frame `0`, scaled uniformly into
+    /// the arm's speed limits. Returns `(q_dot, rank, smallest singular value, scale)`.
+    pub fn solve_arm_velocity(
+        &self,
+        q_arm: &[f64; ARM_DOF],
+        twist: &SVector<f64, 6>,
+    ) -> ([f64; ARM_DOF], usize, f64, f64) {
+        let (_, jac) = self.body.arm_jacobian_frame(q_arm);
+        let (solution, rank, smallest) =
+            JacobiSvd::new(&jac).solve(twist, &self.config.pseudoinverse);
+        let mut qdot = [0.0; ARM_DOF];
+        for (out, v) in qdot.iter_mut().zip(solution.iter()) {
+            *out = *v;
+        }
+        let mut scale = 1.0_f64;
+        for (v, max) in qdot.iter().zip(&self.limits.arm.max_velocity) {
+            if v.abs() > *max {
+                let ratio = max / v.abs();
+                scale = scale.min(if ratio.is_finite() && ratio > 0.0 {
+                    ratio
+                } else {
+                    0.0
+                });
+            }
+        }
+        for v in &mut qdot {
+            *v *= scale;
+        }
+        (qdot, rank, smallest, scale)
+    }
+}
