@@ -60,26 +60,32 @@ pub const MAX_SOLVES: usize = 4;
 /// a warm start in 1 to 3.
 pub const MAX_SWEEPS: usize = 16;
 
-/// Two columns count as orthogonal when `|b_i . b_j| <= tol |b_i| |b_j|`.
-const ORTHOGONALITY_TOLERANCE: f64 = 1e-15;
+/// Two columns count as orthogonal when `|b_i . b_j| <= 1e-15 |b_i| |b_j|` (compared squared).
+const ORTHOGONALITY_TOLERANCE_SQUARED: f64 = 1e-30;
 
-/// The 15 column pairs of a cyclic Jacobi sweep over 6 columns.
+/// A sweep with no coupling `|b_i . b_j| / (|b_i| |b_j|)` above 1e-8 ends the iteration (see
+/// [`JacobiSvd::warm`]); compared squared.
+const QUADRATIC_STOP_SQUARED: f64 = 1e-16;
+
+/// The 15 column pairs of a Jacobi sweep over 6 columns, in the round-robin order: five rounds
+/// of three disjoint pairs, which the processor can rotate in parallel (the cyclic-by-row order
+/// chains every pair on the one before).
 const PAIRS: [(usize, usize); 15] = [
     (0, 1),
+    (2, 3),
+    (4, 5),
     (0, 2),
+    (1, 4),
+    (3, 5),
     (0, 3),
+    (1, 5),
+    (2, 4),
     (0, 4),
+    (1, 3),
+    (2, 5),
     (0, 5),
     (1, 2),
-    (1, 3),
-    (1, 4),
-    (1, 5),
-    (2, 3),
-    (2, 4),
-    (2, 5),
     (3, 4),
-    (3, 5),
-    (4, 5),
 ];
 
 const IDENTITY_6: [[f64; 6]; 6] = [
@@ -246,6 +252,9 @@ pub struct ClikSolution {
     pub rank: usize,
     /// The smallest singular value used (for `Damped`: the smallest of all).
     pub smallest_singular_value: f64,
+    /// Pseudo-inverse solves this cycle, 1 to [`MAX_SOLVES`] (more than one when a limit fixed
+    /// some rates and the task was solved again; 0 for a bad `dt`).
+    pub solves: usize,
 }
 
 /// One joint-velocity solution for a TCP twist, without the position and acceleration limits
@@ -328,8 +337,25 @@ pub struct JacobiSvd<const C: usize> {
     sweeps: usize,
 }
 
+/// `a . b` with four partial sums: a single running sum is one long chain of dependent
+/// additions, and the dot products are most of the Jacobi SVD's time.
 fn dot<const N: usize>(a: &[f64; N], b: &[f64; N]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+    let mut partial = [0.0; 4];
+    let mut chunks_a = a.chunks_exact(4);
+    let mut chunks_b = b.chunks_exact(4);
+    for (ca, cb) in (&mut chunks_a).zip(&mut chunks_b) {
+        for ((p, x), y) in partial.iter_mut().zip(ca).zip(cb) {
+            *p += x * y;
+        }
+    }
+    let tail: f64 = chunks_a
+        .remainder()
+        .iter()
+        .zip(chunks_b.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    let [p0, p1, p2, p3] = partial;
+    ((p0 + p1) + (p2 + p3)) + tail
 }
 
 fn rotate<const N: usize>(a: &mut [f64; N], b: &mut [f64; N], c: f64, s: f64) {
@@ -372,6 +398,7 @@ impl<const C: usize> JacobiSvd<C> {
                 *n = dot(b_i, b_i);
             }
             let mut rotated = false;
+            let mut still_coupled = false;
             for &(i, j) in &PAIRS {
                 let (Some((b_i, b_j)), Some((w_i, w_j)), Some((n_i, n_j))) = (
                     pair_mut(&mut b, i, j),
@@ -382,24 +409,38 @@ impl<const C: usize> JacobiSvd<C> {
                 };
                 let (alpha, beta) = (*n_i, *n_j);
                 let gamma = dot(b_i, b_j);
-                // Written so that a NaN skips the pair.
-                let coupled = gamma.abs() > ORTHOGONALITY_TOLERANCE * (alpha * beta).sqrt();
+                // Squared comparisons keep square roots off the critical path; a NaN skips the
+                // pair.
+                let coupling = gamma * gamma;
+                let product = alpha * beta;
+                let coupled = coupling > ORTHOGONALITY_TOLERANCE_SQUARED * product;
                 if !coupled {
                     continue;
                 }
+                still_coupled |= coupling > QUADRATIC_STOP_SQUARED * product;
                 // The rotation that zeroes the off-diagonal of [[alpha, gamma], [gamma, beta]]
-                // (Golub and Van Loan, symmetric Schur 2x2), the smaller angle.
-                let zeta = (beta - alpha) / (2.0 * gamma);
-                let t = zeta.signum() / (zeta.abs() + (1.0 + zeta * zeta).sqrt());
-                let c = 1.0 / (1.0 + t * t).sqrt();
-                let s = c * t;
+                // (Golub and Van Loan's symmetric Schur 2x2, the smaller angle), written with
+                // d = beta - alpha, g = 2 gamma, r = |(d, g)|, D = |d| + r:
+                // tan = sign(d) g / D, and since D^2 + g^2 = 2 r D,
+                // cos = D / sqrt(2 r D), sin = sign(d) g / sqrt(2 r D).
+                let d = beta - alpha;
+                let g = 2.0 * gamma;
+                let sign = if d < 0.0 { -1.0 } else { 1.0 };
+                let r = (d * d + g * g).sqrt();
+                let big_d = d.abs() + r;
+                let inv_h = 1.0 / (2.0 * r * big_d).sqrt();
+                let c = big_d * inv_h;
+                let s = sign * g * inv_h;
+                let t = sign * g / big_d;
                 rotate(b_i, b_j, c, s);
                 rotate(w_i, w_j, c, s);
                 *n_i = alpha - t * gamma;
                 *n_j = beta + t * gamma;
                 rotated = true;
             }
-            if !rotated {
+            // Convergence is quadratic: after a sweep whose couplings were all below 1e-8, the couplings left are of order its square, at the tolerance, so
+            // the confirming sweep is skipped.
+            if !rotated || !still_coupled {
                 break;
             }
         }
@@ -492,6 +533,16 @@ pub fn pseudo_inverse_solve<const C: usize>(
     JacobiSvd::new(j).solve(x, mode)
 }
 
+/// What [`Clik::limited_solve`] found.
+struct Solved {
+    qdot: [f64; WHOLE_BODY_DOF],
+    scale: f64,
+    saturated: u16,
+    rank: usize,
+    smallest: f64,
+    solves: usize,
+}
+
 /// Which limit groups of `q_dot` are fixed this cycle: `(x_dot, y_dot)` together, then one per
 /// remaining component.
 #[derive(Clone, Copy)]
@@ -557,9 +608,10 @@ pub struct Clik {
     body: WholeBody,
     limits: ClikLimits,
     previous_qdot: [f64; WHOLE_BODY_DOF],
-    /// The SVD basis of the previous cycle: the Jacobian changes little in 1 ms, so starting
-    /// from it saves most Jacobi sweeps.
-    basis: [[f64; 6]; 6],
+    /// The SVD bases of the previous cycle's solves, by solve: the Jacobian changes little in
+    /// 1 ms and the same joints tend to stay fixed, so starting solve `k` from the basis of the
+    /// previous cycle's solve `k` saves most Jacobi sweeps.
+    bases: [[[f64; 6]; 6]; MAX_SOLVES],
 }
 
 impl Clik {
@@ -570,7 +622,7 @@ impl Clik {
             body,
             limits,
             previous_qdot: [0.0; WHOLE_BODY_DOF],
-            basis: IDENTITY_6,
+            bases: [IDENTITY_6; MAX_SOLVES],
         }
     }
 
@@ -578,7 +630,7 @@ impl Clik {
     /// on engagement.
     pub fn reset(&mut self) {
         self.previous_qdot = [0.0; WHOLE_BODY_DOF];
-        self.basis = IDENTITY_6;
+        self.bases = [IDENTITY_6; MAX_SOLVES];
     }
 
     /// The whole-body kinematics.
@@ -636,6 +688,7 @@ impl Clik {
             saturated: 0,
             rank: 0,
             smallest_singular_value: 0.0,
+            solves: 0,
         };
         if !(dt.is_finite() && dt > 0.0) {
             let ([xd, yd, td], _) = split(&self.previous_qdot);
@@ -644,12 +697,13 @@ impl Clik {
             return solution;
         }
 
-        let (qdot, scale, saturated, rank, smallest) = self.limited_solve(q, &jac, &x, dt);
-        solution.qdot = qdot;
-        solution.velocity_scale = scale;
-        solution.saturated = saturated;
-        solution.rank = rank;
-        solution.smallest_singular_value = smallest;
+        let solved = self.limited_solve(q, &jac, &x, dt);
+        solution.qdot = solved.qdot;
+        solution.velocity_scale = solved.scale;
+        solution.saturated = solved.saturated;
+        solution.rank = solved.rank;
+        solution.smallest_singular_value = solved.smallest;
+        solution.solves = solved.solves;
 
         let margin = self.config.joint_position_margin;
         for (k, ((next, &qk), &rate)) in solution
@@ -678,7 +732,7 @@ impl Clik {
         jac: &SMatrix<f64, 6, WHOLE_BODY_DOF>,
         x: &Vector6<f64>,
         dt: f64,
-    ) -> ([f64; WHOLE_BODY_DOF], f64, u16, usize, f64) {
+    ) -> Solved {
         let limits = self.limits;
         let margin = self.config.joint_position_margin;
         let ([px, py, pt], _) = split(&self.previous_qdot);
@@ -694,7 +748,9 @@ impl Clik {
         let mut rank = 0;
         let mut smallest = 0.0;
 
-        for _ in 0..MAX_SOLVES {
+        let mut solves = 0;
+        for basis in &mut self.bases {
+            solves += 1;
             // Fixed components leave the Jacobian; their motion moves to the right-hand side.
             let mut masked = *jac;
             let mut fixed_rates = SVector::<f64, WHOLE_BODY_DOF>::zeros();
@@ -709,8 +765,8 @@ impl Clik {
                 }
             }
             let residual = x - jac * fixed_rates;
-            let svd = JacobiSvd::warm(&masked, &self.basis);
-            self.basis = *svd.basis();
+            let svd = JacobiSvd::warm(&masked, basis);
+            *basis = *svd.basis();
             let (free, r, s) = svd.solve(&residual, &self.config.pseudoinverse);
             rank = r;
             smallest = s;
@@ -787,7 +843,14 @@ impl Clik {
             }
         }
         self.enforce(&mut qdot, q, dt, &mut scale);
-        (qdot, scale, saturated, rank, smallest)
+        Solved {
+            qdot,
+            scale,
+            saturated,
+            rank,
+            smallest,
+            solves,
+        }
     }
 
     /// The last line of defence: every limit component by component (a no-op but for

@@ -12,7 +12,7 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tandem_controller::TransformConfig;
 use tandem_controller::kinematics::{
-    ARM_DOF, ArmKinematics, LWR4_DH, WHOLE_BODY_DOF, WholeBody, WholeBodyConfig, WheelLayout,
+    ARM_DOF, ArmKinematics, LWR4_DH, WHOLE_BODY_DOF, WheelLayout, WholeBody, WholeBodyConfig,
     base_twist, join, split,
 };
 use tandem_hal::LWR4_LIMITS;
