@@ -31,8 +31,10 @@
 //! [`Clik::step`] never exceeds a limit of [`ClikLimits`]:
 //! 1. joint speeds, base planar speed and yaw rate: the free part of `q_dot` is scaled down
 //!    uniformly by the smallest ratio (direction kept, reported as `velocity_scale`);
-//! 2. base acceleration: a base rate changing faster than the base's acceleration times `dt`
-//!    from the previous cycle is fixed at the reachable rate nearest along the change;
+//! 2. base acceleration: the base gets its rates as a twist in its own frame `b` and limits
+//!    how fast that twist changes, so a planar rate or yaw rate whose base-frame twist would
+//!    change by more than the acceleration times `dt` since the previous cycle is fixed at the
+//!    reachable rate nearest along the change;
 //! 3. arm positions: a joint that would leave `[min + margin, max - margin]` is fixed at the
 //!    rate that reaches the bound exactly (a joint already outside may only move inward).
 //!
@@ -66,6 +68,9 @@ const ORTHOGONALITY_TOLERANCE_SQUARED: f64 = 1e-30;
 /// A sweep with no coupling `|b_i . b_j| / (|b_i| |b_j|)` above 1e-8 ends the iteration (see
 /// [`JacobiSvd::warm`]); compared squared.
 const QUADRATIC_STOP_SQUARED: f64 = 1e-16;
+
+/// Cycles between cold starts of the SVD in [`Clik::step`] (about a minute at 1 kHz).
+const COLD_START_PERIOD: u32 = 1 << 16;
 
 /// The 15 column pairs of a Jacobi sweep over 6 columns, in the round-robin order: five rounds
 /// of three disjoint pairs, which the processor can rotate in parallel (the cyclic-by-row order
@@ -189,8 +194,9 @@ impl ClikConfig {
 /// The limits the CLIK keeps to.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ClikLimits {
-    /// Base speed and acceleration, applied to `(x_dot, y_dot)` (planar norm, m/s and m/s^2)
-    /// and `theta_dot` (rad/s, rad/s^2); the norms are the same in the world and base frames.
+    /// Base speed and acceleration: the planar speed `|(x_dot, y_dot)|` (m/s, the same in the
+    /// world and base frames), `|theta_dot|` (rad/s), and the change per cycle of the twist in
+    /// the base frame (m/s^2, rad/s^2; see [`crate::kinematics::base_twist`]).
     pub base: BaseLimits,
     /// Arm joint positions (rad) and speeds (rad/s); torques are not used.
     pub arm: JointLimits<ARM_DOF>,
@@ -608,6 +614,11 @@ pub struct Clik {
     body: WholeBody,
     limits: ClikLimits,
     previous_qdot: [f64; WHOLE_BODY_DOF],
+    /// The heading `theta` (rad) the previous rates were computed at: the base receives its
+    /// rates as a twist in its own frame and limits the change of that twist.
+    previous_heading: f64,
+    /// Cycles since the SVD bases were last reset to the identity.
+    warm_cycles: u32,
     /// The SVD bases of the previous cycle's solves, by solve: the Jacobian changes little in
     /// 1 ms and the same joints tend to stay fixed, so starting solve `k` from the basis of the
     /// previous cycle's solve `k` saves most Jacobi sweeps.
@@ -622,6 +633,8 @@ impl Clik {
             body,
             limits,
             previous_qdot: [0.0; WHOLE_BODY_DOF],
+            previous_heading: 0.0,
+            warm_cycles: 0,
             bases: [IDENTITY_6; MAX_SOLVES],
         }
     }
@@ -630,7 +643,24 @@ impl Clik {
     /// on engagement.
     pub fn reset(&mut self) {
         self.previous_qdot = [0.0; WHOLE_BODY_DOF];
+        self.previous_heading = 0.0;
+        self.warm_cycles = 0;
         self.bases = [IDENTITY_6; MAX_SOLVES];
+    }
+
+    /// The previous base rates `[x_dot, y_dot, theta_dot]` as world rates at heading `theta`
+    /// that give the base the same twist in its own frame: the previous planar rate turned by
+    /// the heading change. The acceleration limit applies relative to these, so the twist
+    /// the base receives changes no faster than it allows (DESIGN 4.3: base rates go to the
+    /// base as a twist in the base frame; a base limits the change of that twist).
+    fn base_reference(&self, theta: f64) -> [f64; BASE_DOF] {
+        let ([px, py, pt], _) = split(&self.previous_qdot);
+        let turn = theta - self.previous_heading;
+        if !turn.is_finite() {
+            return [px, py, pt];
+        }
+        let (s, c) = turn.sin_cos();
+        [c * px - s * py, s * px + c * py, pt]
     }
 
     /// The whole-body kinematics.
@@ -648,15 +678,16 @@ impl Clik {
         &self.limits
     }
 
-    /// The rates of the previous step (m/s, rad/s), zero after [`reset`](Self::reset).
+    /// The rates of the previous step (m/s, rad/s, world frame), zero after
+    /// [`reset`](Self::reset).
     pub fn previous_qdot(&self) -> &[f64; WHOLE_BODY_DOF] {
         &self.previous_qdot
     }
 
     /// One CLIK cycle (Eq. 7) at joint positions `q` toward `target` over `dt` seconds, within
     /// every limit (module documentation, "Limits"). Remembers the rates for the next cycle's
-    /// acceleration limit. A non-positive or non-finite `dt` holds the arm and keeps the base
-    /// rates. Never allocates, never panics.
+    /// acceleration limit. A non-positive or non-finite `dt` holds the arm and keeps the base's
+    /// twist. Never allocates, never panics.
     pub fn step(
         &mut self,
         q: &[f64; WHOLE_BODY_DOF],
@@ -690,14 +721,25 @@ impl Clik {
             smallest_singular_value: 0.0,
             solves: 0,
         };
+        let ([_, _, theta], _) = split(q);
+        let reference = self.base_reference(theta);
         if !(dt.is_finite() && dt > 0.0) {
-            let ([xd, yd, td], _) = split(&self.previous_qdot);
-            solution.qdot = crate::kinematics::join([xd, yd, td], [0.0; ARM_DOF]);
+            solution.qdot = crate::kinematics::join(reference, [0.0; ARM_DOF]);
             self.previous_qdot = solution.qdot;
+            if theta.is_finite() {
+                self.previous_heading = theta;
+            }
             return solution;
         }
 
-        let solved = self.limited_solve(q, &jac, &x, dt);
+        // Rounding makes the accumulated bases drift from orthogonality by a random walk of
+        // 1e-16 a rotation; a cold start now and then keeps that out of reach.
+        self.warm_cycles = self.warm_cycles.wrapping_add(1);
+        if self.warm_cycles >= COLD_START_PERIOD {
+            self.warm_cycles = 0;
+            self.bases = [IDENTITY_6; MAX_SOLVES];
+        }
+        let solved = self.limited_solve(q, &jac, &x, dt, &reference);
         solution.qdot = solved.qdot;
         solution.velocity_scale = solved.scale;
         solution.saturated = solved.saturated;
@@ -721,6 +763,9 @@ impl Clik {
             }
         }
         self.previous_qdot = solution.qdot;
+        if theta.is_finite() {
+            self.previous_heading = theta;
+        }
         solution
     }
 
@@ -732,10 +777,11 @@ impl Clik {
         jac: &SMatrix<f64, 6, WHOLE_BODY_DOF>,
         x: &Vector6<f64>,
         dt: f64,
+        reference: &[f64; BASE_DOF],
     ) -> Solved {
         let limits = self.limits;
         let margin = self.config.joint_position_margin;
-        let ([px, py, pt], _) = split(&self.previous_qdot);
+        let [px, py, pt] = *reference;
         let max_dv = limits.base.max_linear_acceleration * dt;
         let max_dw = limits.base.max_angular_acceleration * dt;
         let mut fixed = Fixed {
@@ -766,7 +812,12 @@ impl Clik {
             }
             let residual = x - jac * fixed_rates;
             let svd = JacobiSvd::warm(&masked, basis);
-            *basis = *svd.basis();
+            // A non-finite state must not poison the next cycles' warm starts.
+            *basis = if svd.basis().iter().flatten().all(|v| v.is_finite()) {
+                *svd.basis()
+            } else {
+                IDENTITY_6
+            };
             let (free, r, s) = svd.solve(&residual, &self.config.pseudoinverse);
             rank = r;
             smallest = s;
@@ -842,7 +893,7 @@ impl Clik {
                 }
             }
         }
-        self.enforce(&mut qdot, q, dt, &mut scale);
+        self.enforce(&mut qdot, q, dt, reference, &mut scale);
         Solved {
             qdot,
             scale,
@@ -860,11 +911,12 @@ impl Clik {
         qdot: &mut [f64; WHOLE_BODY_DOF],
         q: &[f64; WHOLE_BODY_DOF],
         dt: f64,
+        reference: &[f64; BASE_DOF],
         scale: &mut f64,
     ) {
         let limits = &self.limits;
         let margin = self.config.joint_position_margin;
-        let ([px, py, pt], _) = split(&self.previous_qdot);
+        let [px, py, pt] = *reference;
         if !qdot.iter().all(|v| v.is_finite()) {
             // Decelerate the base as fast as allowed, stop the arm.
             let speed = px.hypot(py);

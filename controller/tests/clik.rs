@@ -15,11 +15,13 @@ use proptest::prelude::*;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tandem_controller::clik::{
-    Clik, ClikConfig, ClikLimits, ClikTarget, JacobiSvd, Pseudoinverse, orientation_error,
-    pseudo_inverse_solve,
+    Clik, ClikConfig, ClikLimits, ClikTarget, JacobiSvd, MAX_SOLVES, Pseudoinverse,
+    orientation_error, pseudo_inverse_solve,
 };
-use tandem_controller::kinematics::{ARM_DOF, WHOLE_BODY_DOF, WholeBody, WholeBodyConfig, join};
-use tandem_hal::{BaseLimits, LWR4_LIMITS};
+use tandem_controller::kinematics::{
+    ARM_DOF, WHOLE_BODY_DOF, WholeBody, WholeBodyConfig, base_twist, join,
+};
+use tandem_hal::{BaseLimits, LWR4_LIMITS, Twist2};
 
 const DT: f64 = 1e-3;
 
@@ -466,6 +468,10 @@ fn a_bad_dt_or_state_neither_panics_nor_moves_the_arm() {
         DT,
     );
     assert!(s.qdot.iter().all(|v| v.is_finite()));
+    // One bad cycle does not poison the next ones (the SVD warm start).
+    let s = clik.step(&q, &target, DT);
+    assert!(s.qdot.iter().skip(3).any(|v| *v != 0.0));
+    assert_eq!(s.rank, 6);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -550,6 +556,37 @@ fn the_config_parses_from_toml_and_validates() {
     assert_eq!(bad.validate().unwrap_err().key, "joint_position_margin");
 }
 
+#[test]
+fn a_long_drive_while_turning_keeps_the_base_limits() {
+    // Far targets, so the base runs at full speed and turns at the same time: the twist the
+    // base receives in its own frame changes no faster than it allows.
+    let mut clik = clik(Pseudoinverse::default());
+    let mut q = join([0.0; 3], [0.2, 0.6, 0.0, -1.2, 0.0, 0.5, 0.0]);
+    let mut previous = Twist2::ZERO;
+    let mut fastest = 0.0_f64;
+    for k in 0..4000 {
+        let side = if k < 2000 { 1.0 } else { -1.0 };
+        let target = ClikTarget::at(Isometry3::from_parts(
+            Translation3::new(4.0 * side, 3.0, 1.2),
+            UnitQuaternion::from_euler_angles(0.0, 1.5, 2.5 * side),
+        ));
+        let s = clik.step(&q, &target, DT);
+        let twist = base_twist(q[2], &[s.qdot[0], s.qdot[1], s.qdot[2]]);
+        let dv = (twist.vx - previous.vx).hypot(twist.vy - previous.vy);
+        assert!(dv <= BASE_LIMITS.max_linear_acceleration * DT * (1.0 + 1e-9) + 1e-15);
+        assert!(
+            (twist.wz - previous.wz).abs()
+                <= BASE_LIMITS.max_angular_acceleration * DT * (1.0 + 1e-9) + 1e-15
+        );
+        assert!(twist.linear_speed() <= BASE_LIMITS.max_linear_speed * (1.0 + 1e-12));
+        assert!(twist.wz.abs() <= BASE_LIMITS.max_angular_speed * (1.0 + 1e-12));
+        fastest = fastest.max(twist.linear_speed());
+        previous = twist;
+        q = s.q_next;
+    }
+    assert!(fastest > 0.9, "{fastest}");
+}
+
 fn proptest_config() -> ProptestConfig {
     ProptestConfig {
         cases: 48,
@@ -606,15 +643,17 @@ proptest! {
         let mut clik = clik(if damped_option { damped() } else { Pseudoinverse::default() });
         let margin = clik.config().joint_position_margin;
         let mut q = start;
-        let mut previous = [0.0; WHOLE_BODY_DOF];
+        let mut previous_twist = Twist2::ZERO;
         for (k, target) in (0..steps).zip(targets.iter().cycle().flat_map(|t| std::iter::repeat_n(t, 80))) {
             let s = clik.step(&q, target, DT);
             let speed = s.qdot[0].hypot(s.qdot[1]);
             prop_assert!(speed <= BASE_LIMITS.max_linear_speed * (1.0 + 1e-12), "step {k}: speed {speed}");
             prop_assert!(s.qdot[2].abs() <= BASE_LIMITS.max_angular_speed * (1.0 + 1e-12));
-            let dv = (s.qdot[0] - previous[0]).hypot(s.qdot[1] - previous[1]);
-            prop_assert!(dv <= BASE_LIMITS.max_linear_acceleration * DT * (1.0 + 1e-9), "step {k}: dv {dv}");
-            let dw = (s.qdot[2] - previous[2]).abs();
+            // The base limits the change of the twist in its own frame.
+            let twist = base_twist(q[2], &[s.qdot[0], s.qdot[1], s.qdot[2]]);
+            let dv = (twist.vx - previous_twist.vx).hypot(twist.vy - previous_twist.vy);
+            prop_assert!(dv <= BASE_LIMITS.max_linear_acceleration * DT * (1.0 + 1e-9) + 1e-15, "step {k}: dv {dv}");
+            let dw = (twist.wz - previous_twist.wz).abs();
             prop_assert!(dw <= BASE_LIMITS.max_angular_acceleration * DT * (1.0 + 1e-9), "step {k}: dw {dw}");
             for i in 0..ARM_DOF {
                 let (qi, next, rate) = (q[3 + i], s.q_next[3 + i], s.qdot[3 + i]);
@@ -626,7 +665,8 @@ proptest! {
                 prop_assert!((next - (qi + rate * DT)).abs() < 1e-12);
             }
             prop_assert!(s.velocity_scale > 0.0 && s.velocity_scale <= 1.0);
-            previous = s.qdot;
+            prop_assert!(s.solves >= 1 && s.solves <= MAX_SOLVES);
+            previous_twist = twist;
             q = s.q_next;
         }
     }
