@@ -18,12 +18,16 @@
 //! `e_o = 0` again. While `cos(theta) >= `[`L_MIN_COS`] Eq. 7 is used exactly; beyond, the
 //! feedback along `r` is held at the value Eq. 7 has at the threshold, `K_o tan(theta_min)`,
 //! with `r` taken from the quaternion of `R_d R^T` (defined up to and at 180 degrees), so the
-//! command is continuous in the error, always turns toward the target and never stalls.
+//! feedback is continuous in the error, always turns toward the target and never stalls; the
+//! feed-forward is passed as `w_d` there. (The paper, like Caccavale et al., uses `e_o` for
+//! small errors only; after clutched engagement the error starts at zero.)
 //!
 //! # Pseudo-inverse
 //! `J+` comes from a one-sided Jacobi (Hestenes) SVD of `J^T` ([`JacobiSvd`]): fixed-size, no
-//! allocation, about twice as fast as nalgebra's general SVD for 6x10 and warm-started from
-//! the previous cycle's basis in [`Clik::step`]. Singular values below a threshold are dropped
+//! allocation, about twice as fast as nalgebra's general SVD for 6x10 from a cold start, and
+//! in [`Clik::step`] warm-started from the previous cycle's basis, which leaves two or three
+//! sweeps. (It is also more accurate: nalgebra's SVD of some rank-deficient 6x10 matrices is
+//! off by 1e-3; see the tests.) Singular values below a threshold are dropped
 //! (the paper's choice, [`Pseudoinverse::Truncated`]) or every one is damped
 //! ([`Pseudoinverse::Damped`]).
 //!
