@@ -338,6 +338,47 @@ fn the_whole_body_velocity_solution_reproduces_a_twist() {
     assert!((j * SVector::<f64, 10>::from(solution.qdot) - twist).norm() < 1e-12);
 }
 
+#[test]
+fn step_realises_eq_7_exactly_when_no_limit_binds() {
+    // J q_dot = [p_dot_d + K_P e_p; L^-1 (L^T w_d + K_o e_o)], computed here independently.
+    let mut clik = clik(Pseudoinverse::default());
+    let mut rng = ChaCha8Rng::seed_from_u64(12);
+    let mut checked = 0;
+    for _ in 0..50 {
+        clik.reset();
+        let q = join([0.1, -0.2, 0.3], random_arm(&mut rng, 0.8));
+        let (tcp, j) = clik.body().jacobian(&q);
+        let offset = random_vector::<3>(&mut rng) * 0.002;
+        let turn = random_vector::<3>(&mut rng) * 0.002;
+        let target = ClikTarget {
+            pose: Isometry3::from_parts(
+                Translation3::from(tcp.translation.vector + offset),
+                UnitQuaternion::new(turn) * tcp.rotation,
+            ),
+            linear_velocity: random_vector::<3>(&mut rng) * 0.01,
+            angular_velocity: random_vector::<3>(&mut rng) * 0.01,
+        };
+        let s = clik.step(&q, &target, DT);
+        if s.velocity_scale < 1.0 || s.saturated != 0 {
+            continue;
+        }
+        let r = tcp.rotation.to_rotation_matrix().into_inner();
+        let r_d = target.pose.rotation.to_rotation_matrix().into_inner();
+        let (e_o, l) = orientation_error(&r, &r_d);
+        let v = target.linear_velocity + 20.0 * offset;
+        let w = l.try_inverse().unwrap() * (l.transpose() * target.angular_velocity + 20.0 * e_o);
+        let achieved = j * SVector::<f64, 10>::from(s.qdot);
+        let expected = SVector::<f64, 6>::new(v.x, v.y, v.z, w.x, w.y, w.z);
+        assert!(
+            (achieved - expected).norm() < 1e-9,
+            "{achieved} vs {expected}"
+        );
+        assert!((s.position_error - offset).norm() < 1e-12);
+        checked += 1;
+    }
+    assert!(checked > 40, "{checked}");
+}
+
 // ---------------------------------------------------------------------------------------------
 // Convergence
 
