@@ -32,15 +32,18 @@ fn kinematics(c: &mut Criterion) {
     });
 }
 
-/// A CLIK cycle as the controller runs it: the target moves on a circle, the state follows the
-/// previous solution, so the SVD warm start sees a realistic change from cycle to cycle.
+/// A CLIK cycle as the controller runs it: the target moves on a circle (0.1 m radius, about
+/// 0.1 m/s, turning at 0.3 rad/s), the state follows the previous solution, so the SVD warm
+/// start sees a realistic change from cycle to cycle.
 fn step_bench(c: &mut Criterion, name: &str, pseudoinverse: Pseudoinverse) {
     let mut config = ClikConfig::default();
     config.pseudoinverse = pseudoinverse;
     let body = WholeBody::from_config(&WholeBodyConfig::default());
     let mut clik = Clik::new(config, body, ClikLimits::lwr4(BASE_LIMITS));
     let q0 = start();
-    let centre = body.tcp(&q0);
+    // The circle starts at the TCP, so the bench measures steady tracking, not a transient.
+    let mut centre = body.tcp(&q0);
+    centre.translation.vector -= Vector3::new(0.1, 0.0, 0.0);
     let mut q = q0;
     let mut k = 0u64;
     c.bench_function(name, |b| {
