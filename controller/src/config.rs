@@ -1,1 +1,68 @@
-//! (in progress)
+//! The controller's whole configuration, as the `[controller]` section of a rig file.
+
+use serde::{Deserialize, Serialize};
+use tandem_hal::config::{InvalidConfig, in_range};
+
+use crate::clik::ClikConfig;
+use crate::feedback::FeedbackConfig;
+use crate::kinematics::WholeBodyConfig;
+use crate::mapping::MappingConfig;
+use crate::supervisor::SupervisorConfig;
+use crate::tracking::TrackingConfig;
+
+/// Every parameter of the controller. Each section has the defaults of DESIGN section 4 (the
+/// paper gives none; the table in DESIGN 4.1 says why each value was chosen).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+#[non_exhaustive]
+pub struct ControllerConfig {
+    /// Control rate (Hz): the rate of [`crate::teleop::Teleop::step`] and of the runtime.
+    pub rate_hz: f64,
+    /// The workspace mapping (paper Eqs. 1-6).
+    pub mapping: MappingConfig,
+    /// Force feedback at the bubble's boundary.
+    pub feedback: FeedbackConfig,
+    /// The whole body: arm mount on the base and tool on the flange.
+    pub body: WholeBodyConfig,
+    /// The closed-loop inverse kinematics (paper Eq. 7).
+    pub clik: ClikConfig,
+    /// The drone's tracking of the camera target.
+    pub tracking: TrackingConfig,
+    /// Watchdogs, output caps and stop behaviour.
+    pub supervisor: SupervisorConfig,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        ControllerConfig {
+            rate_hz: 1000.0,
+            mapping: MappingConfig::default(),
+            feedback: FeedbackConfig::default(),
+            body: WholeBodyConfig::default(),
+            clik: ClikConfig::default(),
+            tracking: TrackingConfig::default(),
+            supervisor: SupervisorConfig::default(),
+        }
+    }
+}
+
+impl ControllerConfig {
+    /// Validates every section; the error's key is the dotted path inside this struct, such as
+    /// `mapping.bubble_radius`.
+    pub fn validate(&self) -> Result<(), InvalidConfig> {
+        in_range("rate_hz", self.rate_hz, 1.0, 10_000.0)?;
+        self.mapping.validate().map_err(|e| e.within("mapping"))?;
+        self.feedback.validate().map_err(|e| e.within("feedback"))?;
+        self.body.validate().map_err(|e| e.within("body"))?;
+        self.clik.validate().map_err(|e| e.within("clik"))?;
+        self.tracking.validate().map_err(|e| e.within("tracking"))?;
+        self.supervisor
+            .validate()
+            .map_err(|e| e.within("supervisor"))
+    }
+
+    /// The control period (s).
+    pub fn period(&self) -> f64 {
+        1.0 / self.rate_hz
+    }
+}

@@ -18,10 +18,10 @@ use tandem_hal::config::{InvalidConfig, non_negative, positive};
 use crate::mapping::MappingConfig;
 
 /// The force law beyond the bubble wall. In TOML:
-/// `law = { law = "spring_damper", stiffness = 200.0, damping = 2.0 }` or
-/// `law = { law = "paper", gain = 1.0, damping = 0.0 }`.
+/// `law = { kind = "spring_damper", stiffness = 200.0, damping = 2.0 }` or
+/// `law = { kind = "paper", gain = 1.0, damping = 0.0 }`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "law", rename_all = "snake_case", deny_unknown_fields)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 #[non_exhaustive]
 pub enum ForceLaw {
     /// `F = -k_f (D_V - R_V) u - k_d v_XY` (DESIGN 4.2): a spring on the penetration beyond the

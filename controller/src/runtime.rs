@@ -1,1 +1,382 @@
-//! (in progress)
+//! The runtime: binds four `hal` devices to [`Teleop`] and runs it at a fixed rate (DESIGN 4.6).
+//!
+//! One [`Runtime::cycle`] reads every device's latest state (the traits never block), runs
+//! [`Teleop::step`] with the time elapsed on the injected clock, and sends the outputs. A device
+//! error never stops the loop: its [`ErrorKind`] goes into the next step's inputs, where the
+//! supervisor latches a fault and every device holds. Device errors are reduced to their kind,
+//! so the four devices may come from different drivers with different error types, and nothing is
+//! allocated per cycle.
+//!
+//! [`Runtime::run`] paces cycles with a [`Pacer`]: [`SleepPacer`] for hardware (wall-clock
+//! deadlines), or any closure-based pacer, for example one that steps a simulated world to the
+//! deadline and advances a [`tandem_hal::ManualClock`], so the same loop runs in lockstep faster
+//! than real time.
+
+use core::sync::atomic::{AtomicBool, Ordering};
+use core::time::Duration;
+
+use tandem_hal::config::InvalidConfig;
+use tandem_hal::{
+    Clock, Error as _, ErrorKind, FlyingCamera, HapticDevice, JointArm, MonoTime, OmniBase,
+};
+
+use crate::config::ControllerConfig;
+use crate::supervisor::Link;
+use crate::teleop::{BaseCommand, DeviceLimits, DroneCommand, Teleop, TeleopInputs, TeleopOutputs};
+
+/// The four devices of a rig.
+#[derive(Debug)]
+pub struct Devices<H, B, A, D> {
+    /// The haptic device.
+    pub haptic: H,
+    /// The omni base.
+    pub base: B,
+    /// The 7-joint arm.
+    pub arm: A,
+    /// The drone camera.
+    pub drone: D,
+}
+
+/// Operator requests that come from outside the haptic device: an emergency-stop input, a
+/// reset, and a request to stop the loop. Shared between threads (a signal handler, a UI).
+#[derive(Debug, Default)]
+pub struct OperatorPanel {
+    estop: AtomicBool,
+    reset: AtomicBool,
+    stop: AtomicBool,
+}
+
+impl OperatorPanel {
+    /// A panel with nothing asserted.
+    pub const fn new() -> Self {
+        OperatorPanel {
+            estop: AtomicBool::new(false),
+            reset: AtomicBool::new(false),
+            stop: AtomicBool::new(false),
+        }
+    }
+
+    /// Asserts or releases the emergency stop.
+    pub fn set_estop(&self, asserted: bool) {
+        self.estop.store(asserted, Ordering::SeqCst);
+    }
+
+    /// Whether the emergency stop is asserted.
+    pub fn estop(&self) -> bool {
+        self.estop.load(Ordering::SeqCst)
+    }
+
+    /// Requests one reset (consumed by the next cycle).
+    pub fn request_reset(&self) {
+        self.reset.store(true, Ordering::SeqCst);
+    }
+
+    /// Asks [`Runtime::run`] to put every device in hold and return.
+    pub fn request_stop(&self) {
+        self.stop.store(true, Ordering::SeqCst);
+    }
+
+    /// Whether a stop was requested.
+    pub fn stop_requested(&self) -> bool {
+        self.stop.load(Ordering::SeqCst)
+    }
+
+    fn take_reset(&self) -> bool {
+        self.reset.swap(false, Ordering::SeqCst)
+    }
+}
+
+/// Waits for the next cycle's deadline.
+pub trait Pacer {
+    /// Returns at or after `deadline` on the runtime's clock (a simulation pacer makes the time
+    /// pass instead of waiting for it).
+    fn wait_until(&mut self, deadline: MonoTime);
+}
+
+impl<F: FnMut(MonoTime)> Pacer for F {
+    fn wait_until(&mut self, deadline: MonoTime) {
+        self(deadline)
+    }
+}
+
+/// Paces a hardware loop against a real clock by sleeping until each deadline.
+///
+/// This is the only place in the controller that sleeps. On a stalling VM a sleep can overrun by
+/// milliseconds; the runtime then integrates the real elapsed time (at most
+/// [`crate::teleop::MAX_STEP`]) and counts the late cycle, and the watchdogs decide whether the
+/// devices are still fresh.
+#[derive(Debug)]
+pub struct SleepPacer<C> {
+    clock: C,
+}
+
+impl<C: Clock> SleepPacer<C> {
+    /// A pacer on `clock` (use the runtime's clock).
+    pub fn new(clock: C) -> Self {
+        SleepPacer { clock }
+    }
+}
+
+impl<C: Clock> Pacer for SleepPacer<C> {
+    #[allow(clippy::disallowed_methods)] // the one sanctioned sleep: see the type's docs
+    fn wait_until(&mut self, deadline: MonoTime) {
+        let now = self.clock.now();
+        if let Some(wait) = deadline.checked_duration_since(now)
+            && !wait.is_zero()
+        {
+            std::thread::sleep(wait);
+        }
+    }
+}
+
+/// Counters kept by the runtime.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct RuntimeStats {
+    /// Cycles run.
+    pub cycles: u64,
+    /// Cycles that started later than one period after their deadline.
+    pub late_cycles: u64,
+    /// Failed state reads, per link ([`Link::index`]).
+    pub read_errors: [u64; 4],
+    /// Failed commands, per link.
+    pub command_errors: [u64; 4],
+    /// The longest time between two cycles.
+    pub max_interval: Duration,
+}
+
+/// An error starting or stopping the rig, naming the device.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("{link}: {operation} failed: {kind}")]
+pub struct DeviceCallError {
+    /// The device.
+    pub link: Link,
+    /// What was asked of it.
+    pub operation: &'static str,
+    /// What kind of failure its driver reported.
+    pub kind: ErrorKind,
+}
+
+/// The fixed-rate loop around [`Teleop`]; see the module documentation.
+#[derive(Debug)]
+pub struct Runtime<H, B, A, D, C> {
+    devices: Devices<H, B, A, D>,
+    clock: C,
+    teleop: Teleop,
+    period: Duration,
+    previous: Option<MonoTime>,
+    command_errors: [Option<ErrorKind>; 4],
+    last_drone: DroneCommand,
+    last_base: Option<BaseCommand>,
+    outputs: Option<TeleopOutputs>,
+    stats: RuntimeStats,
+}
+
+impl<H, B, A, D, C> Runtime<H, B, A, D, C>
+where
+    H: HapticDevice,
+    B: OmniBase,
+    A: JointArm<7>,
+    D: FlyingCamera,
+    C: Clock,
+{
+    /// Binds the devices to a controller with this configuration; the devices' limits are read
+    /// once here.
+    ///
+    /// # Errors
+    /// The configuration's first invalid value, naming its key.
+    pub fn new(
+        config: ControllerConfig,
+        devices: Devices<H, B, A, D>,
+        clock: C,
+    ) -> Result<Self, InvalidConfig> {
+        let limits = DeviceLimits {
+            haptic: devices.haptic.info(),
+            base: devices.base.limits(),
+            arm: devices.arm.limits(),
+            camera: devices.drone.limits(),
+        };
+        let teleop = Teleop::new(config, limits)?;
+        Ok(Runtime {
+            period: Duration::from_secs_f64(config.period()),
+            devices,
+            clock,
+            teleop,
+            previous: None,
+            command_errors: [None; 4],
+            last_drone: DroneCommand::Idle,
+            last_base: None,
+            outputs: None,
+            stats: RuntimeStats::default(),
+        })
+    }
+
+    /// Enables the base drives (the other devices need no start: the arm's controller and the
+    /// drone are brought up by their own tools, and the drone takes off on first engagement when
+    /// configured to).
+    ///
+    /// # Errors
+    /// The base's failure to enable.
+    pub fn start(&mut self) -> Result<(), DeviceCallError> {
+        self.devices.base.enable().map_err(|e| DeviceCallError {
+            link: Link::Base,
+            operation: "enable",
+            kind: e.kind(),
+        })
+    }
+
+    /// One cycle: read, step, send. Returns the outputs sent.
+    pub fn cycle(&mut self, estop: bool, reset: bool) -> &TeleopOutputs {
+        let now = self.clock.now();
+        let dt = match self.previous {
+            Some(previous) => {
+                let interval = now.saturating_duration_since(previous);
+                self.stats.max_interval = self.stats.max_interval.max(interval);
+                if interval > self.period * 2 {
+                    self.stats.late_cycles += 1;
+                }
+                interval.as_secs_f64()
+            }
+            None => 0.0,
+        };
+        self.previous = Some(now);
+
+        let inputs = TeleopInputs {
+            now,
+            haptic: self.devices.haptic.sample().map_err(|e| e.kind()),
+            base: self.devices.base.state().map_err(|e| e.kind()),
+            arm: self.devices.arm.state().map_err(|e| e.kind()),
+            drone: self.devices.drone.state().map_err(|e| e.kind()),
+            command_errors: self.command_errors,
+            estop,
+            reset,
+        };
+        for (count, failed) in self.stats.read_errors.iter_mut().zip([
+            inputs.haptic.is_err(),
+            inputs.base.is_err(),
+            inputs.arm.is_err(),
+            inputs.drone.is_err(),
+        ]) {
+            *count += u64::from(failed);
+        }
+        let outputs = self.teleop.step(&inputs, dt);
+        self.send(&outputs);
+        self.stats.cycles += 1;
+        self.outputs.insert(outputs)
+    }
+
+    fn send(&mut self, outputs: &TeleopOutputs) {
+        let mut errors = [None; 4];
+        let base = match outputs.base {
+            BaseCommand::Twist(t) => self.devices.base.set_twist(t).err().map(|e| e.kind()),
+            // The quick stop is an edge: once commanded, the drives ramp down by themselves.
+            BaseCommand::QuickStop if self.last_base == Some(BaseCommand::QuickStop) => None,
+            BaseCommand::QuickStop => self.devices.base.quick_stop().err().map(|e| e.kind()),
+        };
+        self.last_base = Some(outputs.base);
+        let arm = outputs.arm.and_then(|q| {
+            self.devices
+                .arm
+                .command_positions(q)
+                .err()
+                .map(|e| e.kind())
+        });
+        let drone = match outputs.drone {
+            DroneCommand::Idle => None,
+            DroneCommand::Hover => self.devices.drone.hover().err().map(|e| e.kind()),
+            DroneCommand::Velocity(v) => self.devices.drone.set_velocity(v).err().map(|e| e.kind()),
+            // Take-off and landing are edges: repeating them would be refused mid-manoeuvre.
+            c if c == self.last_drone => None,
+            DroneCommand::TakeOff => self.devices.drone.takeoff().err().map(|e| e.kind()),
+            DroneCommand::Land => self.devices.drone.land().err().map(|e| e.kind()),
+        };
+        self.last_drone = outputs.drone;
+        let haptic = self
+            .devices
+            .haptic
+            .set_force(outputs.force)
+            .err()
+            .map(|e| e.kind());
+        for (i, e) in [haptic, base, arm, drone].into_iter().enumerate() {
+            if let (Some(slot), Some(kind)) = (errors.get_mut(i), e) {
+                *slot = Some(kind);
+                if let Some(count) = self.stats.command_errors.get_mut(i) {
+                    *count += 1;
+                }
+            }
+        }
+        self.command_errors = errors;
+    }
+
+    /// Runs cycles at the configured rate until the panel requests a stop or `max_cycles` have
+    /// run, then puts every device in hold ([`Runtime::hold_all`]). Deadlines are absolute
+    /// (`start + n * period`), so a late cycle does not shift the ones after it.
+    pub fn run(&mut self, pacer: &mut impl Pacer, panel: &OperatorPanel, max_cycles: Option<u64>) {
+        let start = self.clock.now();
+        let mut n: u64 = 0;
+        while !panel.stop_requested() && max_cycles.is_none_or(|max| n < max) {
+            let reset = panel.take_reset();
+            self.cycle(panel.estop(), reset);
+            n += 1;
+            let offset = self
+                .period
+                .saturating_mul(u32::try_from(n).unwrap_or(u32::MAX));
+            let deadline = start.saturating_add(offset);
+            pacer.wait_until(deadline);
+        }
+        self.hold_all();
+    }
+
+    /// Sends the hold commands directly: zero twist, zero force, hover (if flying). Errors are
+    /// counted, never raised: this is the stop path.
+    pub fn hold_all(&mut self) {
+        let results = [
+            self.devices
+                .haptic
+                .set_force(tandem_hal::Vector3::zeros())
+                .is_err(),
+            self.devices
+                .base
+                .set_twist(tandem_hal::Twist2::ZERO)
+                .is_err(),
+            false,
+            matches!(
+                self.last_drone,
+                DroneCommand::Velocity(_) | DroneCommand::Hover
+            ) && self.devices.drone.hover().is_err(),
+        ];
+        for (count, failed) in self.stats.command_errors.iter_mut().zip(results) {
+            *count += u64::from(failed);
+        }
+        self.last_drone = DroneCommand::Idle;
+    }
+
+    /// The outputs of the last cycle.
+    pub fn last_outputs(&self) -> Option<&TeleopOutputs> {
+        self.outputs.as_ref()
+    }
+
+    /// The controller.
+    pub fn teleop(&self) -> &Teleop {
+        &self.teleop
+    }
+
+    /// The devices.
+    pub fn devices(&self) -> &Devices<H, B, A, D> {
+        &self.devices
+    }
+
+    /// The devices, mutably (for device tools running beside the loop).
+    pub fn devices_mut(&mut self) -> &mut Devices<H, B, A, D> {
+        &mut self.devices
+    }
+
+    /// The counters.
+    pub fn stats(&self) -> &RuntimeStats {
+        &self.stats
+    }
+
+    /// The clock.
+    pub fn clock(&self) -> &C {
+        &self.clock
+    }
+}

@@ -193,7 +193,7 @@ fn config_validation_and_toml() {
     let c: FeedbackConfig = toml::from_str(
         r#"
         max_force = 2.5
-        law = { law = "paper", gain = 1.5, damping = 0.01 }
+        law = { kind = "paper", gain = 1.5, damping = 0.01 }
         "#,
     )
     .unwrap();
@@ -208,10 +208,10 @@ fn config_validation_and_toml() {
     assert_eq!(c.law.as_str(), "paper");
     let d: FeedbackConfig = toml::from_str("").unwrap();
     assert_eq!(d, FeedbackConfig::default());
-    assert!(toml::from_str::<FeedbackConfig>("law = { law = \"spring\" }").is_err());
+    assert!(toml::from_str::<FeedbackConfig>("law = { kind = \"spring\" }").is_err());
     assert!(
         toml::from_str::<FeedbackConfig>(
-            "law = { law = \"spring_damper\", stiffness = 1.0, damping = 0.0, gain = 1.0 }"
+            "law = { kind = \"spring_damper\", stiffness = 1.0, damping = 0.0, gain = 1.0 }"
         )
         .is_err()
     );
