@@ -8,6 +8,7 @@
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
+use tandem_controller::config::ControllerConfig;
 use tandem_sim::{
     InvalidConfig, SimBaseConfig, SimDrone, SimDroneConfig, SimHaptic, SimHapticConfig, SimLwr,
     SimLwrConfig, SimOmniBase, SimWorld,
@@ -95,8 +96,6 @@ pub struct RigSection {
     pub name: String,
     /// The seed of every simulated device's noise (default 1).
     pub seed: u64,
-    /// The control rate, Hz (default 1000: the haptic and FRI rate).
-    pub rate_hz: f64,
 }
 
 impl Default for RigSection {
@@ -104,7 +103,6 @@ impl Default for RigSection {
         RigSection {
             name: "bmm1-sim".to_string(),
             seed: 1,
-            rate_hz: 1000.0,
         }
     }
 }
@@ -210,6 +208,8 @@ pub struct RigConfig {
     pub arm: ArmSection,
     /// `[drone]`.
     pub drone: DroneSection,
+    /// `[controller]`: mapping, feedback, kinematics, CLIK, tracking, supervisor.
+    pub controller: ControllerConfig,
 }
 
 /// A backend's name as written in the file (`sim`).
@@ -319,15 +319,6 @@ impl RigConfig {
     /// # Errors
     /// The first [`InvalidConfig`], with its full dotted key.
     pub fn validate(&self) -> Result<(), InvalidConfig> {
-        if !(self.rig.rate_hz.is_finite()
-            && self.rig.rate_hz >= 1.0
-            && self.rig.rate_hz <= 10_000.0)
-        {
-            return Err(InvalidConfig::new(
-                "rig.rate_hz",
-                format!("must lie in [1, 10000] Hz, got {}", self.rig.rate_hz),
-            ));
-        }
         self.haptic
             .sim
             .validate()
@@ -338,7 +329,9 @@ impl RigConfig {
             .sim
             .validate()
             .map_err(|e| e.within("drone.sim"))?;
-        Ok(())
+        self.controller
+            .validate()
+            .map_err(|e| e.within("controller"))
     }
 
     /// One line per device naming its backend, for `tandem config check`.
@@ -347,7 +340,7 @@ impl RigConfig {
             "rig `{}` (seed {}, {} Hz): haptic {}, base {}, arm {}, drone {}",
             self.rig.name,
             self.rig.seed,
-            self.rig.rate_hz,
+            self.controller.rate_hz,
             backend_name(self.haptic.backend),
             backend_name(self.base.backend),
             backend_name(self.arm.backend),
@@ -451,8 +444,16 @@ mod tests {
             e.to_string(),
             "rig.toml: `base.sim.max_linear_acceleration`: must be a positive number, got -1"
         );
-        let e = err("[rig]\nrate_hz = 0\n");
-        assert_eq!(e.key(), Some("rig.rate_hz"), "{e}");
+        let e = err("[controller]\nrate_hz = 0\n");
+        assert_eq!(e.key(), Some("controller.rate_hz"), "{e}");
+        let e = err("[controller.mapping]\nbubble_radius = -0.05\n");
+        assert_eq!(e.key(), Some("controller.mapping.bubble_radius"), "{e}");
+        let e = err("[controller.clik.pseudoinverse]\nkind = \"damped\"\ndamping = \"x\"\n");
+        assert!(
+            e.key()
+                .is_some_and(|k| k.starts_with("controller.clik.pseudoinverse")),
+            "{e}"
+        );
         let e = err("[haptic.sim.input]\nsource = \"recording\"\n");
         assert_eq!(e.key(), Some("haptic.sim.input.recording"), "{e}");
         let e = err("[rig\n");

@@ -6,6 +6,8 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 use tandem_cli::config::{DEFAULT_RIG, RigConfig};
+use tandem_cli::kin;
+use tandem_controller::clik::Pseudoinverse;
 
 /// Teleoperate a mobile manipulator and a free-flying camera from one haptic device.
 #[derive(Debug, Parser)]
@@ -20,6 +22,107 @@ enum Command {
     /// Rig configuration files.
     #[command(subcommand)]
     Config(ConfigCommand),
+    /// Kinematics of the configured robot, as JSON: check a robot's calibration.
+    #[command(subcommand)]
+    Kin(KinCommand),
+}
+
+/// Joint values, mount and tool, shared by every `tandem kin` subcommand.
+#[derive(Debug, clap::Args)]
+struct KinArgs {
+    /// Joint values, comma-separated: `x,y,theta,q1,...,q7` (m, m, rad, rad...), or `q1,...,q7`
+    /// with `--arm-only`.
+    #[arg(long, allow_hyphen_values = true, value_name = "LIST")]
+    q: String,
+    /// Only the arm: 7 joints, results in the arm's base frame (mount ignored).
+    #[arg(long)]
+    arm_only: bool,
+    /// Angles in `--q` (theta and the arm joints) are in degrees.
+    #[arg(long)]
+    degrees: bool,
+    /// Rig configuration to take the mount and tool from (default: the embedded rig).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Override the arm mount on the base: `x,y,z,roll,pitch,yaw` (m, rad).
+    #[arg(long, allow_hyphen_values = true, value_name = "LIST")]
+    mount: Option<String>,
+    /// Override the tool on the flange: `x,y,z,roll,pitch,yaw` (m, rad).
+    #[arg(long, allow_hyphen_values = true, value_name = "LIST")]
+    tool: Option<String>,
+    /// Print the JSON on one line.
+    #[arg(long)]
+    compact: bool,
+}
+
+#[derive(Debug, Subcommand)]
+enum KinCommand {
+    /// Forward kinematics: the TCP position and rotation matrix (row-major).
+    Fk(KinArgs),
+    /// The geometric Jacobian at the TCP (6xN, linear rows first, row-major), with the FK.
+    Jac(KinArgs),
+    /// One CLIK joint-velocity solution for a TCP twist, within the joint velocity limits.
+    Ik {
+        #[command(flatten)]
+        args: KinArgs,
+        /// The TCP twist `vx,vy,vz,wx,wy,wz` (m/s, rad/s) in the results' frame.
+        #[arg(long, allow_hyphen_values = true, value_name = "LIST")]
+        twist: String,
+        /// Use the damped pseudo-inverse with this damping (instead of removing small
+        /// singular values).
+        #[arg(
+            long,
+            value_name = "LAMBDA",
+            conflicts_with = "min_singular_value",
+            allow_hyphen_values = true
+        )]
+        damping: Option<f64>,
+        /// Remove singular values below this (the paper's pseudo-inverse; default from the
+        /// configuration).
+        #[arg(long, value_name = "SIGMA", allow_hyphen_values = true)]
+        min_singular_value: Option<f64>,
+    },
+}
+
+fn kin_request(args: &KinArgs) -> anyhow::Result<(kin::KinRequest, RigConfig)> {
+    let config = match &args.config {
+        Some(path) => RigConfig::load(path)?,
+        None => RigConfig::embedded_default()?,
+    };
+    let chain = if args.arm_only {
+        kin::Chain::ArmOnly
+    } else {
+        kin::Chain::WholeBody
+    };
+    let what = if args.arm_only {
+        "q1..q7"
+    } else {
+        "x, y, theta, q1..q7"
+    };
+    let mut q = kin::parse_list("q", &args.q, chain.dof(), what)?;
+    if args.degrees {
+        let first_angle = if args.arm_only { 0 } else { 2 };
+        for v in q.iter_mut().skip(first_angle) {
+            *v = v.to_radians();
+        }
+    }
+    let mut body = config.controller.body;
+    if let Some(mount) = &args.mount {
+        body.mount = kin::parse_transform("mount", mount)?;
+    }
+    if let Some(tool) = &args.tool {
+        body.tool = kin::parse_transform("tool", tool)?;
+    }
+    Ok((kin::KinRequest { chain, q, body }, config))
+}
+
+fn print_json(value: &impl serde::Serialize, compact: bool) -> anyhow::Result<()> {
+    let text = if compact {
+        serde_json::to_string(value)?
+    } else {
+        serde_json::to_string_pretty(value)?
+    };
+    println!("{text}");
+    Ok(())
 }
 
 #[derive(Debug, Subcommand)]
@@ -38,6 +141,31 @@ enum ConfigCommand {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
+        Command::Kin(KinCommand::Fk(args)) => print_json(&kin_request(&args)?.0.fk(), args.compact),
+        Command::Kin(KinCommand::Jac(args)) => {
+            print_json(&kin_request(&args)?.0.jacobian(), args.compact)
+        }
+        Command::Kin(KinCommand::Ik {
+            args,
+            twist,
+            damping,
+            min_singular_value,
+        }) => {
+            let (request, config) = kin_request(&args)?;
+            let twist =
+                kin::parse_list("twist", &twist, 6, "vx, vy, vz in m/s, wx, wy, wz in rad/s")?;
+            let mut t = [0.0; 6];
+            t.copy_from_slice(&twist);
+            let pseudoinverse = match (damping, min_singular_value) {
+                (Some(damping), _) => Pseudoinverse::Damped { damping },
+                (None, Some(min_singular_value)) => Pseudoinverse::Truncated { min_singular_value },
+                (None, None) => config.controller.clik.pseudoinverse,
+            };
+            pseudoinverse
+                .validate()
+                .map_err(|e| anyhow::anyhow!("--damping/--min-singular-value: {e}"))?;
+            print_json(&request.ik(t, pseudoinverse), args.compact)
+        }
         Command::Config(ConfigCommand::PrintDefault) => {
             print!("{DEFAULT_RIG}");
             Ok(())
