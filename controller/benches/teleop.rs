@@ -39,7 +39,12 @@ fn teleop(c: &mut Criterion) {
         .unwrap();
     let mut base = world.add_base(&SimBaseConfig::default()).unwrap();
     let mut arm = world.add_lwr(&SimLwrConfig::default()).unwrap();
-    let mut drone = world.add_drone(&SimDroneConfig::default()).unwrap();
+    // No battery drain: criterion runs far longer than a battery lasts, and a landed drone
+    // would take the tracking branch out of the measurement.
+    let mut drone_config = SimDroneConfig::default();
+    drone_config.battery_drain_flying = 0.0;
+    drone_config.battery_drain_landed = 0.0;
+    let mut drone = world.add_drone(&drone_config).unwrap();
     let config = ControllerConfig::default();
     let dt = Duration::from_millis(1);
     let limits = DeviceLimits {
@@ -76,6 +81,9 @@ fn teleop(c: &mut Criterion) {
             black_box(teleop.step(black_box(&input), 1e-3))
         })
     });
+    let last = teleop.step(&inputs, 1e-3);
+    assert_eq!(last.mode, Mode::Engaged);
+    assert_eq!(last.diagnostics.clik.map(|c| c.saturated), Some(0));
 
     let devices = Devices {
         haptic: haptic.clone(),
@@ -96,6 +104,12 @@ fn teleop(c: &mut Criterion) {
             black_box(runtime.cycle(false, false).mode)
         })
     });
+    // The whole measurement ran the engaged branch.
+    assert_eq!(runtime.last_outputs().map(|o| o.mode), Some(Mode::Engaged));
+    assert!(matches!(
+        runtime.last_outputs().map(|o| o.drone),
+        Some(tandem_controller::teleop::DroneCommand::Velocity(_))
+    ));
     c.bench_function("runtime/world_step_alone", |b| {
         b.iter(|| {
             world.step(dt);

@@ -167,6 +167,15 @@ pub struct ClikConfig {
     pub pseudoinverse: Pseudoinverse,
     /// Kept inside each arm joint's position limit, rad (default 1 degree).
     pub joint_position_margin: f64,
+    /// Gain (1/s) of the secondary task that pulls the arm toward `rest_posture` in the null
+    /// space of the TCP task: `q_dot += (I - J+ J) k (q_rest - q)` on the arm joints. It never
+    /// moves the TCP (to first order) and 0 is the paper's Eq. 7 exactly; without it the
+    /// minimum-norm solution lets the redundant joints drift, and a camera yawed for a minute
+    /// winds A1 into its limit (about half of every base turn goes to A1).
+    pub posture_gain: f64,
+    /// The arm posture the secondary task pulls toward, rad (default: elbow up, the simulated
+    /// LWR's start).
+    pub rest_posture: [f64; ARM_DOF],
 }
 
 impl Default for ClikConfig {
@@ -176,6 +185,16 @@ impl Default for ClikConfig {
             orientation_gain: 20.0,
             pseudoinverse: Pseudoinverse::default(),
             joint_position_margin: 0.0175,
+            posture_gain: 1.0,
+            rest_posture: [
+                0.0,
+                core::f64::consts::FRAC_PI_6,
+                0.0,
+                -core::f64::consts::FRAC_PI_2,
+                0.0,
+                core::f64::consts::FRAC_PI_3,
+                0.0,
+            ],
         }
     }
 }
@@ -191,7 +210,9 @@ impl ClikConfig {
         self.pseudoinverse
             .validate()
             .map_err(|e| e.within("pseudoinverse"))?;
-        non_negative("joint_position_margin", self.joint_position_margin)
+        non_negative("joint_position_margin", self.joint_position_margin)?;
+        non_negative("posture_gain", self.posture_gain)?;
+        tandem_hal::config::finite("rest_posture", &self.rest_posture)
     }
 }
 
@@ -822,7 +843,25 @@ impl Clik {
             } else {
                 IDENTITY_6
             };
-            let (free, r, s) = svd.solve(&residual, &self.config.pseudoinverse);
+            let (mut free, r, s) = svd.solve(&residual, &self.config.pseudoinverse);
+            if self.config.posture_gain > 0.0 {
+                // The secondary task, projected into the null space of the (masked) task:
+                // (I - J+ J) z, with z zero on the base and on fixed joints.
+                let mut z = SVector::<f64, WHOLE_BODY_DOF>::zeros();
+                for (((zk, &f), &qk), &rest) in z
+                    .iter_mut()
+                    .zip(&fixed.fixed)
+                    .zip(q)
+                    .skip(BASE_DOF)
+                    .zip(&self.config.rest_posture)
+                {
+                    if !f {
+                        *zk = self.config.posture_gain * (rest - qk);
+                    }
+                }
+                let (back, _, _) = svd.solve(&(masked * z), &self.config.pseudoinverse);
+                free += z - back;
+            }
             rank = r;
             smallest = s;
             for ((out, &f), (&rate, &solved)) in qdot

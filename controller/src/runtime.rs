@@ -142,6 +142,8 @@ pub struct RuntimeStats {
     pub command_errors: [u64; 4],
     /// The longest time between two cycles.
     pub max_interval: Duration,
+    /// Deadlines [`Runtime::run`] skipped because they had passed when a cycle ended.
+    pub skipped_deadlines: u64,
 }
 
 /// An error starting or stopping the rig, naming the device.
@@ -309,19 +311,29 @@ where
 
     /// Runs cycles at the configured rate until the panel requests a stop or `max_cycles` have
     /// run, then puts every device in hold ([`Runtime::hold_all`]). Deadlines are absolute
-    /// (`start + n * period`), so a late cycle does not shift the ones after it.
+    /// (`start + n * period`), so a late cycle does not shift the ones after it; deadlines that
+    /// already passed when a cycle ends are skipped (counted in
+    /// [`RuntimeStats::skipped_deadlines`]) rather than run back to back.
     pub fn run(&mut self, pacer: &mut impl Pacer, panel: &OperatorPanel, max_cycles: Option<u64>) {
         let start = self.clock.now();
-        let mut n: u64 = 0;
-        while !panel.stop_requested() && max_cycles.is_none_or(|max| n < max) {
+        let period = self.period.as_nanos().max(1);
+        let mut index: u128 = 0;
+        let mut cycles: u64 = 0;
+        while !panel.stop_requested() && max_cycles.is_none_or(|max| cycles < max) {
             let reset = panel.take_reset();
             self.cycle(panel.estop(), reset);
-            n += 1;
-            let offset = self
-                .period
-                .saturating_mul(u32::try_from(n).unwrap_or(u32::MAX));
-            let deadline = start.saturating_add(offset);
-            pacer.wait_until(deadline);
+            cycles += 1;
+            index += 1;
+            let elapsed = self.clock.now().saturating_duration_since(start).as_nanos();
+            let due = elapsed / period + 1;
+            if due > index {
+                self.stats.skipped_deadlines += u64::try_from(due - index).unwrap_or(u64::MAX);
+                index = due;
+            }
+            let offset = u64::try_from(index.saturating_mul(period)).unwrap_or(u64::MAX);
+            pacer.wait_until(MonoTime::from_nanos(
+                start.as_nanos().saturating_add(offset),
+            ));
         }
         self.hold_all();
     }

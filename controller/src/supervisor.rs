@@ -434,6 +434,8 @@ pub struct Health {
     pub drone_warning: Option<FaultCause>,
     /// Age of each link's newest sample (index [`Link::index`]); zero for a failed read.
     pub ages: [Duration; 4],
+    /// The drone reports a low battery (it lands by itself; no take-off is attempted).
+    pub drone_battery_low: bool,
     /// Whether the deadman engagement preconditions hold, or why not.
     pub engage: Option<Refusal>,
 }
@@ -501,6 +503,7 @@ pub fn assess(config: &SupervisorConfig, now: MonoTime, readings: &Readings<'_>)
     match readings.drone {
         Ok(s) => {
             watch(Link::Drone, s.stamp, drone_finite(s), &mut faults);
+            health.drone_battery_low = s.battery_low;
             if s.flight == FlightState::Emergency {
                 set_first(&mut faults, Link::Drone, Some(FaultCause::DroneEmergency));
             }

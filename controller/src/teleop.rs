@@ -109,6 +109,8 @@ pub struct Diagnostics {
     pub refusal: Option<Refusal>,
     /// Age of each link's newest sample.
     pub ages: [Duration; 4],
+    /// The drone reports a low battery.
+    pub drone_battery_low: bool,
     /// The mapping of this cycle (engaged only).
     pub mapping: Option<MappingOutput>,
     /// The CLIK solution of this cycle (engaged only).
@@ -272,6 +274,7 @@ impl Teleop {
             drone_warning: health.drone_warning,
             refusal: self.refusal,
             ages: health.ages,
+            drone_battery_low: health.drone_battery_low,
             mapping: None,
             clik: None,
             q: self.q,
@@ -403,7 +406,11 @@ impl Teleop {
                 mapped.camera_yaw_rate,
                 &self.devices.camera,
             )),
-            FlightState::Landed if self.config.supervisor.auto_takeoff && !self.takeoff_sent => {
+            FlightState::Landed
+                if self.config.supervisor.auto_takeoff
+                    && !self.takeoff_sent
+                    && !health.drone_battery_low =>
+            {
                 self.takeoff_sent = true;
                 DroneCommand::TakeOff
             }

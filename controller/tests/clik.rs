@@ -33,8 +33,14 @@ const BASE_LIMITS: BaseLimits = BaseLimits {
 };
 
 fn clik(pseudoinverse: Pseudoinverse) -> Clik {
+    clik_with_posture(pseudoinverse, ClikConfig::default().posture_gain)
+}
+
+/// `posture_gain = 0` is the paper's Eq. 7 exactly.
+fn clik_with_posture(pseudoinverse: Pseudoinverse, posture_gain: f64) -> Clik {
     let mut config = ClikConfig::default();
     config.pseudoinverse = pseudoinverse;
+    config.posture_gain = posture_gain;
     config.validate().unwrap();
     Clik::new(
         config,
@@ -538,7 +544,8 @@ fn a_joint_outside_the_margin_only_moves_back_inward() {
 
 #[test]
 fn a_saturated_joint_is_reported_and_the_rest_make_up_for_it() {
-    let mut clik = clik(Pseudoinverse::default());
+    // Without the posture task, which would pull A1 away from its limit by itself.
+    let mut clik = clik_with_posture(Pseudoinverse::default(), 0.0);
     let margin = clik.config().joint_position_margin;
     let hi = LWR4_LIMITS.max_position[0] - margin;
     let mut q = join([0.0; 3], [hi - 1e-4, 0.6, 0.0, -1.2, 0.0, 0.5, 0.0]);
@@ -711,4 +718,43 @@ proptest! {
             q = s.q_next;
         }
     }
+}
+
+/// A target turning about the vertical for a minute (the camera yawed around the scene): with
+/// the null-space posture task no joint winds into its limit and the TCP keeps up; Eq. 7 alone
+/// lets A1 take its share of every turn.
+#[test]
+fn a_sustained_turn_does_not_wind_the_arm_into_its_limits() {
+    fn turn(posture_gain: f64) -> (f64, f64, u16) {
+        let mut clik = clik_with_posture(Pseudoinverse::default(), posture_gain);
+        let mut q = join([0.0; 3], [0.0, 0.6, 0.0, -1.4, 0.0, 1.0, 0.0]);
+        let start = clik.body().tcp(&q);
+        let rate = 0.3;
+        let mut worst_error: f64 = 0.0;
+        let mut saturated = 0;
+        for i in 1..=60_000 {
+            let angle = rate * f64::from(i) * DT;
+            let turn = nalgebra::Isometry3::rotation(nalgebra::Vector3::z() * angle);
+            let pose = turn * start;
+            let target = ClikTarget {
+                pose,
+                linear_velocity: nalgebra::Vector3::z().cross(&pose.translation.vector) * rate,
+                angular_velocity: nalgebra::Vector3::z() * rate,
+            };
+            let s = clik.step(&q, &target, DT);
+            worst_error = worst_error.max(s.position_error.norm());
+            saturated |= s.saturated;
+            q = s.q_next;
+        }
+        (q[3].abs(), worst_error, saturated)
+    }
+    let (a1, error, saturated) = turn(ClikConfig::default().posture_gain);
+    assert_eq!(saturated, 0);
+    assert!(a1 < 0.5, "A1 at {a1} rad");
+    assert!(error < 0.01, "TCP error {error} m");
+    let (a1_paper, _, _) = turn(0.0);
+    assert!(
+        a1_paper > 2.0 * a1 && a1_paper > 1.0,
+        "A1 at {a1_paper} rad without the posture task"
+    );
 }

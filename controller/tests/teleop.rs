@@ -452,3 +452,19 @@ fn the_drone_lands_on_an_estop_when_configured_to() {
         state.flight
     );
 }
+
+#[test]
+fn a_drone_landing_on_low_battery_is_not_taken_off_again() {
+    let mut rig = Rig::new(15);
+    rig.engage();
+    rig.run(6000);
+    assert!(rig.drone.clone().state().unwrap().flight.is_airborne());
+    rig.drone.set_battery(0.1);
+    let out = rig.run(20_000);
+    let state = rig.drone.clone().state().unwrap();
+    assert_eq!(state.flight, FlightState::Landed);
+    assert_eq!(out.mode, Mode::Engaged, "{:?}", out.diagnostics.fault);
+    assert!(out.diagnostics.drone_battery_low);
+    assert_eq!(out.drone, DroneCommand::Idle);
+    assert_eq!(rig.runtime.stats().command_errors, [0; 4]);
+}
