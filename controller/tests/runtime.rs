@@ -111,3 +111,88 @@ fn the_sleep_pacer_returns_at_or_after_the_deadline() {
     // A deadline in the past returns at once (no sleep, no panic).
     pacer.wait_until(MonoTime::ZERO);
 }
+
+/// A haptic driver with its own error type, to bind beside the simulated devices: the runtime
+/// needs no common error type, only each error's kind.
+struct FlakyHaptic {
+    inner: Box<dyn tandem_hal::HapticDevice<Error = tandem_sim::SimError>>,
+    fail: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+#[derive(Debug, thiserror::Error)]
+#[error("flaky haptic timed out")]
+struct FlakyError;
+
+impl tandem_hal::Error for FlakyError {
+    fn kind(&self) -> tandem_hal::ErrorKind {
+        tandem_hal::ErrorKind::Timeout
+    }
+}
+
+impl tandem_hal::ErrorType for FlakyHaptic {
+    type Error = FlakyError;
+}
+
+impl tandem_hal::HapticDevice for FlakyHaptic {
+    fn sample(&mut self) -> Result<tandem_hal::HapticSample, FlakyError> {
+        if self.fail.load(std::sync::atomic::Ordering::SeqCst) {
+            return Err(FlakyError);
+        }
+        self.inner.sample().map_err(|_| FlakyError)
+    }
+    fn set_force(&mut self, force: Vector3<f64>) -> Result<(), FlakyError> {
+        self.inner.set_force(force).map_err(|_| FlakyError)
+    }
+    fn info(&self) -> tandem_hal::HapticInfo {
+        self.inner.info()
+    }
+}
+
+#[test]
+fn devices_with_different_error_types_bind_as_trait_objects() {
+    use tandem_controller::config::ControllerConfig;
+    use tandem_controller::runtime::{Devices, Runtime};
+    use tandem_controller::supervisor::{FaultCause, Link};
+    use tandem_hal::{ErrorKind, FlyingCamera, JointArm};
+    use tandem_sim::SimError;
+
+    let rig = Rig::new(33);
+    let fail = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let devices = Devices {
+        haptic: FlakyHaptic {
+            inner: Box::new(rig.haptic.clone()),
+            fail: fail.clone(),
+        },
+        base: Box::new(rig.base.clone()) as Box<dyn OmniBase<Error = SimError>>,
+        arm: Box::new(rig.arm.clone()) as Box<dyn JointArm<7, Error = SimError>>,
+        drone: Box::new(rig.drone.clone()) as Box<dyn FlyingCamera<Error = SimError>>,
+    };
+    let mut world = rig.world;
+    let mut runtime =
+        Runtime::new(ControllerConfig::default(), devices, world.clock().clone()).unwrap();
+    runtime.start().unwrap();
+    rig.stylus.lock().unwrap().deadman = true;
+    for _ in 0..100 {
+        world.step(rig.dt);
+        runtime.cycle(false, false);
+    }
+    // The deadman was held from the start, before the base was enabled: release and press.
+    rig.stylus.lock().unwrap().deadman = false;
+    world.step(rig.dt);
+    runtime.cycle(false, false);
+    rig.stylus.lock().unwrap().deadman = true;
+    world.step(rig.dt);
+    assert_eq!(runtime.cycle(false, false).mode, Mode::Engaged);
+    fail.store(true, std::sync::atomic::Ordering::SeqCst);
+    world.step(rig.dt);
+    let out = runtime.cycle(false, false);
+    assert_eq!(out.mode, Mode::Fault);
+    assert_eq!(
+        out.diagnostics.fault,
+        Some(FaultCause::ReadFailed {
+            link: Link::Haptic,
+            kind: ErrorKind::Timeout
+        })
+    );
+    assert_eq!(runtime.stats().read_errors, [1, 0, 0, 0]);
+}
