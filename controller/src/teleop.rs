@@ -24,7 +24,7 @@ use tandem_hal::{
 use crate::clik::{Clik, ClikLimits, ClikSolution, ClikTarget};
 use crate::config::ControllerConfig;
 use crate::feedback::boundary_force;
-use crate::kinematics::{WHOLE_BODY_DOF, WholeBody};
+use crate::kinematics::{WHOLE_BODY_DOF, WholeBody, base_twist};
 use crate::mapping::{MappingOutput, WorkspaceMapping};
 use crate::supervisor::{
     FaultCause, Health, Mode, OperatorRequests, Readings, Refusal, Supervisor, Transition,
@@ -242,16 +242,14 @@ impl Teleop {
         let mut transition = self.supervisor.update(&health, &requests);
         match transition {
             Transition::Engage if !self.engage(inputs) => {
-                // Engage was allowed by the supervisor, so every reading is Ok; this only
-                // guards the impossible case without a panic.
-                self.supervisor.latch(FaultCause::ReadFailed {
+                // The supervisor engages only when every read succeeded, so this cannot happen;
+                // if it did, engaging without an anchor would make the robot jump: latch.
+                let cause = FaultCause::ReadFailed {
                     link: crate::supervisor::Link::Arm,
                     kind: ErrorKind::Other,
-                });
-                transition = Transition::Fault(FaultCause::ReadFailed {
-                    link: crate::supervisor::Link::Arm,
-                    kind: ErrorKind::Other,
-                });
+                };
+                self.supervisor.latch(cause);
+                transition = Transition::Fault(cause);
             }
             Transition::Refused(refusal) => self.refusal = Some(refusal),
             _ => {}
@@ -344,8 +342,10 @@ impl Teleop {
         // the integrated base pose follows what was actually commanded.
         let theta = self.q[2];
         let (s, c) = theta.sin_cos();
-        let [xd, yd, thd] = [solution.qdot[0], solution.qdot[1], solution.qdot[2]];
-        let wanted = Twist2::new(c * xd + s * yd, -s * xd + c * yd, thd);
+        let wanted = base_twist(
+            theta,
+            &[solution.qdot[0], solution.qdot[1], solution.qdot[2]],
+        );
         let twist = limit_base_twist(wanted, self.base_output, &self.clik_limits.base, dt);
         self.base_output = twist;
         let mut q_next = solution.q_next;
