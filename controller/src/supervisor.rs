@@ -12,6 +12,10 @@
 //! | [`Mode::Engaged`] | CLIK base rates | CLIK joints | tracks the camera target | boundary force |
 //! | [`Mode::Fault`] (latched) | twist 0 | holds | hovers | no force |
 //! | [`Mode::EStop`] (latched) | quick stop | holds | per [`EStopDroneAction`] | no force |
+//!
+//! At start-up the supervisor waits, Disengaged, until every link has been healthy at once
+//! (drivers connect at their own pace); from then on any device error or watchdog latches
+//! [`Mode::Fault`], which the operator resets once the cause has cleared.
 
 use core::fmt;
 use core::time::Duration;
@@ -210,6 +214,8 @@ impl fmt::Display for FaultCause {
 #[serde(rename_all = "snake_case")]
 #[non_exhaustive]
 pub enum Refusal {
+    /// Not every link has delivered a healthy sample yet since start-up.
+    LinksNotReady,
     /// The arm is not in command mode with quality OK or better (for FRI: run `friStart`).
     ArmNotCommandable,
     /// The base drives are not enabled, or quick stop is active.
@@ -225,6 +231,7 @@ impl Refusal {
     /// A short explanation for the operator.
     pub const fn as_str(self) -> &'static str {
         match self {
+            Refusal::LinksNotReady => "waiting for every device to deliver data",
             Refusal::ArmNotCommandable => "arm not in command mode",
             Refusal::BaseNotEnabled => "base drives not enabled",
             Refusal::StylusDocked => "stylus docked",
@@ -647,6 +654,7 @@ pub struct Supervisor {
     fault: Option<FaultCause>,
     previous_deadman: bool,
     previous_reset: bool,
+    ready: bool,
 }
 
 impl Supervisor {
@@ -663,6 +671,13 @@ impl Supervisor {
     /// The latched fault, while in [`Mode::Fault`] or a device-reported [`Mode::EStop`].
     pub fn fault(&self) -> Option<FaultCause> {
         self.fault
+    }
+
+    /// Whether every link has been healthy at once since the supervisor started. Until then a
+    /// link that is not streaming yet (a driver still connecting) is waited for, not latched
+    /// as a fault, and the deadman is refused ([`Refusal::LinksNotReady`]).
+    pub fn ready(&self) -> bool {
+        self.ready
     }
 
     /// One update: emergency stop first, then faults, then the operator's deadman and reset.
@@ -683,6 +698,16 @@ impl Supervisor {
             self.mode = Mode::EStop;
             self.fault = device_estop;
             return Transition::EStop;
+        }
+        if !self.ready {
+            if health.fault.is_some() {
+                return if deadman_pressed {
+                    Transition::Refused(Refusal::LinksNotReady)
+                } else {
+                    Transition::Stay
+                };
+            }
+            self.ready = true;
         }
         match self.mode {
             Mode::EStop | Mode::Fault => {

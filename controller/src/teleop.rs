@@ -103,6 +103,9 @@ pub struct Diagnostics {
     pub transition: Transition,
     /// The latched fault, if any.
     pub fault: Option<FaultCause>,
+    /// Before every link has been healthy once (start-up), the first problem waited for; not
+    /// latched.
+    pub waiting_for: Option<FaultCause>,
     /// A fault of the drone while the drone is not required.
     pub drone_warning: Option<FaultCause>,
     /// Why the last deadman press was refused (cleared on engagement).
@@ -269,6 +272,11 @@ impl Teleop {
         let mut diagnostics = Diagnostics {
             transition,
             fault: self.supervisor.fault(),
+            waiting_for: if self.supervisor.ready() {
+                None
+            } else {
+                health.fault
+            },
             drone_warning: health.drone_warning,
             refusal: self.refusal,
             ages: health.ages,

@@ -468,3 +468,40 @@ fn a_drone_landing_on_low_battery_is_not_taken_off_again() {
     assert_eq!(out.drone, DroneCommand::Idle);
     assert_eq!(rig.runtime.stats().command_errors, [0; 4]);
 }
+
+#[test]
+fn a_device_that_is_not_streaming_at_start_up_is_waited_for_not_latched() {
+    let mut rig = Rig::new(16);
+    rig.drone.set_link(SimLink {
+        disconnected: true,
+        ..SimLink::default()
+    });
+    let out = rig.engage();
+    assert_eq!(out.mode, Mode::Disengaged);
+    assert_eq!(
+        out.diagnostics.transition,
+        Transition::Refused(Refusal::LinksNotReady)
+    );
+    assert_eq!(
+        out.diagnostics.waiting_for,
+        Some(FaultCause::ReadFailed {
+            link: Link::Drone,
+            kind: ErrorKind::Disconnected
+        })
+    );
+    assert_eq!(out.diagnostics.fault, None);
+    // The drone comes up: no reset needed, a new press engages.
+    rig.drone.set_link(SimLink::default());
+    rig.hold(|s| s.deadman = false);
+    rig.run(10);
+    rig.hold(|s| s.deadman = true);
+    let out = rig.cycle();
+    assert_eq!(out.mode, Mode::Engaged);
+    assert_eq!(out.diagnostics.waiting_for, None);
+    // Once running, the same loss is a latched fault.
+    rig.drone.set_link(SimLink {
+        disconnected: true,
+        ..SimLink::default()
+    });
+    assert_eq!(rig.cycle().mode, Mode::Fault);
+}
