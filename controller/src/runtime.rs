@@ -21,7 +21,7 @@ use tandem_hal::{
 };
 
 use crate::config::ControllerConfig;
-use crate::supervisor::Link;
+use crate::supervisor::{Link, Transition};
 use crate::teleop::{BaseCommand, DeviceLimits, DroneCommand, Teleop, TeleopInputs, TeleopOutputs};
 
 /// The four devices of a rig.
@@ -158,6 +158,21 @@ pub struct DeviceCallError {
     pub kind: ErrorKind,
 }
 
+/// Logs a mode change (never a steady cycle): no subscriber, no cost.
+fn log_transition(outputs: &TeleopOutputs) {
+    match outputs.diagnostics.transition {
+        Transition::Stay => {}
+        Transition::Engage => tracing::info!("engaged"),
+        Transition::Disengage => tracing::info!("disengaged: deadman released"),
+        Transition::Fault(cause) => tracing::warn!(%cause, "fault latched: every device holds"),
+        Transition::EStop => tracing::warn!("emergency stop"),
+        Transition::Reset => tracing::info!("reset"),
+        Transition::Refused(refusal) => {
+            tracing::info!(reason = refusal.as_str(), "engagement refused");
+        }
+    }
+}
+
 /// The fixed-rate loop around [`Teleop`]; see the module documentation.
 #[derive(Debug)]
 pub struct Runtime<H, B, A, D, C> {
@@ -261,6 +276,7 @@ where
             *count += u64::from(failed);
         }
         let outputs = self.teleop.step(&inputs, dt);
+        log_transition(&outputs);
         self.send(&outputs);
         self.stats.cycles += 1;
         self.outputs.insert(outputs)
@@ -299,6 +315,12 @@ where
             .err()
             .map(|e| e.kind());
         for (i, e) in [haptic, base, arm, drone].into_iter().enumerate() {
+            // Logged once when a link starts failing, not every cycle (style R11).
+            if let (Some(kind), Some(None), Some(link)) =
+                (e, self.command_errors.get(i), Link::ALL.get(i))
+            {
+                tracing::warn!(link = link.as_str(), kind = kind.as_str(), "command failed");
+            }
             if let (Some(slot), Some(kind)) = (errors.get_mut(i), e) {
                 *slot = Some(kind);
                 if let Some(count) = self.stats.command_errors.get_mut(i) {
