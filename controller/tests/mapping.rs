@@ -3,8 +3,7 @@
     clippy::unwrap_used,
     clippy::expect_used,
     clippy::panic,
-    clippy::indexing_slicing,
-    unsafe_code
+    clippy::indexing_slicing
 )]
 
 use core::f64::consts::{FRAC_PI_2, PI};
@@ -15,51 +14,6 @@ use tandem_controller::mapping::{
     yaw_rate,
 };
 use tandem_hal::types::wrap_angle;
-
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicUsize, Ordering};
-
-/// Counts allocations made on the measuring thread only (as sim-backends/tests/no_alloc.rs),
-/// so the other tests of this binary running in parallel do not disturb the count.
-struct Counting;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.with(Cell::get) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.with(Cell::get) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn counted<R>(f: impl FnOnce() -> R) -> (R, usize) {
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
-    COUNTING.with(|c| c.set(true));
-    let r = f();
-    COUNTING.with(|c| c.set(false));
-    (r, ALLOCATIONS.load(Ordering::Relaxed) - before)
-}
 
 const EPS: f64 = 1e-12;
 
@@ -463,52 +417,4 @@ fn degenerate_tips_do_not_poison_the_state() {
     // The tip exactly on the axis: no direction, no rate, no NaN.
     let out = m.step(&tip(0.0, 0.0, 0.0, 0.0), &zero(), &zero(), 0.001);
     assert!(out.target.translation.vector.iter().all(|v| v.is_finite()));
-}
-
-#[test]
-fn the_cycle_paths_do_not_allocate() {
-    use tandem_controller::feedback::{FeedbackConfig, boundary_force};
-    use tandem_controller::tracking::{CameraTracker, TrackingConfig};
-    use tandem_hal::{CameraLimits, DroneState, FlightState, MonoTime};
-
-    let mut m = mapping();
-    let tracker = CameraTracker::new(TrackingConfig::default()).unwrap();
-    let feedback = FeedbackConfig::default();
-    let t = Isometry3::from_parts(
-        Translation3::new(0.07, -0.02, 0.03),
-        UnitQuaternion::from_euler_angles(0.1, 0.2, 0.6),
-    );
-    let v = Vector3::new(0.01, 0.02, 0.0);
-    let drone = DroneState {
-        stamp: MonoTime::ZERO,
-        flight: FlightState::Flying,
-        battery: 1.0,
-        battery_low: false,
-        pose: Isometry3::new(Vector3::new(1.0, 0.0, 3.0), Vector3::z() * 2.0),
-        velocity: Vector3::zeros(),
-        yaw_rate: 0.0,
-        camera_mount: tandem_sim::SimDroneConfig::default().camera_mount(),
-    };
-    let limits = CameraLimits {
-        max_horizontal_speed: 2.0,
-        max_vertical_speed: 0.7,
-        max_yaw_rate: 1.7,
-    };
-    let (_, n) = counted(|| {
-        for _ in 0..100 {
-            m.engage(&t, &Isometry3::identity());
-            let out = m.step(&t, &v, &zero(), 0.001);
-            let shown = m.map(&t, &v, &zero());
-            let f = boundary_force(&feedback, m.config(), &t.translation.vector, &v, 3.3);
-            let cmd = tracker.command(
-                &drone,
-                &out.camera,
-                &out.camera_linear_velocity,
-                out.camera_yaw_rate,
-                &limits,
-            );
-            std::hint::black_box((out, shown, f, cmd));
-        }
-    });
-    assert_eq!(n, 0);
 }

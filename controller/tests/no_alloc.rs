@@ -2,57 +2,18 @@
 //! counted by a global allocator that counts on the measuring thread only. The cycles cover every
 //! branch the step takes: engaging, position and rate modes, camera yaw, drone take-off and
 //! tracking, a watchdog fault, the reset, and the emergency stop.
-#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic, unsafe_code)]
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 mod common;
-
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use common::Rig;
 use tandem_controller::supervisor::Mode;
 use tandem_hal::Vector3;
 use tandem_sim::SimLink;
-
-struct Counting;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.with(Cell::get) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.with(Cell::get) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
+use tandem_test_support::{CountingAllocator, counted};
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn counted<R>(f: impl FnOnce() -> R) -> (R, usize) {
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
-    COUNTING.with(|c| c.set(true));
-    let r = f();
-    COUNTING.with(|c| c.set(false));
-    (r, ALLOCATIONS.load(Ordering::Relaxed) - before)
-}
+static GLOBAL: CountingAllocator = CountingAllocator;
 
 #[test]
 fn the_control_cycle_does_not_allocate() {
@@ -120,4 +81,55 @@ fn the_control_cycle_does_not_allocate() {
     assert_eq!(modes_stop, [Mode::EStop, Mode::EStop, Mode::Disengaged]);
     total += allocations;
     assert_eq!(total, 0, "the control cycle allocated {total} times");
+}
+
+#[test]
+fn the_mapping_feedback_and_tracking_paths_do_not_allocate() {
+    use tandem_controller::feedback::{FeedbackConfig, boundary_force};
+    use tandem_controller::mapping::{MappingConfig, WorkspaceMapping};
+    use tandem_controller::tracking::{CameraTracker, TrackingConfig};
+    use tandem_hal::{
+        CameraLimits, DroneState, FlightState, Isometry3, MonoTime, Translation3, UnitQuaternion,
+    };
+
+    let mut m = WorkspaceMapping::new(MappingConfig::default()).unwrap();
+    let tracker = CameraTracker::new(TrackingConfig::default()).unwrap();
+    let feedback = FeedbackConfig::default();
+    let t = Isometry3::from_parts(
+        Translation3::new(0.07, -0.02, 0.03),
+        UnitQuaternion::from_euler_angles(0.1, 0.2, 0.6),
+    );
+    let v = Vector3::new(0.01, 0.02, 0.0);
+    let drone = DroneState {
+        stamp: MonoTime::ZERO,
+        flight: FlightState::Flying,
+        battery: 1.0,
+        battery_low: false,
+        pose: Isometry3::new(Vector3::new(1.0, 0.0, 3.0), Vector3::z() * 2.0),
+        velocity: Vector3::zeros(),
+        yaw_rate: 0.0,
+        camera_mount: tandem_sim::SimDroneConfig::default().camera_mount(),
+    };
+    let limits = CameraLimits {
+        max_horizontal_speed: 2.0,
+        max_vertical_speed: 0.7,
+        max_yaw_rate: 1.7,
+    };
+    let (_, n) = counted(|| {
+        for _ in 0..100 {
+            m.engage(&t, &Isometry3::identity());
+            let out = m.step(&t, &v, &Vector3::zeros(), 0.001);
+            let shown = m.map(&t, &v, &Vector3::zeros());
+            let f = boundary_force(&feedback, m.config(), &t.translation.vector, &v, 3.3);
+            let cmd = tracker.command(
+                &drone,
+                &out.camera,
+                &out.camera_linear_velocity,
+                out.camera_yaw_rate,
+                &limits,
+            );
+            std::hint::black_box((out, shown, f, cmd));
+        }
+    });
+    assert_eq!(n, 0);
 }
