@@ -166,6 +166,11 @@ impl Teleop {
     /// The configuration's first invalid value, naming its key.
     pub fn new(config: ControllerConfig, devices: DeviceLimits) -> Result<Self, InvalidConfig> {
         config.validate()?;
+        // The posture the CLIK pulls toward must be one the arm can take.
+        devices
+            .arm
+            .check_positions(&config.clik.rest_posture)
+            .map_err(|e| InvalidConfig::new("clik.rest_posture", e))?;
         let clik_limits = ClikLimits {
             base: config.supervisor.limits.base(&devices.base),
             arm: config.supervisor.limits.arm(&devices.arm),

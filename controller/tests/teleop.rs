@@ -505,3 +505,32 @@ fn a_device_that_is_not_streaming_at_start_up_is_waited_for_not_latched() {
     });
     assert_eq!(rig.cycle().mode, Mode::Fault);
 }
+
+#[test]
+fn a_bad_configuration_names_its_key() {
+    let rig = Rig::new(17);
+    let limits = DeviceLimits {
+        haptic: rig.haptic.info(),
+        base: rig.base.limits(),
+        arm: rig.arm.limits(),
+        camera: rig.drone.limits(),
+    };
+    let mut config = ControllerConfig::default();
+    config.clik.rest_posture[1] = 3.0;
+    let e = Teleop::new(config, limits).unwrap_err();
+    assert_eq!(e.key, "clik.rest_posture");
+    assert!(
+        e.reason.contains("q2") && e.reason.contains("exceeds"),
+        "{e}"
+    );
+    let mut config = ControllerConfig::default();
+    config.mapping.camera.look_at = config.mapping.camera.position;
+    let e = Teleop::new(config, limits).unwrap_err();
+    assert!(e.key.starts_with("mapping.camera"), "{e}");
+    let mut config = ControllerConfig::default();
+    config.supervisor.watchdog.arm = 0.0;
+    assert_eq!(
+        Teleop::new(config, limits).unwrap_err().key,
+        "supervisor.watchdog.arm"
+    );
+}
