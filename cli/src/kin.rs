@@ -12,7 +12,7 @@ use tandem_controller::TransformConfig;
 use tandem_controller::clik::{Clik, ClikConfig, ClikLimits, Pseudoinverse};
 use tandem_controller::kinematics::{WHOLE_BODY_DOF, WholeBody, WholeBodyConfig};
 use tandem_controller::supervisor::OutputLimits;
-use tandem_hal::{BaseLimits, JointLimits, LWR4_LIMITS};
+use tandem_hal::BaseLimits;
 
 /// Which joints the vector holds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -198,16 +198,9 @@ fn pose_report(iso: &nalgebra::Isometry3<f64>) -> PoseReport {
     }
 }
 
-fn whole(q: &[f64]) -> [f64; WHOLE_BODY_DOF] {
-    let mut out = [0.0; WHOLE_BODY_DOF];
-    for (o, v) in out.iter_mut().zip(q) {
-        *o = *v;
-    }
-    out
-}
-
-fn arm(q: &[f64]) -> [f64; 7] {
-    let mut out = [0.0; 7];
+/// The first `N` values of `q` (already checked to hold exactly the chain's count).
+fn joints<const N: usize>(q: &[f64]) -> [f64; N] {
+    let mut out = [0.0; N];
     for (o, v) in out.iter_mut().zip(q) {
         *o = *v;
     }
@@ -223,8 +216,8 @@ impl KinRequest {
     pub fn fk(&self) -> FkReport {
         let body = self.body();
         let tcp = match self.chain {
-            Chain::WholeBody => body.tcp(&whole(&self.q)),
-            Chain::ArmOnly => body.arm_tcp(&arm(&self.q)),
+            Chain::WholeBody => body.tcp(&joints::<WHOLE_BODY_DOF>(&self.q)),
+            Chain::ArmOnly => body.arm_tcp(&joints::<7>(&self.q)),
         };
         FkReport {
             chain: self.chain,
@@ -241,11 +234,11 @@ impl KinRequest {
         let body = self.body();
         let rows: Vec<Vec<f64>> = match self.chain {
             Chain::WholeBody => {
-                let (_, j) = body.jacobian(&whole(&self.q));
+                let (_, j) = body.jacobian(&joints::<WHOLE_BODY_DOF>(&self.q));
                 j.row_iter().map(|r| r.iter().copied().collect()).collect()
             }
             Chain::ArmOnly => {
-                let (_, j) = body.arm_jacobian(&arm(&self.q));
+                let (_, j) = body.arm_jacobian(&joints::<7>(&self.q));
                 j.row_iter().map(|r| r.iter().copied().collect()).collect()
             }
         };
@@ -260,21 +253,19 @@ impl KinRequest {
     pub fn ik(&self, twist: [f64; 6], pseudoinverse: Pseudoinverse) -> IkReport {
         let mut clik_config = ClikConfig::default();
         clik_config.pseudoinverse = pseudoinverse;
+        // The base caps the controller applies by default; the device adds none here.
         let caps = OutputLimits::default();
-        let limits = ClikLimits {
-            base: caps.base(&BaseLimits {
-                max_linear_speed: f64::INFINITY,
-                max_angular_speed: f64::INFINITY,
-                max_linear_acceleration: f64::INFINITY,
-                max_angular_acceleration: f64::INFINITY,
-            }),
-            arm: lwr_limits(),
-        };
+        let limits = ClikLimits::lwr4(BaseLimits {
+            max_linear_speed: caps.base_linear_speed,
+            max_angular_speed: caps.base_angular_speed,
+            max_linear_acceleration: caps.base_linear_acceleration,
+            max_angular_acceleration: caps.base_angular_acceleration,
+        });
         let clik = Clik::new(clik_config, self.body(), limits);
         let t = nalgebra::Vector6::from_row_slice(&twist);
         let (qdot, scale, rank, sv): (Vec<f64>, f64, usize, f64) = match self.chain {
             Chain::WholeBody => {
-                let s = clik.solve_velocity(&whole(&self.q), &t);
+                let s = clik.solve_velocity(&joints::<WHOLE_BODY_DOF>(&self.q), &t);
                 (
                     s.qdot.to_vec(),
                     s.velocity_scale,
@@ -283,7 +274,7 @@ impl KinRequest {
                 )
             }
             Chain::ArmOnly => {
-                let (qdot, rank, sv, scale) = clik.solve_arm_velocity(&arm(&self.q), &t);
+                let (qdot, rank, sv, scale) = clik.solve_arm_velocity(&joints::<7>(&self.q), &t);
                 (qdot.to_vec(), scale, rank, sv)
             }
         };
@@ -297,8 +288,4 @@ impl KinRequest {
             pseudoinverse,
         }
     }
-}
-
-fn lwr_limits() -> JointLimits<7> {
-    LWR4_LIMITS
 }

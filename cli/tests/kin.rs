@@ -40,6 +40,7 @@ fn matrix(v: &Value) -> Vec<Vec<f64>> {
 }
 
 const Q: &str = "0.4,-0.3,0.7,0.2,0.5,-0.3,-1.2,0.4,0.8,-0.6";
+const ARM_Q: &str = "0.2,0.5,-0.3,-1.2,0.4,0.8,-0.6";
 
 #[test]
 fn arm_only_zero_configuration_is_upright_at_1_1785_m() {
@@ -136,13 +137,7 @@ fn the_jacobian_is_6_by_n_and_matches_finite_differences_of_fk() {
             );
         }
     }
-    let v = json(&[
-        "kin",
-        "jac",
-        "--arm-only",
-        "--q",
-        "0.2,0.5,-0.3,-1.2,0.4,0.8,-0.6",
-    ]);
+    let v = json(&["kin", "jac", "--arm-only", "--q", ARM_Q]);
     let j = matrix(&v["jacobian"]);
     assert_eq!(j.len(), 6);
     assert!(j.iter().all(|row| row.len() == 7));
@@ -166,15 +161,7 @@ fn ik_returns_joint_rates_that_produce_the_twist() {
             assert!((got - want).abs() < 1e-4, "{extra:?}: {got} vs {want}");
         }
     }
-    let v = json(&[
-        "kin",
-        "ik",
-        "--arm-only",
-        "--q",
-        "0.2,0.5,-0.3,-1.2,0.4,0.8,-0.6",
-        "--twist",
-        &t,
-    ]);
+    let v = json(&["kin", "ik", "--arm-only", "--q", ARM_Q, "--twist", &t]);
     assert_eq!(numbers(&v["qdot"]).len(), 7);
 }
 
@@ -185,7 +172,7 @@ fn a_fast_twist_is_scaled_into_the_joint_velocity_limits() {
         "ik",
         "--arm-only",
         "--q",
-        "0.2,0.5,-0.3,-1.2,0.4,0.8,-0.6",
+        ARM_Q,
         "--twist",
         "0,0,0,0,0,50",
     ]);

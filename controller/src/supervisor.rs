@@ -272,13 +272,7 @@ impl Default for WatchdogConfig {
 impl WatchdogConfig {
     /// The limit of one link.
     pub fn limit(&self, link: Link) -> Duration {
-        let secs = match link {
-            Link::Haptic => self.haptic,
-            Link::Base => self.base,
-            Link::Arm => self.arm,
-            Link::Drone => self.drone,
-        };
-        Duration::from_secs_f64(secs.max(0.0))
+        Duration::from_secs_f64(self.limit_secs(link).max(0.0))
     }
 
     /// Every limit must be positive and at most 10 s.

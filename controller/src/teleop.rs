@@ -140,6 +140,14 @@ pub struct TeleopOutputs {
     pub diagnostics: Diagnostics,
 }
 
+/// The commands of one cycle, before the diagnostics are attached.
+struct Commands {
+    base: BaseCommand,
+    arm: Option<[f64; 7]>,
+    drone: DroneCommand,
+    force: Vector3<f64>,
+}
+
 /// The controller's state across cycles; see the module documentation.
 #[derive(Clone, Debug)]
 pub struct Teleop {
@@ -291,16 +299,20 @@ impl Teleop {
             q: self.q,
         };
         let mode = self.supervisor.mode();
-        let outputs = match (mode, &inputs.haptic) {
+        let commands = match (mode, &inputs.haptic) {
             (Mode::Engaged, Ok(haptic)) => {
                 self.engaged(inputs, haptic, &health, dt, &mut diagnostics)
             }
-            _ => self.hold(inputs, mode, &mut diagnostics),
+            _ => self.hold(inputs, mode),
         };
         diagnostics.q = self.q;
         TeleopOutputs {
+            mode,
+            base: commands.base,
+            arm: commands.arm,
+            drone: commands.drone,
+            force: commands.force,
             diagnostics,
-            ..outputs
         }
     }
 
@@ -338,7 +350,7 @@ impl Teleop {
         health: &Health,
         dt: f64,
         diagnostics: &mut Diagnostics,
-    ) -> TeleopOutputs {
+    ) -> Commands {
         // Paper algorithm steps 1-6 (Eqs. 1-6).
         let mapped =
             self.mapping
@@ -389,13 +401,11 @@ impl Teleop {
         let drone = self.drone_engaged(inputs, health, &mapped);
         diagnostics.mapping = Some(mapped);
         diagnostics.clik = Some(solution);
-        TeleopOutputs {
-            mode: Mode::Engaged,
+        Commands {
             base: BaseCommand::Twist(twist),
             arm: Some(arm),
             drone,
             force,
-            diagnostics: *diagnostics,
         }
     }
 
@@ -433,12 +443,7 @@ impl Teleop {
 
     /// The hold outputs of Disengaged, Fault and EStop (DESIGN 4.5). Only `Copy` values and
     /// matches: this path cannot panic or allocate.
-    fn hold(
-        &mut self,
-        inputs: &TeleopInputs,
-        mode: Mode,
-        diagnostics: &mut Diagnostics,
-    ) -> TeleopOutputs {
+    fn hold(&mut self, inputs: &TeleopInputs, mode: Mode) -> Commands {
         self.base_output = Twist2::ZERO;
         let base = if mode == Mode::EStop {
             BaseCommand::QuickStop
@@ -467,13 +472,11 @@ impl Teleop {
             Ok(d) => hover_if_airborne(d),
             Err(_) => DroneCommand::Idle,
         };
-        TeleopOutputs {
-            mode,
+        Commands {
             base,
             arm,
             drone,
             force: Vector3::zeros(),
-            diagnostics: *diagnostics,
         }
     }
 }

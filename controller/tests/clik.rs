@@ -732,8 +732,10 @@ fn a_sustained_turn_does_not_wind_the_arm_into_its_limits() {
         let rate = 0.3;
         let mut worst_error: f64 = 0.0;
         let mut saturated = 0;
-        for i in 1..=60_000 {
-            let angle = rate * f64::from(i) * DT;
+        // 5 ms steps: a minute of turning in 12 000 steps keeps the test quick in debug builds.
+        let dt = 0.005;
+        for i in 1..=12_000 {
+            let angle = rate * f64::from(i) * dt;
             let turn = nalgebra::Isometry3::rotation(nalgebra::Vector3::z() * angle);
             let pose = turn * start;
             let target = ClikTarget {
@@ -741,7 +743,7 @@ fn a_sustained_turn_does_not_wind_the_arm_into_its_limits() {
                 linear_velocity: nalgebra::Vector3::z().cross(&pose.translation.vector) * rate,
                 angular_velocity: nalgebra::Vector3::z() * rate,
             };
-            let s = clik.step(&q, &target, DT);
+            let s = clik.step(&q, &target, dt);
             worst_error = worst_error.max(s.position_error.norm());
             saturated |= s.saturated;
             q = s.q_next;

@@ -100,6 +100,25 @@ fn frames_run_from_the_base_to_the_flange() {
     assert!((frames[1].translation.vector - Vector3::new(0.0, 0.0, 0.3105)).norm() < 1e-12);
 }
 
+/// Every column of `jac` equals the central finite difference of `fk` at `q` to 1e-6.
+fn assert_matches_finite_differences<const N: usize>(
+    jac: &nalgebra::SMatrix<f64, 6, N>,
+    fk: impl Fn(&[f64; N]) -> Isometry3<f64> + Copy,
+    q: &[f64; N],
+) {
+    for k in 0..N {
+        let numeric = numeric_column(fk, q, k);
+        for r in 0..6 {
+            assert!(
+                (jac[(r, k)] - numeric[r]).abs() < 1e-6,
+                "q = {q:?}, row {r}, column {k}: {} vs {}",
+                jac[(r, k)],
+                numeric[r]
+            );
+        }
+    }
+}
+
 #[test]
 fn the_arm_jacobian_matches_finite_differences() {
     let arm = ArmKinematics::lwr4();
@@ -113,17 +132,7 @@ fn the_arm_jacobian_matches_finite_differences() {
         let (tcp, jac) = arm.jacobian(&q, &tool);
         let fk = |q: &[f64; ARM_DOF]| arm.forward(q) * tool;
         assert!((tcp.translation.vector - fk(&q).translation.vector).norm() < 1e-12);
-        for k in 0..ARM_DOF {
-            let numeric = numeric_column(fk, &q, k);
-            for r in 0..6 {
-                assert!(
-                    (jac[(r, k)] - numeric[r]).abs() < 1e-6,
-                    "q = {q:?}, row {r}, column {k}: {} vs {}",
-                    jac[(r, k)],
-                    numeric[r]
-                );
-            }
-        }
+        assert_matches_finite_differences(&jac, fk, &q);
     }
 }
 
@@ -135,17 +144,7 @@ fn the_whole_body_jacobian_matches_finite_differences() {
         let q = random_body(&mut rng);
         let (tcp, jac) = body.jacobian(&q);
         assert!((tcp.translation.vector - body.tcp(&q).translation.vector).norm() < 1e-12);
-        for k in 0..WHOLE_BODY_DOF {
-            let numeric = numeric_column(|q| body.tcp(q), &q, k);
-            for r in 0..6 {
-                assert!(
-                    (jac[(r, k)] - numeric[r]).abs() < 1e-6,
-                    "q = {q:?}, row {r}, column {k}: {} vs {}",
-                    jac[(r, k)],
-                    numeric[r]
-                );
-            }
-        }
+        assert_matches_finite_differences(&jac, |q| body.tcp(q), &q);
     }
 }
 
