@@ -2,3 +2,6 @@
 #![deny(missing_docs)]
 
 pub mod at;
+pub mod config_dump;
+pub mod navdata;
+pub mod pave;
