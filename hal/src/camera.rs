@@ -270,6 +270,22 @@ macro_rules! forward_flying_camera {
 }
 forward_flying_camera!(&mut T, Box<T>);
 
+/// A camera fixed on a drone's body `d`: the camera frame `c` in `d` for an optical axis
+/// pointing forward and pitched down by `pitch` (rad), image X to the body's right, at `offset`
+/// (m, body frame).
+pub fn pitched_camera_mount(pitch: f64, offset: [f64; 3]) -> Isometry3<f64> {
+    let (s, c) = pitch.sin_cos();
+    let z = Vector3::new(c, 0.0, -s);
+    let x = Vector3::new(0.0, -1.0, 0.0);
+    let y = z.cross(&x);
+    let rotation =
+        nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_columns(&[x, y, z]));
+    Isometry3::from_parts(
+        crate::types::Translation3::from(Vector3::from(offset)),
+        crate::types::UnitQuaternion::from_rotation_matrix(&rotation),
+    )
+}
+
 /// The yaw of a pose about the vertical (ZYX Euler yaw, `atan2(r21, r11)`), rad.
 pub fn yaw_of(pose: &Isometry3<f64>) -> f64 {
     let m = pose.rotation.to_rotation_matrix();

@@ -2,12 +2,12 @@
 
 use std::sync::Arc;
 
-use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+use nalgebra::Vector3;
 use parking_lot::Mutex;
 use serde::Deserialize;
 use tandem_hal::{
     CameraLimits, DroneState, DroneVelocity, ErrorType, FlightState, FlyingCamera, Isometry3,
-    MonoTime, Translation3, types::wrap_angle,
+    MonoTime, types::wrap_angle,
 };
 
 use crate::config::{InvalidConfig, finite, in_range, non_negative, positive};
@@ -172,15 +172,7 @@ impl SimDroneConfig {
     /// The camera frame `c` in the body frame `d`: optical axis forward, pitched down by
     /// `camera_pitch`, image X to the body's right.
     pub fn camera_mount(&self) -> Isometry3<f64> {
-        let (s, c) = self.camera_pitch.sin_cos();
-        let z = Vector3::new(c, 0.0, -s);
-        let x = Vector3::new(0.0, -1.0, 0.0);
-        let y = z.cross(&x);
-        let rotation = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z]));
-        Isometry3::from_parts(
-            Translation3::from(Vector3::from(self.camera_offset)),
-            UnitQuaternion::from_rotation_matrix(&rotation),
-        )
+        tandem_hal::camera::pitched_camera_mount(self.camera_pitch, self.camera_offset)
     }
 }
 
