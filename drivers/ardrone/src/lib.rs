@@ -2,6 +2,15 @@
 #![deny(missing_docs)]
 
 pub mod at;
+mod config;
 pub mod config_dump;
+mod driver;
+mod error;
 pub mod navdata;
 pub mod pave;
+pub mod session;
+
+pub use config::{ArDroneConfig, GRAVITY};
+pub use driver::{ArDrone, ArDroneHandle};
+pub use error::ArDroneError;
+pub use session::{LinkPhase, LinkStats, Session};
