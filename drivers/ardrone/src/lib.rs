@@ -9,8 +9,10 @@ mod error;
 pub mod navdata;
 pub mod pave;
 pub mod session;
+mod video;
 
 pub use config::{ArDroneConfig, GRAVITY};
 pub use driver::{ArDrone, ArDroneHandle};
 pub use error::ArDroneError;
 pub use session::{LinkPhase, LinkStats, Session};
+pub use video::VideoStream;
