@@ -810,10 +810,15 @@ pub struct GpsFix {
     pub firmware_status: u32,
 }
 
-/// The 480-byte GPS option of fw 2.4.7: [`GpsFix`], then receiver fields at the offsets of
-/// paparazzi's `at_com.h` (as used by clj-drone's decoder of the same node-ar-drone 2cef874
-/// capture). The bytes between the named fields are not decoded and encode as zeros.
-/// Offsets below are from the start of the option's data (after its 4-byte header).
+/// The 480-byte GPS option of fw 2.4.7 (ardrone.md 3.4): [`GpsFix`], then receiver fields at
+/// the offsets of paparazzi's `at_com.h`, as clj-drone decodes the node-ar-drone 2cef874
+/// capture (`node-ar-drone_navdata_fw247_2cef874.bin`). The bytes between the named fields are
+/// not decoded and encode as zeros. Offsets below are from the start of the option's data
+/// (after its 4-byte header).
+///
+/// That capture holds `nn e3 nn e3` words every 16 bytes (data offsets 12 + 16k) over some
+/// fields (the high half of `longitude_deg`, `hdop`, `last_frame_timestamp` ...): values there
+/// are what the drone sent, not plausible readings.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct GpsFw247 {
     /// Data offsets 0..212: the fields shared with fw 2.4.8.
