@@ -1,6 +1,7 @@
 #![doc = include_str!("../README.md")]
 #![deny(missing_docs)]
 
+mod ardrone;
 mod arm;
 mod base;
 mod config;
@@ -12,6 +13,9 @@ mod operator;
 mod scenario;
 mod world;
 
+pub use ardrone::{
+    ArDroneEmulator, ArDroneEmulatorConfig, EmulatorAddresses, EmulatorError, EmulatorStats,
+};
 pub use arm::{SimArm, SimLwr, SimLwrConfig};
 pub use base::{SimBaseConfig, SimOmniBase, WheelConfig};
 pub use drone::{SimDrone, SimDroneConfig};
