@@ -18,6 +18,10 @@ use tandem_ardrone::navdata::{self, ControlState, DroneStateFlags, Navdata};
 use tandem_ardrone::pave::{self, FrameType, PaveReader};
 use tandem_hal::{Error as _, FlightState, FlyingCamera, MonoTime, MonotonicClock};
 use tandem_sim::{ArDroneEmulator, ArDroneEmulatorConfig, EmulatorError};
+use tandem_test_support::{CountingAllocator, counted};
+
+#[global_allocator]
+static GLOBAL: CountingAllocator = CountingAllocator;
 
 const MS: Duration = Duration::from_millis(1);
 /// A failsafe for blocking reads, never a synchronisation.
@@ -556,12 +560,15 @@ fn two_seconds_of_silence_lose_the_link_and_a_new_handshake_recovers() {
     assert!(rig.idle(Duration::from_secs(1), 10 * MS).is_empty());
     assert_eq!(rig.flight(), FlightState::Hovering);
 
-    // A new client: wake-up, then commands from 1 (the counter was reset).
-    rig.seq = 0;
+    // A new client: wake-up, then commands numbered from 5, below the last accepted one
+    // but fresh: the counter was reset.
+    assert!(rig.seq > 100);
+    rig.seq = 4;
     rig.wake();
     rig.send(&[AtCommand::ComWdg, TAKEOFF, HOVER]);
     rig.pump(MS);
     assert!(!rig.flags().contains(DroneStateFlags::COM_LOST));
+    assert_eq!(rig.emu.stats().stale_commands, 0);
     let packet = rig.recv();
     assert_eq!(packet.sequence, 1, "a new navdata session");
     assert!(packet.state.contains(DroneStateFlags::NAVDATA_BOOTSTRAP));
@@ -609,9 +616,13 @@ fn emergency_toggles_on_rising_edges_of_bit_8() {
         falling.last().unwrap().demo.unwrap().control_state,
         ControlState::Default
     );
-    // Holding bit 8 does not toggle again.
-    let down = rig.hold(Duration::from_secs(2), emergency(true), HOVER);
-    assert!(rig.flags().contains(DroneStateFlags::EMERGENCY));
+    // Holding bit 8 does not toggle again, in the air or on the ground.
+    let mut down = Vec::new();
+    for _ in 0..70 {
+        down.extend(rig.hold(Duration::from_millis(30), emergency(true), HOVER));
+        assert!(rig.flags().contains(DroneStateFlags::EMERGENCY));
+        assert_eq!(rig.flight(), FlightState::Emergency);
+    }
     assert_eq!(rig.altitude(), 0.0);
     assert_eq!(
         down.last().unwrap().demo.unwrap().control_state,
@@ -880,6 +891,53 @@ fn malformed_commands_are_counted_and_the_good_ones_applied() {
 }
 
 #[test]
+fn a_low_battery_sets_vbat_low_lands_and_refuses_take_off() {
+    let mut rig = Rig::new();
+    rig.wake();
+    rig.config("general:navdata_demo", "TRUE");
+    rig.airborne();
+    assert!(!rig.flags().contains(DroneStateFlags::VBAT_LOW));
+    rig.emu.drone().set_battery(0.1);
+    let got = rig.hold(Duration::from_millis(100), TAKEOFF, HOVER);
+    assert!(rig.flags().contains(DroneStateFlags::VBAT_LOW));
+    let last = got.last().unwrap();
+    assert!(last.state.contains(DroneStateFlags::VBAT_LOW));
+    assert_eq!(last.demo.unwrap().battery_percent, 10);
+    assert_eq!(last.demo.unwrap().control_state, ControlState::Landing);
+    rig.hold(Duration::from_secs(5), TAKEOFF, HOVER);
+    assert_eq!(rig.flight(), FlightState::Landed);
+}
+
+#[test]
+fn navdata_options_add_options_to_demo_packets() {
+    let mut rig = Rig::new();
+    rig.wake();
+    rig.config("general:navdata_demo", "TRUE");
+    let mask = (1u32 | 1 << 1 | 1 << 26).to_string();
+    rig.send(&[
+        AtCommand::ConfigIds {
+            session: "00000000",
+            profile: "00000000",
+            application: "00000000",
+        },
+        AtCommand::Config {
+            key: "general:navdata_options",
+            value: &mask,
+        },
+    ]);
+    rig.pump(MS);
+    rig.drain();
+    let got = rig.idle(Duration::from_millis(200), 10 * MS);
+    let packet = got.last().unwrap();
+    assert!(packet.state.contains(DroneStateFlags::NAVDATA_DEMO));
+    assert!(packet.demo.is_some() && packet.time.is_some() && packet.wifi.is_some());
+    assert_eq!(packet.raw_measures, None);
+    assert_eq!(packet.option_count, 3);
+    // The drone's clock counts from start-up.
+    assert!((packet.time.unwrap().as_secs_f64() - 0.2).abs() < 0.1);
+}
+
+#[test]
 fn ftrim_on_the_ground_and_calib_in_flight_are_accepted() {
     let mut rig = Rig::new();
     rig.send(&[AtCommand::Ftrim, AtCommand::Calib { device: 0 }]);
@@ -968,6 +1026,54 @@ fn a_port_in_use_is_a_named_bind_error() {
         matches!(error, EmulatorError::Bind { socket: "at", .. }),
         "{error}"
     );
+}
+
+#[test]
+fn the_per_datagram_path_does_not_allocate_after_start_up() {
+    let mut rig = Rig::new();
+    rig.wake();
+    rig.config("general:navdata_demo", "FALSE");
+    rig.airborne();
+    let mut buffer = [0u8; 4096];
+    let at = rig.emu.addresses().at;
+    let mut flight = |rig: &mut Rig, i: u32| {
+        let mut datagram = Datagram::new();
+        let seq = 10_000 + 5 * i;
+        datagram.push(seq, &TAKEOFF).unwrap();
+        datagram.push(seq + 1, &pcmd(0.1, -0.2, 0.1, 0.3)).unwrap();
+        datagram.push(seq + 2, &AtCommand::ComWdg).unwrap();
+        let config = AtCommand::Config {
+            key: "control:altitude_max",
+            value: if i.is_multiple_of(2) { "5000" } else { "6000" },
+        };
+        datagram.push(seq + 3, &config).unwrap();
+        datagram
+            .push(
+                seq + 4,
+                &AtCommand::Ctrl {
+                    mode: 5,
+                    argument: 0,
+                },
+            )
+            .unwrap();
+        rig.at.send_to(datagram.as_bytes(), at).unwrap();
+        rig.now += 5 * MS;
+        rig.emu.pump(rig.now).unwrap();
+        let (len, _) = rig.nav.recv_from(&mut buffer).unwrap();
+        assert!(len > 24);
+    };
+    rig.drain();
+    for i in 0..20 {
+        flight(&mut rig, i);
+    }
+    let ((), allocations) = counted(|| {
+        for i in 20..400 {
+            flight(&mut rig, i);
+        }
+    });
+    assert_eq!(allocations, 0);
+    assert_eq!(rig.emu.stats().malformed_commands, 0);
+    assert_eq!(rig.emu.config_value("control:altitude_max"), Some("6000"));
 }
 
 /// A datagram of good commands, damaged ones, or noise.
