@@ -210,7 +210,20 @@ impl tandem_hal::Error for EmulatorError {
 ///   the demo option and the supported ones of `general:navdata_options`) or full (200 Hz:
 ///   demo, time, raw_measures, euler_angles, pwm, altitude, pressure_raw, magneto,
 ///   wind_speed, kalman_pressure, wifi). The sequence starts at 1 and restarts at 1 after a
-///   lost link (this project's model). At most one packet per `pump`.
+///   lost link (this project's model). At most one packet per `pump`. VISION_DETECT (tag 16,
+///   in the default `navdata_options`) is not sent: the codec has no layout for it, so a
+///   default demo packet is 172 bytes, not the drone's 500.
+/// - **Demo values** (conventions.md): control state from the flight (in emergency Landed on
+///   the ground, Default while falling; HOVERING_LOST_COM as the minor state while hovering
+///   without a link), battery %, theta/phi from the commanded tilt (mdeg, + nose up, + right
+///   wing down), psi (mdeg, + clockwise, from the drone's yaw estimate), altitude mm, body
+///   velocities mm/s (x forward, y right, z down). State bits: FLY from take-off to
+///   touch-down, VBAT_LOW from the battery, EMERGENCY, COMMAND_ACK, COM_LOST, COM_WATCHDOG,
+///   NAVDATA_DEMO/BOOTSTRAP, and ALTITUDE, CAMERA, PIC_VERSION and the four thread bits always.
+/// - **FTRIM / CALIB**: counted when on the ground / in flight, otherwise ignored; other
+///   commands (PMODE, MISC, LED, ANIM ...) are accepted without effect.
+/// - **TCP**: at most 8 clients per port; writes are non-blocking, a client with more than
+///   2 MiB (video) or 1 MiB (control) queued, or that closed, is dropped.
 ///
 /// Inputs read by a `pump` are taken as received at the time of the previous `pump` (the
 /// world has been stepped to it), then the world is stepped to `now`.

@@ -8,8 +8,9 @@ use serde::Deserialize;
 use crate::config::{InvalidConfig, non_negative, positive};
 use crate::drone::SimDroneConfig;
 
-/// Configuration of [`ArDroneEmulator`](super::ArDroneEmulator) (TOML section
-/// `[drone.emulator]`): where it listens, the dynamics it flies and its video source.
+/// Configuration of [`ArDroneEmulator`](super::ArDroneEmulator): where it listens, the
+/// dynamics it flies and its video source. Deserialises (TOML) with unknown keys rejected and
+/// every key optional.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 #[non_exhaustive]
@@ -25,7 +26,7 @@ pub struct ArDroneEmulatorConfig {
     /// TCP port of the control channel, the configuration dump (default 5559); 0 picks an
     /// ephemeral port.
     pub control_port: u16,
-    /// The flight dynamics flown (section `[drone.emulator.drone]`). Its `max_altitude` is a
+    /// The flight dynamics flown (sub-table `drone`). Its `max_altitude` is a
     /// hard ceiling above the drone's own `control:altitude_max`.
     pub drone: SimDroneConfig,
     /// Drag of the tilt-to-speed model, 1/s (default 1.0): a tilt `a` held gives the steady
