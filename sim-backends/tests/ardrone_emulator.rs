@@ -968,6 +968,22 @@ fn next_deadline_names_the_next_packet_and_watchdog() {
 }
 
 #[test]
+fn a_flood_of_datagrams_is_read_over_several_pumps() {
+    let mut rig = Rig::new();
+    // 200 small datagrams fit in a loopback socket's default receive buffer.
+    for _ in 0..200 {
+        rig.send(&[AtCommand::ComWdg]);
+    }
+    rig.pump(MS);
+    assert_eq!(rig.emu.stats().at_datagrams, 128);
+    assert_eq!(rig.emu.next_deadline(), rig.now, "come back at once");
+    rig.pump(MS);
+    assert_eq!(rig.emu.stats().at_datagrams, 200);
+    assert_eq!(rig.emu.stats().at_commands, 200);
+    assert!(rig.emu.next_deadline() > rig.now);
+}
+
+#[test]
 fn run_serves_in_real_time_until_stopped() {
     let stop = AtomicBool::new(true);
     let mut emu = ArDroneEmulator::bind(&config(), MonoTime::ZERO).unwrap();

@@ -29,7 +29,7 @@ use video::Video;
 const RECV_BUFFER: usize = 2048;
 
 /// Most datagrams read from one UDP socket per `pump`, so a flood cannot hold it forever.
-const MAX_DATAGRAMS_PER_PUMP: usize = 256;
+const MAX_DATAGRAMS_PER_PUMP: usize = 128;
 
 /// Most clients per TCP port.
 const MAX_TCP_CLIENTS: usize = 8;
@@ -259,6 +259,8 @@ pub struct ArDroneEmulator {
     next_frame: MonoTime,
     recv_buffer: Box<[u8]>,
     send_buffer: Box<[u8]>,
+    /// A UDP socket still had datagrams when the per-pump limit was reached.
+    input_backlog: bool,
 }
 
 impl core::fmt::Debug for ArDroneEmulator {
@@ -350,6 +352,7 @@ impl ArDroneEmulator {
             next_frame: now,
             recv_buffer: vec![0; RECV_BUFFER].into_boxed_slice(),
             send_buffer: vec![0; NAVDATA_MAX_SIZE].into_boxed_slice(),
+            input_backlog: false,
         })
     }
 
@@ -370,8 +373,9 @@ impl ArDroneEmulator {
     pub fn pump(&mut self, now: MonoTime) -> Result<(), EmulatorError> {
         let received_at = self.machine.now();
         self.accept_clients()?;
-        self.receive_wakeups(received_at)?;
-        self.receive_commands(received_at)?;
+        let wakeups_left = self.receive_wakeups(received_at)?;
+        let commands_left = self.receive_commands(received_at)?;
+        self.input_backlog = wakeups_left || commands_left;
         self.serve_control();
         self.machine.advance(now);
         if core::mem::take(&mut self.machine.link_lost_event) {
@@ -387,9 +391,14 @@ impl ArDroneEmulator {
     }
 
     /// The latest time [`pump`](Self::pump) must run again: the next navdata packet, video
-    /// frame, watchdog deadline or TCP retry, and at most 20 ms after the last `pump`.
+    /// frame, watchdog deadline or TCP retry, and at most 20 ms after the last `pump`; the
+    /// last `pump`'s time itself when it left datagrams unread (at most 128 per socket and
+    /// `pump`, so a flood cannot hold it).
     pub fn next_deadline(&self) -> MonoTime {
         let now = self.machine.now();
+        if self.input_backlog {
+            return now;
+        }
         let mut deadline = now + HOUSEKEEPING;
         if self.navdata_client.is_some() {
             deadline = deadline.min(self.next_navdata);
@@ -501,7 +510,8 @@ impl ArDroneEmulator {
 
     /// Navdata wake-ups (ardrone.md 3.1): any datagram (the SDK sends int32 1, node-ar-drone
     /// one byte 1) registers its source as the client, replacing the previous one.
-    fn receive_wakeups(&mut self, at: MonoTime) -> Result<(), EmulatorError> {
+    /// Returns whether datagrams were left unread.
+    fn receive_wakeups(&mut self, at: MonoTime) -> Result<bool, EmulatorError> {
         for _ in 0..MAX_DATAGRAMS_PER_PUMP {
             let mut probe = [0u8; 16];
             match self.navdata.recv_from(&mut probe) {
@@ -512,7 +522,7 @@ impl ArDroneEmulator {
                         self.next_navdata = at;
                     }
                 }
-                Err(e) if would_block(&e) => break,
+                Err(e) if would_block(&e) => return Ok(false),
                 Err(e) if ignorable(&e) => {}
                 Err(source) => {
                     return Err(EmulatorError::Io {
@@ -523,10 +533,12 @@ impl ArDroneEmulator {
                 }
             }
         }
-        Ok(())
+        Ok(true)
     }
 
-    fn receive_commands(&mut self, at: MonoTime) -> Result<(), EmulatorError> {
+    /// Every AT datagram (at most [`MAX_DATAGRAMS_PER_PUMP`]); returns whether some were left
+    /// unread.
+    fn receive_commands(&mut self, at: MonoTime) -> Result<bool, EmulatorError> {
         for _ in 0..MAX_DATAGRAMS_PER_PUMP {
             match self.at.recv_from(&mut self.recv_buffer) {
                 Ok((len, _)) => {
@@ -536,7 +548,7 @@ impl ArDroneEmulator {
                         self.machine.command(command, at);
                     }
                 }
-                Err(e) if would_block(&e) => break,
+                Err(e) if would_block(&e) => return Ok(false),
                 Err(e) if ignorable(&e) => {}
                 Err(source) => {
                     return Err(EmulatorError::Io {
@@ -547,7 +559,7 @@ impl ArDroneEmulator {
                 }
             }
         }
-        Ok(())
+        Ok(true)
     }
 
     /// CTRL 4 and 6 (ardrone.md 2.5, 4): the dump, `section:key = value` lines and a NUL, to
