@@ -1,7 +1,7 @@
 //! The driver's per-packet and per-tick work without sockets: one demo navdata packet taken
 //! (decode, sequence check, state, dead reckoning) and one 30 Hz datagram built (velocity loop,
 //! REF, PCMD), on a session that is flying.
-#![allow(missing_docs, clippy::unwrap_used)]
+#![allow(missing_docs, clippy::unwrap_used, clippy::indexing_slicing)]
 
 use core::time::Duration;
 use std::hint::black_box;

@@ -114,6 +114,9 @@ impl<C: Clock> ArDrone<C> {
     /// configuration dump is being read.
     pub fn pump(&mut self) {
         let now = self.clock.now();
+        if self.session.poll_link(now) {
+            self.discard_navdata();
+        }
         self.receive_navdata(now);
         if self.session.poll_wakeup(now) {
             self.send_to_navdata_port();
@@ -147,6 +150,11 @@ impl<C: Clock> ArDrone<C> {
                 Err(_) => break,
             }
         }
+    }
+
+    /// Drops what waits in the navdata socket: packets from before a stall.
+    fn discard_navdata(&mut self) {
+        while self.navdata_socket.recv_from(&mut self.buffer).is_ok() {}
     }
 
     fn send_to_navdata_port(&mut self) {
@@ -289,9 +297,6 @@ impl<C: Clock + 'static> ArDrone<C> {
             .navdata_socket
             .try_clone()
             .map_err(ArDroneError::io("clone the navdata socket"))?;
-        wait_socket
-            .set_nonblocking(false)
-            .map_err(ArDroneError::io("make the wait socket blocking"))?;
         let shared = Arc::new(Mutex::new(self));
         let stop = Arc::new(AtomicBool::new(false));
         let thread = {
@@ -310,21 +315,34 @@ impl<C: Clock + 'static> ArDrone<C> {
     }
 }
 
-/// The I/O thread: pump, then wait for navdata or the next deadline. The wait is the socket's
-/// read timeout on a peek, so arriving navdata wakes it at once.
+/// The I/O thread: pump, then wait for navdata or the next deadline. The wait is a blocking
+/// peek with a read timeout, so arriving navdata wakes it at once. The clone shares the
+/// socket's blocking flag, so the socket is blocking only during that peek, with the driver
+/// locked out of it by the mutex everywhere else.
 fn io_loop<C: Clock>(shared: &Mutex<ArDrone<C>>, stop: &AtomicBool, wait_socket: &UdpSocket) {
     let mut probe = [0u8; 1];
     while !stop.load(Ordering::Acquire) {
-        let wait = {
-            let mut drone = shared.lock();
-            drone.pump();
-            let now = drone.clock.now();
-            drone.next_deadline().saturating_duration_since(now)
-        };
-        let wait = wait.clamp(Duration::from_micros(500), Duration::from_millis(20));
-        if wait_socket.set_read_timeout(Some(wait)).is_ok() {
+        let mut drone = shared.lock();
+        drone.pump();
+        let now = drone.clock.now();
+        let wait = drone
+            .next_deadline()
+            .saturating_duration_since(now)
+            .clamp(Duration::from_micros(500), Duration::from_millis(20));
+        drop(drone);
+        let blocking = wait_socket.set_nonblocking(false).is_ok()
+            && wait_socket.set_read_timeout(Some(wait)).is_ok();
+        if blocking {
             let _ = wait_socket.peek_from(&mut probe);
         }
+        // Non-blocking again before anyone pumps: `pump` drains the socket.
+        let guard = shared.lock();
+        if wait_socket.set_nonblocking(true).is_err() {
+            // Without a non-blocking socket pumping would block: stop the thread; the drone's
+            // own watchdog then lands it, and the handle's state goes stale.
+            return;
+        }
+        drop(guard);
     }
 }
 

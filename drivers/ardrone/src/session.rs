@@ -186,6 +186,7 @@ pub struct Session {
     next_seq: u32,
     next_tick: MonoTime,
     last_tick: Option<MonoTime>,
+    last_poll: Option<MonoTime>,
 
     phase: LinkPhase,
     last_navdata: Option<MonoTime>,
@@ -231,6 +232,7 @@ impl Session {
             next_seq: 1,
             next_tick: now,
             last_tick: None,
+            last_poll: None,
             phase: LinkPhase::Connecting,
             last_navdata: None,
             last_navdata_seq: 0,
@@ -430,6 +432,25 @@ impl Session {
         }
     }
 
+    /// Checks the link at the start of a round of I/O, and returns whether it has just been
+    /// declared lost. It is lost when navdata has been silent beyond `navdata_timeout`, or when
+    /// the caller itself has not been here for that long (a stalled process): then the navdata
+    /// waiting in the socket is older than it looks, and the caller should discard it rather
+    /// than hand it to [`handle_navdata`](Session::handle_navdata) as fresh.
+    pub fn poll_link(&mut self, now: MonoTime) -> bool {
+        let stalled = self
+            .last_poll
+            .is_some_and(|t| now.saturating_duration_since(t) > self.navdata_timeout);
+        self.last_poll = Some(now);
+        if stalled {
+            self.lose_link(now);
+            return true;
+        }
+        let was = self.phase;
+        self.check_link(now);
+        was != LinkPhase::Connecting && self.phase == LinkPhase::Connecting
+    }
+
     /// Whether a navdata wake-up (ardrone.md 3.1) is to be sent now.
     pub fn poll_wakeup(&mut self, now: MonoTime) -> bool {
         self.check_link(now);
@@ -445,14 +466,20 @@ impl Session {
     /// again (sequence back to 1, navdata tracking reset, start-up configuration again).
     fn check_link(&mut self, now: MonoTime) {
         if self.phase != LinkPhase::Connecting && !self.is_fresh(now) {
-            self.phase = LinkPhase::Connecting;
-            self.next_seq = 1;
-            self.last_navdata_seq = 0;
-            self.next_wakeup = now;
-            self.comwdg_due = false;
-            self.stats.reconnects += 1;
-            self.queue_startup();
+            self.lose_link(now);
         }
+    }
+
+    fn lose_link(&mut self, now: MonoTime) {
+        if self.phase != LinkPhase::Connecting {
+            self.stats.reconnects += 1;
+        }
+        self.phase = LinkPhase::Connecting;
+        self.next_seq = 1;
+        self.last_navdata_seq = 0;
+        self.next_wakeup = now;
+        self.comwdg_due = false;
+        self.queue_startup();
     }
 
     /// Takes one navdata datagram (already checked to come from the drone) received at `now`.
@@ -817,7 +844,11 @@ impl Session {
                 }
             }
         }
-        if self.phase == LinkPhase::Configuring && self.startup_left == 0 {
+        if self.phase == LinkPhase::Configuring
+            && self.startup_left == 0
+            && self.step == ConfigStep::Idle
+            && !self.flags.contains(DroneStateFlags::COMMAND_ACK)
+        {
             self.phase = LinkPhase::Ready;
         }
     }

@@ -30,8 +30,9 @@ impl VideoStream {
     /// # Errors
     /// [`ArDroneError::Io`] when the port does not accept the connection within `timeout`.
     pub fn connect(address: SocketAddr, timeout: Duration) -> Result<Self, ArDroneError> {
-        let stream = TcpStream::connect_timeout(&address, timeout)
-            .map_err(ArDroneError::io(format!("connect to the video port {address}")))?;
+        let stream = TcpStream::connect_timeout(&address, timeout).map_err(ArDroneError::io(
+            format!("connect to the video port {address}"),
+        ))?;
         stream
             .set_read_timeout(Some(DEFAULT_READ_TIMEOUT))
             .map_err(ArDroneError::io("set the video socket's timeout"))?;
