@@ -147,6 +147,8 @@ pub enum DroneBackend {
     /// [`SimDrone`], configured by `[drone.sim]`.
     #[default]
     Sim,
+    /// A Parrot AR.Drone 2.0 ([`tandem_ardrone::ArDrone`]), configured by `[drone.ardrone]`.
+    Ardrone,
 }
 
 /// `[haptic]`: the backend, and each backend's parameters in its own table, so that switching
@@ -192,6 +194,9 @@ pub struct DroneSection {
     pub backend: DroneBackend,
     /// `[drone.sim]`.
     pub sim: SimDroneConfig,
+    /// `[drone.ardrone]`: the real drone's address, ports and limits (also what `tandem drone`
+    /// connects to with `--config`).
+    pub ardrone: tandem_ardrone::ArDroneConfig,
 }
 
 /// A whole rig: every device and the rig-wide settings. Every section is optional and
@@ -333,6 +338,10 @@ impl RigConfig {
             .sim
             .validate()
             .map_err(|e| e.within("drone.sim"))?;
+        self.drone
+            .ardrone
+            .validate()
+            .map_err(|e| e.within("drone.ardrone"))?;
         self.controller
             .validate()
             .map_err(|e| e.within("controller"))?;

@@ -9,6 +9,7 @@ use tandem_cli::config::{DEFAULT_RIG, RigConfig};
 use tandem_cli::kin;
 use tandem_controller::clik::Pseudoinverse;
 
+mod drone;
 mod sim;
 
 /// Teleoperate a mobile manipulator and a free-flying camera from one haptic device.
@@ -29,6 +30,9 @@ enum Command {
     Kin(KinCommand),
     /// Run the paper's virtual user study on simulated devices and print the score.
     Sim(sim::SimArgs),
+    /// Bring up a Parrot AR.Drone 2.0, or emulate one.
+    #[command(subcommand)]
+    Drone(drone::DroneCommand),
 }
 
 /// Joint values, mount and tool, shared by every `tandem kin` subcommand.
@@ -171,6 +175,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             print_json(&request.ik(t, pseudoinverse), args.compact)
         }
         Command::Sim(args) => sim::run(&args),
+        Command::Drone(command) => drone::run(command),
         Command::Config(ConfigCommand::PrintDefault) => {
             print!("{DEFAULT_RIG}");
             Ok(())

@@ -745,3 +745,19 @@ fn the_config_dump_request_waits_for_a_clear_ack() {
     assert!(b.tick().iter().any(|(_, c)| *c == Sent::Ctrl { mode: 4 }));
     assert!(!b.session.config_dump_pending());
 }
+
+#[test]
+fn a_stalled_caller_discards_old_navdata_and_reconnects() {
+    let mut b = Bench::new();
+    b.handshake(DroneStateFlags::NAVDATA_DEMO, demo(ControlState::Landed));
+    assert!(!b.session.poll_link(b.now()));
+    // The caller comes back 0.6 s later: whatever waits in the socket is too old to trust.
+    b.now_ms += 600;
+    assert!(b.session.poll_link(b.now()));
+    assert_eq!(b.session.phase(), LinkPhase::Connecting);
+    assert_eq!(b.session.stats().reconnects, 1);
+    // Regular rounds are not a stall.
+    b.now_ms += 20;
+    assert!(!b.session.poll_link(b.now()));
+    assert_eq!(b.session.stats().reconnects, 1);
+}
