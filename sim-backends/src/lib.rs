@@ -7,6 +7,7 @@ mod base;
 mod config;
 mod drone;
 mod error;
+pub mod fri;
 mod haptic;
 pub mod noise;
 mod operator;
@@ -20,6 +21,11 @@ pub use arm::{SimArm, SimLwr, SimLwrConfig};
 pub use base::{SimBaseConfig, SimOmniBase, WheelConfig};
 pub use drone::{SimDrone, SimDroneConfig};
 pub use error::SimError;
+pub use fri::{
+    CART_MIRROR_TOLERANCE, EVENT_LOG_CAPACITY, KRC_DEFAULT_PORT, KrcEmulator, KrcEmulatorConfig,
+    KrcError, KrcEvent, KrcEventKind, KrcMessage, KrcStats, MAX_CYCLE, MAX_WINDOW, MIN_CYCLE,
+    MIRROR_TOLERANCE, NetworkFaults, POWER_ON, QualityModel,
+};
 pub use haptic::{
     HapticInput, HapticInputConfig, HapticRecording, HapticSource, InputSource, RecordingError,
     SimHaptic, SimHapticConfig, Still,
