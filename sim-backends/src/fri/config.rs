@@ -63,12 +63,11 @@ impl Default for KrcEmulatorConfig {
 }
 
 impl KrcEmulatorConfig {
-    /// The same configuration with an ephemeral KRC port (0) and measurements sent to
-    /// `remote`: for tests.
+    /// The same configuration with an ephemeral KRC port (0): for tests, which then set
+    /// [`remote`](Self::remote) to their own socket's address.
     #[must_use]
-    pub fn ephemeral(mut self, remote: SocketAddr) -> Self {
+    pub fn ephemeral(mut self) -> Self {
         self.port = 0;
-        self.remote = remote;
         self
     }
 

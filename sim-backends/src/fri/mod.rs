@@ -149,7 +149,8 @@ struct Delayed {
 ///   `friStart` ("cmdFlags changed during cmd mode"); a flag the control mode needs missing
 ///   ("cmd.jntPos / cmd.cartPos / cmd.addJntTrq ... not properly initialized"); a jntPos
 ///   beyond the LWR 4+ position limits or not finite ("commanded joint position outside
-///   limits"); a step from the setpoint faster than the arm's velocity limits over the
+///   limits"); a step from the setpoint faster than the arm's velocity limits (LWR 4+ times
+///   `arm.velocity_scale`) over the
 ///   cycles between the two commands' reflSeqCounts ("excessive commanded joint speed").
 ///   `friStart` refuses, with an event, below quality OK, with the drives off, and when the
 ///   last command's jntPos is more than [`MIRROR_TOLERANCE`] from the setpoint ("FRI
@@ -169,7 +170,8 @@ struct Delayed {
 /// use tandem_sim::{KrcEmulator, KrcEmulatorConfig};
 ///
 /// let remote = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
-/// let config = KrcEmulatorConfig::default().ephemeral(remote.local_addr().unwrap());
+/// let mut config = KrcEmulatorConfig::default().ephemeral();
+/// config.remote = remote.local_addr().unwrap();
 /// let mut krc = KrcEmulator::bind(&config, MonoTime::ZERO).unwrap();
 /// let now = MonoTime::from_secs_f64(0.001);
 /// krc.fri_open(Duration::from_millis(1), now).unwrap();
@@ -233,8 +235,10 @@ impl core::fmt::Debug for KrcEmulator {
     }
 }
 
+/// The quality the KRC commands at (KUKA's sample remote treats >= OK as good, kuka_fri.md
+/// 2.5; the header would allow BAD).
 fn at_least_ok(q: FriQuality) -> bool {
-    matches!(q, FriQuality::Ok | FriQuality::Perfect)
+    q.at_least(FriQuality::Ok)
 }
 
 fn link_mode(state: FriState) -> LinkMode {
