@@ -419,6 +419,24 @@ fn fri_start_is_refused_at_low_quality_and_accepted_after_a_window_of_good_answe
 }
 
 #[test]
+fn fri_start_is_refused_at_bad_quality() {
+    let mut rig = Rig::new();
+    rig.open(MS);
+    rig.mirrored(110);
+    rig.krc.faults().drop_next = 5;
+    rig.mirrored(10);
+    assert_eq!(rig.krc.quality(), FriQuality::Bad);
+    let err = rig.krc.fri_start(rig.now).unwrap_err();
+    assert_eq!(
+        err.message(),
+        Some(KrcMessage::StartQuality {
+            quality: FriQuality::Bad
+        })
+    );
+    assert_eq!(rig.krc.state(), FriState::Monitor);
+}
+
+#[test]
 fn lockstep_answers_are_on_time_and_perfect() {
     let mut rig = Rig::new();
     rig.open(MS);
@@ -881,14 +899,22 @@ fn fri_stop_and_fri_close() {
     assert_eq!(rig.krc.stats().msr_sent, sent, "OFF sends nothing");
     assert!(rig.krc.set_control(FriControl::JointImpedance).is_ok());
 
-    // A new session starts its statistics afresh; the offset became the KRC's command.
-    rig.open(MS);
+    // A new session starts its statistics afresh, at its own cycle; the offset became the
+    // KRC's command.
+    rig.open(10 * MS);
     let m = rig.step().unwrap();
     assert_eq!(m.intf.quality, FriQuality::Unacceptable);
     assert_eq!(m.intf.stat.miss_counter, 0);
     assert_eq!(m.data.cmd_jnt_pos, f32s(setpoint));
     assert_eq!(m.data.cmd_jnt_pos_fri_offset, [0.0; 7]);
     assert_eq!(m.robot.control, FriControl::JointImpedance);
+    rig.mirror();
+    rig.mirrored(110);
+    assert_eq!(
+        rig.krc.quality(),
+        FriQuality::Perfect,
+        "latency in the new cycles"
+    );
 
     let states: Vec<_> = rig
         .krc
@@ -1235,7 +1261,7 @@ fn commanding_does_not_allocate() {
 }
 
 #[test]
-fn run_serves_a_remote_in_real_time_until_stopped() {
+fn run_with_a_krl_program_serves_a_remote_in_real_time_until_stopped() {
     let remote = remote_socket();
     let mut config = KrcEmulatorConfig::default().ephemeral();
     config.remote = remote.local_addr().unwrap();
@@ -1249,14 +1275,22 @@ fn run_serves_a_remote_in_real_time_until_stopped() {
         let stop = Arc::clone(&stop);
         let clock = Arc::clone(&clock);
         std::thread::spawn(move || {
-            krc.run(&*clock, &stop).unwrap();
+            // The KRL program: friStart once the quality allows (real time on a shared
+            // machine may miss an answer, so OK is enough here).
+            krc.run_with(&*clock, &stop, |krc, now| {
+                if krc.state() == FriState::Monitor && krc.quality().at_least(FriQuality::Ok) {
+                    let _ = krc.fri_start(now);
+                }
+            })
+            .unwrap();
             krc
         })
     };
     let mut buf = [0u8; 2048];
     let mut out = [0u8; CMD_SIZE];
     let mut previous: Option<u16> = None;
-    for i in 0..100u16 {
+    let mut commanded = false;
+    for i in 0..5000u16 {
         let (len, _) = remote
             .recv_from(&mut buf)
             .expect("a measurement in real time");
@@ -1265,6 +1299,10 @@ fn run_serves_a_remote_in_real_time_until_stopped() {
             assert_eq!(msr.head.send_seq, p.wrapping_add(1));
         }
         previous = Some(msr.head.send_seq);
+        if msr.intf.state == FriState::Command {
+            commanded = true;
+            break;
+        }
         let mut cmd = CmdData {
             head: Header::cmd(i, msr.head.send_seq),
             ..CmdData::default()
@@ -1276,6 +1314,7 @@ fn run_serves_a_remote_in_real_time_until_stopped() {
     }
     stop.store(true, Ordering::Release);
     let krc = thread.join().unwrap();
+    assert!(commanded, "the KRL program entered command mode");
     let stats = krc.stats();
     assert!(stats.msr_sent >= 100);
     assert!(stats.cmd_received >= 99, "{stats:?}");

@@ -567,8 +567,25 @@ impl KrcEmulator {
     /// # Errors
     /// The first error of [`pump`](Self::pump), or [`KrcError::Io`] when waiting fails.
     pub fn run(&mut self, clock: &dyn Clock, stop: &AtomicBool) -> Result<(), KrcError> {
+        self.run_with(clock, stop, |_, _| {})
+    }
+
+    /// [`run`](Self::run) with a KRL program: `krl(self, now)` is called after every `pump`,
+    /// to call the KRL functions as a KRC script would (for example `friStart` once the
+    /// quality is PERFECT, or a handshake on the KRL arrays, kuka_fri.md 2.4).
+    ///
+    /// # Errors
+    /// As [`run`](Self::run).
+    pub fn run_with(
+        &mut self,
+        clock: &dyn Clock,
+        stop: &AtomicBool,
+        mut krl: impl FnMut(&mut KrcEmulator, MonoTime),
+    ) -> Result<(), KrcError> {
         while !stop.load(Ordering::Acquire) {
-            self.pump(clock.now())?;
+            let now = clock.now();
+            self.pump(now)?;
+            krl(self, now);
             let wait = self
                 .next_deadline()
                 .saturating_duration_since(clock.now())
