@@ -1261,6 +1261,18 @@ fn commanding_does_not_allocate() {
 }
 
 #[test]
+fn waiting_for_a_datagram_leaves_it_for_the_pump() {
+    let mut rig = Rig::new();
+    rig.open(MS);
+    rig.step();
+    rig.mirror();
+    // Returns at once for the waiting answer (the failsafe would fail the test by time only).
+    rig.krc.wait_for_datagram(FAILSAFE).unwrap();
+    rig.step();
+    assert_eq!(rig.krc.stats().cmd_received, 1);
+}
+
+#[test]
 fn run_with_a_krl_program_serves_a_remote_in_real_time_until_stopped() {
     let remote = remote_socket();
     let mut config = KrcEmulatorConfig::default().ephemeral();

@@ -597,8 +597,13 @@ impl KrcEmulator {
         Ok(())
     }
 
-    /// Blocks until a datagram is waiting or `wait` has passed.
-    fn wait_for_datagram(&mut self, wait: Duration) -> Result<(), KrcError> {
+    /// Blocks until a datagram is waiting (it is left for the next `pump`) or `wait` has
+    /// passed (at least 50 us), on a socket read timeout: the wait of a loop of its own
+    /// around [`pump`](Self::pump), where `run` does not fit (a CLI reading KRL calls).
+    ///
+    /// # Errors
+    /// [`KrcError::Io`] when the socket fails.
+    pub fn wait_for_datagram(&mut self, wait: Duration) -> Result<(), KrcError> {
         let addr = self.local;
         let fail = |source| KrcError::Io { addr, source };
         self.socket.set_nonblocking(false).map_err(fail)?;
