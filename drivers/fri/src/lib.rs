@@ -2,3 +2,12 @@
 #![deny(missing_docs)]
 
 pub mod codec;
+mod config;
+mod driver;
+mod error;
+pub mod session;
+
+pub use config::FriRemoteConfig;
+pub use driver::{FriRemote, FriRemoteHandle};
+pub use error::FriError;
+pub use session::{RemoteSession, RemoteStats};

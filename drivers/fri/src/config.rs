@@ -1,0 +1,116 @@
+//! The remote's configuration (TOML section `[arm.fri]` of a rig file).
+
+use core::net::{IpAddr, Ipv4Addr};
+use core::time::Duration;
+
+use serde::Deserialize;
+use tandem_hal::config::{InvalidConfig, finite, in_range};
+use tandem_hal::{JointLimits, LWR4_LIMITS};
+
+use crate::codec::DEFAULT_PORT;
+
+/// Configuration of [`FriRemote`](crate::FriRemote). The port is FRI's default
+/// (kuka_fri.md 1.3); the KRC's address has no default in FRI, so set yours.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+#[non_exhaustive]
+pub struct FriRemoteConfig {
+    /// The local address the remote binds (default 0.0.0.0).
+    pub bind: IpAddr,
+    /// The local UDP port the KRC sends its measurements to (default 49938,
+    /// `FRI_DEFAULT_SERVER_PORT`; it is what KRL's `friSetup` names).
+    pub port: u16,
+    /// The KRC's address: datagrams from any other are dropped and counted (default
+    /// 192.168.0.20; FRI has no standard address).
+    pub krc_address: IpAddr,
+    /// The KRC's source port, or 0 for any (default 0).
+    pub krc_port: u16,
+    /// No measurement for this long makes the state stale (`Timeout`), s (default 0.1: a
+    /// hundred 1 ms cycles, ten 10 ms ones).
+    pub timeout: f64,
+    /// The fraction of the LWR 4+ joint speed limits the remote steps at, at most (default
+    /// 0.9: the KRC refuses "excessive commanded joint speed" at the limit itself, section 5).
+    pub velocity_scale: f64,
+    /// Joint stiffness sent in joint-impedance mode, N m/rad (default 1000 per joint).
+    pub joint_stiffness: [f64; 7],
+    /// Joint damping sent in joint-impedance mode, normalised (default 0.7 per joint).
+    pub joint_damping: [f64; 7],
+    /// Cartesian stiffness sent in Cartesian-impedance mode, `[Cx Cy Cz N/m, Ca Cb Cc N m/rad]`
+    /// (default 2000 N/m and 200 N m/rad).
+    pub cartesian_stiffness: [f64; 6],
+    /// Cartesian damping sent in Cartesian-impedance mode, normalised (default 0.7).
+    pub cartesian_damping: [f64; 6],
+}
+
+impl Default for FriRemoteConfig {
+    fn default() -> Self {
+        FriRemoteConfig {
+            bind: IpAddr::V4(Ipv4Addr::UNSPECIFIED),
+            port: DEFAULT_PORT,
+            krc_address: IpAddr::V4(Ipv4Addr::new(192, 168, 0, 20)),
+            krc_port: 0,
+            timeout: 0.1,
+            velocity_scale: 0.9,
+            joint_stiffness: [1000.0; 7],
+            joint_damping: [0.7; 7],
+            cartesian_stiffness: [2000.0, 2000.0, 2000.0, 200.0, 200.0, 200.0],
+            cartesian_damping: [0.7; 6],
+        }
+    }
+}
+
+impl FriRemoteConfig {
+    /// The default configuration for a KRC at `krc_address`.
+    pub fn for_krc(krc_address: IpAddr) -> Self {
+        FriRemoteConfig {
+            krc_address,
+            ..FriRemoteConfig::default()
+        }
+    }
+
+    /// Checks every value.
+    ///
+    /// # Errors
+    /// The first [`InvalidConfig`], naming the key.
+    pub fn validate(&self) -> Result<(), InvalidConfig> {
+        in_range("timeout", self.timeout, 0.002, 10.0)?;
+        in_range("velocity_scale", self.velocity_scale, 0.01, 1.0)?;
+        for (key, values) in [
+            ("joint_stiffness", &self.joint_stiffness[..]),
+            ("joint_damping", &self.joint_damping[..]),
+            ("cartesian_stiffness", &self.cartesian_stiffness[..]),
+            ("cartesian_damping", &self.cartesian_damping[..]),
+        ] {
+            finite(key, values)?;
+            if values.iter().any(|v| *v < 0.0) {
+                return Err(InvalidConfig::new(key, "must not be negative"));
+            }
+        }
+        if self
+            .joint_damping
+            .iter()
+            .chain(&self.cartesian_damping)
+            .any(|d| *d > 1.0)
+        {
+            return Err(InvalidConfig::new(
+                "joint_damping",
+                "damping is normalised: at most 1.0",
+            ));
+        }
+        Ok(())
+    }
+
+    /// The joint limits the remote enforces: the LWR 4+'s, speeds scaled by
+    /// `velocity_scale`.
+    pub fn limits(&self) -> JointLimits<7> {
+        let mut limits = LWR4_LIMITS;
+        for v in &mut limits.max_velocity {
+            *v *= self.velocity_scale;
+        }
+        limits
+    }
+
+    pub(crate) fn timeout(&self) -> Duration {
+        Duration::from_micros((self.timeout.max(0.0) * 1e6).round() as u64)
+    }
+}
