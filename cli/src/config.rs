@@ -137,6 +137,8 @@ pub enum ArmBackend {
     /// [`SimLwr`], configured by `[arm.sim]`.
     #[default]
     Sim,
+    /// A KUKA LWR 4+ on FRI ([`tandem_fri::FriRemote`]), configured by `[arm.fri]`.
+    Fri,
 }
 
 /// The backends a drone can use.
@@ -183,6 +185,9 @@ pub struct ArmSection {
     pub backend: ArmBackend,
     /// `[arm.sim]`.
     pub sim: SimLwrConfig,
+    /// `[arm.fri]`: the FRI remote's port, the KRC's address and the command parameters (also
+    /// what `tandem fri monitor|hold` use with `--config`).
+    pub fri: tandem_fri::FriRemoteConfig,
 }
 
 /// `[drone]`.
@@ -334,6 +339,7 @@ impl RigConfig {
             .map_err(|e| e.within("haptic.sim"))?;
         self.base.sim.validate().map_err(|e| e.within("base.sim"))?;
         self.arm.sim.validate().map_err(|e| e.within("arm.sim"))?;
+        self.arm.fri.validate().map_err(|e| e.within("arm.fri"))?;
         self.drone
             .sim
             .validate()

@@ -202,7 +202,7 @@ pub fn run(command: DroneCommand) -> anyhow::Result<()> {
 }
 
 /// Sets `flag` on Ctrl-C (once per process; later calls share the first flag).
-fn interrupt_flag() -> Arc<AtomicBool> {
+pub(crate) fn interrupt_flag() -> Arc<AtomicBool> {
     static FLAG: std::sync::OnceLock<Arc<AtomicBool>> = std::sync::OnceLock::new();
     FLAG.get_or_init(|| {
         let flag = Arc::new(AtomicBool::new(false));

@@ -10,6 +10,7 @@ use tandem_cli::kin;
 use tandem_controller::clik::Pseudoinverse;
 
 mod drone;
+mod fri;
 mod sim;
 
 /// Teleoperate a mobile manipulator and a free-flying camera from one haptic device.
@@ -33,6 +34,9 @@ enum Command {
     /// Bring up a Parrot AR.Drone 2.0, or emulate one.
     #[command(subcommand)]
     Drone(drone::DroneCommand),
+    /// Bring up a KUKA LWR 4+ on FRI, or emulate its KRC.
+    #[command(subcommand)]
+    Fri(fri::FriCommand),
 }
 
 /// Joint values, mount and tool, shared by every `tandem kin` subcommand.
@@ -176,6 +180,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Sim(args) => sim::run(&args),
         Command::Drone(command) => drone::run(command),
+        Command::Fri(command) => fri::run(command),
         Command::Config(ConfigCommand::PrintDefault) => {
             print!("{DEFAULT_RIG}");
             Ok(())

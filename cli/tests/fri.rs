@@ -1,0 +1,202 @@
+//! `tandem fri`, run as a user runs it: the KRC emulator driven from standard input, and
+//! `monitor` and `hold` against it in other processes, over loopback in real time.
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::panic,
+    clippy::indexing_slicing
+)]
+
+use std::io::{BufRead, BufReader, Write};
+use std::process::{Child, ChildStderr, Command, Stdio};
+
+fn tandem() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_tandem"))
+}
+
+/// Kills the child when dropped.
+struct Running(Child);
+
+impl Drop for Running {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// The first line of `stderr`, and the port after `needle` in it.
+fn port_in_first_line(stderr: ChildStderr, needle: &str) -> (String, BufReader<ChildStderr>) {
+    let mut reader = BufReader::new(stderr);
+    let mut line = String::new();
+    reader.read_line(&mut line).unwrap();
+    let at = line
+        .find(needle)
+        .unwrap_or_else(|| panic!("no `{needle}` in `{line}`"))
+        + needle.len();
+    let port: String = line[at..]
+        .chars()
+        .take_while(char::is_ascii_digit)
+        .collect();
+    (port, reader)
+}
+
+#[test]
+fn the_emulator_takes_krl_calls_on_standard_input() {
+    let mut child = tandem()
+        .args(["fri", "emulate", "--port", "0", "--remote", "127.0.0.1:9"])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut stdin = child.stdin.take().unwrap();
+    writeln!(stdin, "status\nopen 2\nstart\nbogus\nclose\nquit").unwrap();
+    drop(stdin);
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("state off"), "{text}");
+    assert!(text.contains("friOpen: monitor"), "{text}");
+    // Nobody answers on port 9: the quality is too low to start.
+    assert!(text.contains("error:"), "{text}");
+    assert!(text.contains("unknown command `bogus`"), "{text}");
+    assert!(text.contains("friClose: off"), "{text}");
+}
+
+#[test]
+fn monitor_and_hold_follow_the_emulated_krc_into_command_mode() {
+    // The remote first, on any free port; the KRC emulator is then told where it is.
+    let mut monitor = tandem()
+        .args([
+            "fri",
+            "monitor",
+            "--port",
+            "0",
+            "--krc",
+            "127.0.0.1",
+            "--for",
+            "20",
+            "--every",
+            "0.1",
+            "--json",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let (port, _stderr) = port_in_first_line(monitor.stderr.take().unwrap(), "remote on 0.0.0.0:");
+    let stdout = BufReader::new(monitor.stdout.take().unwrap());
+    let _monitor = Running(monitor);
+    let emulator = tandem()
+        .args([
+            "fri",
+            "emulate",
+            "--port",
+            "0",
+            "--cycle-ms",
+            "2",
+            "--remote",
+            &format!("127.0.0.1:{port}"),
+            "--start",
+            "--for",
+            "20",
+        ])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let _emulator = Running(emulator);
+    let mut seen = Vec::new();
+    for line in stdout.lines() {
+        let line = line.unwrap();
+        let v: serde_json::Value = serde_json::from_str(&line).unwrap();
+        if let Some(mode) = v["link"]["mode"].as_str() {
+            seen.push(mode.to_string());
+            if mode == "command" {
+                assert!(v["measured_deg"].as_array().unwrap().len() == 7);
+                assert!(
+                    v["statistics"]["answer_rate"].as_f64().unwrap() > 0.9,
+                    "{v}"
+                );
+                return;
+            }
+        }
+    }
+    panic!("never saw command mode: {seen:?}");
+}
+
+#[test]
+fn hold_says_when_it_holds_the_arm() {
+    let mut hold = tandem()
+        .args([
+            "fri",
+            "hold",
+            "--port",
+            "0",
+            "--krc",
+            "127.0.0.1",
+            "--for",
+            "20",
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let (port, stderr) = port_in_first_line(hold.stderr.take().unwrap(), "remote on 0.0.0.0:");
+    let _hold = Running(hold);
+    let emulator = tandem()
+        .args([
+            "fri",
+            "emulate",
+            "--port",
+            "0",
+            "--cycle-ms",
+            "2",
+            "--remote",
+            &format!("127.0.0.1:{port}"),
+            "--start",
+            "--for",
+            "20",
+        ])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let _emulator = Running(emulator);
+    for line in stderr.lines() {
+        let line = line.unwrap();
+        if line.contains("holding the arm where it is") {
+            return;
+        }
+    }
+    panic!("hold never held");
+}
+
+#[test]
+fn bad_arguments_are_named() {
+    let out = tandem()
+        .args(["fri", "emulate", "--cycle-ms", "0"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--cycle-ms"));
+    let dir = std::env::temp_dir().join(format!("tandem-fri-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let rig = dir.join("rig.toml");
+    std::fs::write(&rig, "[arm.fri]\nvelocity_scale = 2.0\n").unwrap();
+    let out = tandem()
+        .args([
+            "fri",
+            "monitor",
+            "--config",
+            rig.to_str().unwrap(),
+            "--for",
+            "0",
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("velocity_scale"));
+}
