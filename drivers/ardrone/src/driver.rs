@@ -362,7 +362,9 @@ impl<C: Clock + 'static> core::fmt::Debug for ArDroneHandle<C> {
 }
 
 impl<C: Clock + 'static> ArDroneHandle<C> {
-    /// Runs `f` on the driver, with the I/O thread held off meanwhile.
+    /// Runs `f` on the driver, with the I/O thread held off meanwhile (keep it short). Do not
+    /// call [`ArDrone::pump`] through it: the I/O thread pumps, and between its rounds it may be
+    /// waiting on the socket in blocking mode.
     pub fn with<R>(&self, f: impl FnOnce(&mut ArDrone<C>) -> R) -> R {
         f(&mut self.shared.lock())
     }
