@@ -6,6 +6,7 @@ use core::fmt;
 
 use crate::cob;
 use crate::frame::NodeId;
+pub use tandem_cia402::objects::{decode_mapping_entry, mapping_entry};
 
 /// Bit 31 of a PDO COB-ID (sub 1 of the communication parameter): the PDO is invalid.
 pub const COB_ID_INVALID: u32 = 0x8000_0000;
@@ -25,16 +26,6 @@ pub enum PdoDirection {
     Receive,
     /// Transmit PDO: node to master.
     Transmit,
-}
-
-/// A mapping entry: `index << 16 | sub << 8 | bits` (ethercat_canopen.md 4.5).
-pub const fn mapping_entry(index: u16, sub: u8, bits: u8) -> u32 {
-    ((index as u32) << 16) | ((sub as u32) << 8) | bits as u32
-}
-
-/// The (index, sub, bits) of a mapping entry.
-pub const fn decode_mapping_entry(entry: u32) -> (u16, u8, u8) {
-    ((entry >> 16) as u16, (entry >> 8) as u8, entry as u8)
 }
 
 /// Why a PDO configuration is not usable.
