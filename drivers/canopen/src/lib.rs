@@ -4,6 +4,7 @@
 pub mod bus;
 pub mod cob;
 pub mod emcy;
+pub mod emulator;
 pub mod frame;
 pub mod nmt;
 pub mod pdo;
