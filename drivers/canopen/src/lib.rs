@@ -3,15 +3,24 @@
 
 pub mod bus;
 pub mod cob;
+mod config;
+mod driver;
 pub mod emcy;
 pub mod emulator;
+mod error;
 pub mod frame;
+pub mod master;
 pub mod nmt;
 pub mod pdo;
 pub mod sdo;
 
 pub use bus::{BusError, BusStats, CanBus, MemBus, MemEndpoint, SocketCanBus, UdpBus};
+pub use config::{CanOpenBaseConfig, WheelConfig};
+pub use driver::{CanOpenBase, MAX_FRAMES_PER_POLL};
 pub use emcy::Emcy;
+pub use emulator::{CanOpenDriveEmulator, DriveEmulatorConfig, DriveNode};
+pub use error::CanOpenError;
 pub use frame::{CanFrame, FrameError, NodeId};
+pub use master::{DriveInfo, Master, MasterStats, NodePhase};
 pub use nmt::{HeartbeatConsumer, Liveness, NmtCommand, NmtState, SyncProducer};
 pub use sdo::{SdoAbortCode, SdoClient, SdoError, SdoOutcome, SdoStep};

@@ -1,0 +1,278 @@
+//! The configuration of [`CanOpenBase`](crate::CanOpenBase) (TOML section
+//! `[base.canopen]` of a rig file).
+
+use core::time::Duration;
+
+use serde::Deserialize;
+use tandem_cia402::Scaling;
+use tandem_hal::BaseLimits;
+use tandem_hal::base::MAX_WHEELS;
+use tandem_hal::config::{InvalidConfig, positive};
+use tandem_hal::wheels::{Wheel, WheelLayout};
+
+use crate::frame::NodeId;
+
+/// One wheel given explicitly, in the base frame.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WheelConfig {
+    /// Contact position `[x, y]`, m, base frame.
+    pub position: [f64; 2],
+    /// Drive direction `[x, y]`, base frame (normalised): where the contact point moves when
+    /// the wheel turns positively.
+    pub drive_direction: [f64; 2],
+    /// Radius, m.
+    pub radius: f64,
+}
+
+/// Configuration of the CANopen omni base: one CiA 402 drive per wheel. Defaults are a
+/// plausible BMM1-sized base (its own figures are not published, ethercat_canopen.md 6) and
+/// CiA 301 practice.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+#[non_exhaustive]
+pub struct CanOpenBaseConfig {
+    /// Node ids of the wheel drives, in wheel order (default `[1, 2, 3]`), 1..=127, distinct.
+    pub nodes: Vec<u8>,
+    /// Distance of the evenly spaced wheels from the centre, m (default 0.35), when `wheels`
+    /// is empty.
+    pub wheel_distance: f64,
+    /// Radius of the evenly spaced wheels, m (default 0.1), when `wheels` is empty.
+    pub wheel_radius: f64,
+    /// An explicit wheel layout, one per node; replaces the evenly spaced one when not empty.
+    pub wheels: Vec<WheelConfig>,
+    /// Wheels whose drive counts the other way (empty: none; else one flag per node).
+    pub invert: Vec<bool>,
+    /// Encoder increments per motor revolution (default 4096).
+    pub encoder_counts_per_rev: f64,
+    /// Motor revolutions per wheel revolution (default 20).
+    pub gear_ratio: f64,
+    /// SYNC period: one RPDO per drive, then SYNC, every period, s (default 0.01).
+    pub sync_period: f64,
+    /// Heartbeat period written to each drive's 0x1017, s, in whole milliseconds 1..=65535
+    /// (default 0.05).
+    pub heartbeat_period: f64,
+    /// Heartbeat silence after which a drive is lost, s (default 0.15); more than
+    /// `heartbeat_period`.
+    pub heartbeat_timeout: f64,
+    /// How long an SDO response may take, s (default 0.1).
+    pub sdo_timeout: f64,
+    /// Time before a drive whose configuration failed is configured again, s (default 1.0).
+    pub retry_delay: f64,
+    /// Largest planar speed, m/s (default 1.0).
+    pub max_linear_speed: f64,
+    /// Largest yaw rate, rad/s (default 1.0).
+    pub max_angular_speed: f64,
+    /// Largest planar acceleration of the commanded ramp, m/s^2 (default 1.0).
+    pub max_linear_acceleration: f64,
+    /// Largest yaw acceleration of the commanded ramp, rad/s^2 (default 2.0).
+    pub max_angular_acceleration: f64,
+    /// Deceleration of the wheel rims in a quick stop, m/s^2 (default 2.0), written to each
+    /// drive's 0x6085 in increments/s^2.
+    pub quick_stop_deceleration: f64,
+}
+
+impl Default for CanOpenBaseConfig {
+    fn default() -> Self {
+        CanOpenBaseConfig {
+            nodes: vec![1, 2, 3],
+            wheel_distance: 0.35,
+            wheel_radius: 0.1,
+            wheels: Vec::new(),
+            invert: Vec::new(),
+            encoder_counts_per_rev: 4096.0,
+            gear_ratio: 20.0,
+            sync_period: 0.01,
+            heartbeat_period: 0.05,
+            heartbeat_timeout: 0.15,
+            sdo_timeout: 0.1,
+            retry_delay: 1.0,
+            max_linear_speed: 1.0,
+            max_angular_speed: 1.0,
+            max_linear_acceleration: 1.0,
+            max_angular_acceleration: 2.0,
+            quick_stop_deceleration: 2.0,
+        }
+    }
+}
+
+/// A validated configuration, in the units the master works in.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Settings {
+    pub nodes: Vec<NodeId>,
+    pub layout: WheelLayout,
+    pub signs: Vec<f64>,
+    pub scaling: Scaling,
+    pub sync_period: Duration,
+    pub heartbeat_ms: u16,
+    pub heartbeat_timeout: Duration,
+    pub sdo_timeout: Duration,
+    pub retry_delay: Duration,
+    pub limits: BaseLimits,
+    /// 0x6085 per wheel, increments/s^2.
+    pub quick_stop_counts: Vec<u32>,
+}
+
+fn seconds(key: &str, value: f64) -> Result<Duration, InvalidConfig> {
+    positive(key, value)?;
+    Duration::try_from_secs_f64(value)
+        .map_err(|e| InvalidConfig::new(key, format!("not a duration: {e}")))
+}
+
+impl CanOpenBaseConfig {
+    /// Checks every value.
+    ///
+    /// # Errors
+    /// The first [`InvalidConfig`], naming the key (`nodes`, `wheels`, `gear_ratio`,
+    /// `sync_period`, `heartbeat_timeout`, ...).
+    pub fn validate(&self) -> Result<(), InvalidConfig> {
+        self.settings().map(|_| ())
+    }
+
+    /// The wheel layout this configuration describes.
+    ///
+    /// # Errors
+    /// [`InvalidConfig`] at `wheels` (or `wheel_radius`) when the layout is unusable, or
+    /// `wheels` when it has not one wheel per node.
+    pub fn layout(&self) -> Result<WheelLayout, InvalidConfig> {
+        if self.wheels.is_empty() {
+            return WheelLayout::symmetric(
+                self.nodes.len(),
+                self.wheel_distance,
+                self.wheel_radius,
+            )
+            .map_err(|e| InvalidConfig::new("wheel_radius", e));
+        }
+        if self.wheels.len() != self.nodes.len() {
+            return Err(InvalidConfig::new(
+                "wheels",
+                format!(
+                    "{} wheels for {} nodes: give one wheel per node",
+                    self.wheels.len(),
+                    self.nodes.len()
+                ),
+            ));
+        }
+        let wheels: Vec<Wheel> = self
+            .wheels
+            .iter()
+            .map(|w| Wheel {
+                position: w.position,
+                drive_direction: w.drive_direction,
+                radius: w.radius,
+            })
+            .collect();
+        WheelLayout::new(&wheels).map_err(|e| InvalidConfig::new("wheels", e))
+    }
+
+    pub(crate) fn settings(&self) -> Result<Settings, InvalidConfig> {
+        if self.nodes.len() < 3 || self.nodes.len() > MAX_WHEELS {
+            return Err(InvalidConfig::new(
+                "nodes",
+                format!(
+                    "a holonomic base needs 3..={MAX_WHEELS} drives, got {}",
+                    self.nodes.len()
+                ),
+            ));
+        }
+        let mut nodes = Vec::with_capacity(self.nodes.len());
+        for (i, &n) in self.nodes.iter().enumerate() {
+            let node = NodeId::new(n).map_err(|e| InvalidConfig::new(format!("nodes[{i}]"), e))?;
+            if nodes.contains(&node) {
+                return Err(InvalidConfig::new(
+                    format!("nodes[{i}]"),
+                    format!("node {n} is given twice"),
+                ));
+            }
+            nodes.push(node);
+        }
+        let layout = self.layout()?;
+        if !self.invert.is_empty() && self.invert.len() != nodes.len() {
+            return Err(InvalidConfig::new(
+                "invert",
+                format!(
+                    "{} flags for {} nodes: give none or one per node",
+                    self.invert.len(),
+                    nodes.len()
+                ),
+            ));
+        }
+        let signs = (0..nodes.len())
+            .map(|i| {
+                if self.invert.get(i).copied().unwrap_or(false) {
+                    -1.0
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        positive("encoder_counts_per_rev", self.encoder_counts_per_rev)?;
+        positive("gear_ratio", self.gear_ratio)?;
+        let scaling = Scaling::from_gear(self.encoder_counts_per_rev, self.gear_ratio);
+        let sync_period = seconds("sync_period", self.sync_period)?;
+        if sync_period < Duration::from_millis(1) {
+            return Err(InvalidConfig::new(
+                "sync_period",
+                format!("must be at least 0.001 s, got {}", self.sync_period),
+            ));
+        }
+        let heartbeat = seconds("heartbeat_period", self.heartbeat_period)?;
+        let ms = heartbeat.as_secs_f64() * 1000.0;
+        if (ms - ms.round()).abs() > 1e-6 || !(1.0..=65535.0).contains(&ms.round()) {
+            return Err(InvalidConfig::new(
+                "heartbeat_period",
+                format!(
+                    "0x1017 holds whole milliseconds 1..=65535, got {} s",
+                    self.heartbeat_period
+                ),
+            ));
+        }
+        let heartbeat_timeout = seconds("heartbeat_timeout", self.heartbeat_timeout)?;
+        if heartbeat_timeout <= heartbeat {
+            return Err(InvalidConfig::new(
+                "heartbeat_timeout",
+                format!(
+                    "must exceed heartbeat_period ({} s), got {} s",
+                    self.heartbeat_period, self.heartbeat_timeout
+                ),
+            ));
+        }
+        let sdo_timeout = seconds("sdo_timeout", self.sdo_timeout)?;
+        let retry_delay = seconds("retry_delay", self.retry_delay)?;
+        positive("max_linear_speed", self.max_linear_speed)?;
+        positive("max_angular_speed", self.max_angular_speed)?;
+        positive("max_linear_acceleration", self.max_linear_acceleration)?;
+        positive("max_angular_acceleration", self.max_angular_acceleration)?;
+        positive("quick_stop_deceleration", self.quick_stop_deceleration)?;
+        let quick_stop_counts = layout
+            .wheels()
+            .iter()
+            .map(|w| {
+                // Rim deceleration to wheel rad/s^2, then increments/s^2, at least 1.
+                let counts = (self.quick_stop_deceleration / w.radius)
+                    * scaling.counts_per_wheel_rev
+                    / core::f64::consts::TAU;
+                counts.round().clamp(1.0, f64::from(u32::MAX)) as u32
+            })
+            .collect();
+        Ok(Settings {
+            nodes,
+            layout,
+            signs,
+            scaling,
+            sync_period,
+            // Checked above: a whole number in 1..=65535.
+            heartbeat_ms: ms.round() as u16,
+            heartbeat_timeout,
+            sdo_timeout,
+            retry_delay,
+            limits: BaseLimits {
+                max_linear_speed: self.max_linear_speed,
+                max_angular_speed: self.max_angular_speed,
+                max_linear_acceleration: self.max_linear_acceleration,
+                max_angular_acceleration: self.max_angular_acceleration,
+            },
+            quick_stop_counts,
+        })
+    }
+}

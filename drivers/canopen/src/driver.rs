@@ -1,0 +1,163 @@
+//! The driver: the [`Master`] on a [`CanBus`] with an injected clock, as an [`OmniBase`].
+
+use std::sync::Arc;
+
+use tandem_hal::{
+    BaseLimits, BaseState, Clock, ErrorType, MonoTime, MonotonicClock, OmniBase, Twist2,
+};
+
+use crate::bus::CanBus;
+use crate::config::CanOpenBaseConfig;
+use crate::error::CanOpenError;
+use crate::frame::CanFrame;
+use crate::master::{DriveInfo, Master, MasterStats};
+
+/// Frames one [`poll`](CanOpenBase::poll) reads at most; the rest wait for the next poll (a
+/// babbling node must not stall the caller's loop).
+pub const MAX_FRAMES_PER_POLL: usize = 1024;
+
+/// The CANopen omni base: one CiA 402 drive per wheel on a CAN bus.
+///
+/// Nothing happens between calls of [`poll`](CanOpenBase::poll): it reads every waiting
+/// frame, then runs the [`Master`] at the clock's time (configuration, timeouts, and every
+/// `sync_period` the RPDOs and the SYNC). Call it at least every `sync_period` (10 ms by
+/// default) from the control loop. The [`OmniBase`] calls only record what to send; they
+/// never block and do no I/O.
+#[derive(Debug)]
+pub struct CanOpenBase<B: CanBus, C: Clock = MonotonicClock> {
+    master: Master,
+    bus: B,
+    clock: C,
+    outbox: Vec<CanFrame>,
+    bus_error: Option<CanOpenError>,
+}
+
+fn bus_error<E: tandem_hal::Error>(operation: &'static str, e: E) -> CanOpenError {
+    CanOpenError::Bus {
+        operation,
+        kind: e.kind(),
+        source: Arc::new(e),
+    }
+}
+
+impl<B: CanBus, C: Clock> CanOpenBase<B, C> {
+    /// A base on `bus` with the drives of `config`; the first [`poll`](CanOpenBase::poll)
+    /// starts configuring them. Does not wait for the drives.
+    ///
+    /// # Errors
+    /// [`CanOpenError::Config`] for a bad configuration.
+    pub fn new(bus: B, clock: C, config: &CanOpenBaseConfig) -> Result<Self, CanOpenError> {
+        Ok(CanOpenBase {
+            master: Master::new(config)?,
+            bus,
+            clock,
+            outbox: Vec::with_capacity(64),
+            bus_error: None,
+        })
+    }
+
+    /// Does the pending I/O at the clock's time: receives every waiting frame (at most
+    /// [`MAX_FRAMES_PER_POLL`]), runs the master, sends what it produced. Never blocks; does
+    /// not allocate once running.
+    ///
+    /// # Errors
+    /// [`CanOpenError::Bus`] when the transport fails; [`state`](OmniBase::state) reports it
+    /// too until a poll succeeds.
+    pub fn poll(&mut self) -> Result<(), CanOpenError> {
+        let now = self.clock.now();
+        let mut failure = None;
+        for _ in 0..MAX_FRAMES_PER_POLL {
+            match self.bus.try_recv() {
+                Ok(Some(frame)) => {
+                    let outbox = &mut self.outbox;
+                    self.master.handle(&frame, now, &mut |f| outbox.push(f));
+                }
+                Ok(None) => break,
+                Err(e) => {
+                    failure = Some(bus_error("receiving", e));
+                    break;
+                }
+            }
+        }
+        let outbox = &mut self.outbox;
+        self.master.poll(now, &mut |f| outbox.push(f));
+        for frame in self.outbox.drain(..) {
+            if let Err(e) = self.bus.send(&frame)
+                && failure.is_none()
+            {
+                failure = Some(bus_error("sending", e));
+            }
+        }
+        self.bus_error.clone_from(&failure);
+        failure.map_or(Ok(()), Err)
+    }
+
+    /// The master (drive states, counters).
+    pub fn master(&self) -> &Master {
+        &self.master
+    }
+
+    /// What the master knows of the drive of `wheel`.
+    pub fn drive(&self, wheel: usize) -> Option<DriveInfo> {
+        self.master.drive(wheel)
+    }
+
+    /// The master's counters.
+    pub fn stats(&self) -> MasterStats {
+        self.master.stats()
+    }
+
+    /// When the next SYNC is due, on the driver's clock.
+    pub fn next_sync(&self) -> Option<MonoTime> {
+        self.master.next_sync()
+    }
+
+    /// The bus.
+    pub fn bus(&self) -> &B {
+        &self.bus
+    }
+
+    /// The bus, mutable.
+    pub fn bus_mut(&mut self) -> &mut B {
+        &mut self.bus
+    }
+
+    /// The driver's clock.
+    pub fn clock(&self) -> &C {
+        &self.clock
+    }
+}
+
+impl<B: CanBus, C: Clock> ErrorType for CanOpenBase<B, C> {
+    type Error = CanOpenError;
+}
+
+impl<B: CanBus, C: Clock> OmniBase for CanOpenBase<B, C> {
+    fn set_twist(&mut self, twist: Twist2) -> Result<(), CanOpenError> {
+        self.master.set_twist(twist)
+    }
+
+    fn state(&mut self) -> Result<BaseState, CanOpenError> {
+        if let Some(e) = &self.bus_error {
+            return Err(e.clone());
+        }
+        self.master.state()
+    }
+
+    fn enable(&mut self) -> Result<(), CanOpenError> {
+        self.master.enable()
+    }
+
+    fn disable(&mut self) -> Result<(), CanOpenError> {
+        let now = self.clock.now();
+        self.master.disable(now)
+    }
+
+    fn quick_stop(&mut self) -> Result<(), CanOpenError> {
+        self.master.quick_stop()
+    }
+
+    fn limits(&self) -> BaseLimits {
+        self.master.limits()
+    }
+}

@@ -1,0 +1,1114 @@
+//! The CANopen master of the omni base, without I/O: fed with received frames and the time,
+//! it produces the frames to send ([`CanOpenBase`](crate::CanOpenBase) adds the bus).
+//!
+//! What it does, by spec section (ethercat_canopen.md):
+//! - 5.2 start-up, per drive: NMT enter pre-operational, then by SDO: read 0x1000 (the low 16
+//!   bits must be 402), read 0x1008 (the name, optional), 0x1017 = the heartbeat period (the
+//!   heartbeat consumer starts then), 0x6060 = 9 (CSV) checked through 0x6061, 0x6085 = the
+//!   quick-stop deceleration, then the remap sequence for RPDO1 = {0x6040, 0x60FF}, TPDO1 =
+//!   {0x6041, 0x606C} and TPDO2 = {0x6064, 0x603F}, all synchronous (type 1); then NMT start.
+//!   A failed step is retried from the start after `retry_delay`; a boot-up message starts
+//!   the drive's configuration again.
+//! - 5.2 every `sync_period`: one RPDO1 per drive (controlword, target velocity), then SYNC;
+//!   the drives answer with TPDO1 and TPDO2.
+//! - 4.2: one [`DriveSequencer`] per drive walks it to the base's goal (fault reset and the
+//!   enable sequence, quick stop, disable).
+//! - 6: the commanded twist, ramped within the acceleration limits, becomes wheel speeds by
+//!   [`WheelLayout::wheel_speeds`](tandem_hal::WheelLayout::wheel_speeds) and increments/s by
+//!   [`Scaling`](tandem_cia402::Scaling); measured wheel speeds (0x606C) become the measured
+//!   twist by the pseudo-inverse, integrated into odometry on the injected clock (midpoint
+//!   heading).
+//! - Faults: a drive whose statusword reports fault, or that sends an EMCY with an error
+//!   code, holds the base: the command drops to zero, the other drives stay enabled at zero
+//!   speed and the faulted one is left in fault until `enable` resets it (0x603F, else the
+//!   EMCY code, is the fault's code). A drive whose heartbeat stops for `heartbeat_timeout`
+//!   is lost: the base holds the same way and reports `Disconnected`.
+
+use core::time::Duration;
+
+use tandem_cia402::objects as obj;
+use tandem_cia402::{DriveSequencer, DriveState, Goal, ModeOfOperation};
+use tandem_hal::base::MAX_WHEELS;
+use tandem_hal::types::wrap_angle;
+use tandem_hal::{
+    BaseLimits, BaseState, DriveFault, DriveStatus, MonoTime, Pose2, Twist2, WheelState, Wheels,
+};
+
+use crate::cob::{self, Cob};
+use crate::config::{CanOpenBaseConfig, Settings};
+use crate::emcy::Emcy;
+use crate::error::CanOpenError;
+use crate::frame::{CanFrame, NodeId};
+use crate::nmt::{HeartbeatConsumer, Liveness, NmtCommand, NmtState, SyncProducer};
+use crate::pdo::{PdoConfig, PdoDirection, SdoWrite, TRANSMISSION_SYNC, mapping_entry};
+use crate::sdo::{SdoClient, SdoError, SdoOutcome, SdoStep};
+
+/// 0x1008 Manufacturer device name (CiA 301, visible string).
+const DEVICE_NAME: u16 = 0x1008;
+/// Wheel speed below which a wheel counts as at rest when disabling, rad/s.
+const STOP_SPEED: f64 = 0.01;
+/// Longest a controlled stop before disabling may take.
+const DISABLE_TIMEOUT: Duration = Duration::from_secs(5);
+/// The longest interval odometry integrates over: a longer gap between polls is a stall, not
+/// motion to extrapolate.
+const MAX_INTEGRATION_STEP: f64 = 0.2;
+/// Fault resets `enable` waits for before it reports a fault that does not reset.
+const MAX_FAULT_RESETS: u32 = 3;
+/// The error code reported for a fault statusword with no code in 0x603F or an EMCY.
+const GENERIC_ERROR: u16 = 0x1000;
+
+/// Where a drive's node is in its life, as the master sees it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum NodePhase {
+    /// Being configured by SDO (pre-operational).
+    Configuring,
+    /// NMT start sent; waiting for its first TPDO or an operational heartbeat.
+    Starting,
+    /// Operational: PDOs flow.
+    Operational,
+    /// The configuration failed; it is retried after `retry_delay`.
+    Failed,
+    /// The heartbeat stopped.
+    Lost,
+}
+
+impl NodePhase {
+    /// A short name.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            NodePhase::Configuring => "configuring",
+            NodePhase::Starting => "starting",
+            NodePhase::Operational => "operational",
+            NodePhase::Failed => "failed",
+            NodePhase::Lost => "lost",
+        }
+    }
+}
+
+/// What the master knows of one drive.
+#[derive(Clone, Debug, PartialEq, Eq)]
+#[non_exhaustive]
+pub struct DriveInfo {
+    /// The wheel, in configuration order.
+    pub wheel: usize,
+    /// The drive's node id.
+    pub node: NodeId,
+    /// The node's phase.
+    pub phase: NodePhase,
+    /// The NMT state its last heartbeat reported.
+    pub nmt: Option<NmtState>,
+    /// The CiA 402 state of its last statusword.
+    pub drive_state: Option<DriveState>,
+    /// The last statusword 0x6041.
+    pub statusword: Option<u16>,
+    /// The last controlword 0x6040 sent.
+    pub controlword: u16,
+    /// The last target velocity 0x60FF sent, increments/s.
+    pub target_velocity: i32,
+    /// The last velocity actual 0x606C, increments/s.
+    pub velocity_actual: i32,
+    /// The position actual 0x6064, unwrapped, increments.
+    pub position_actual: i64,
+    /// The error code 0x603F of its last TPDO2.
+    pub error_code: u16,
+    /// Its last EMCY.
+    pub last_emcy: Option<Emcy>,
+    /// Its device name 0x1008, if it has one.
+    pub device_name: Option<String>,
+    /// Fault-reset edges its sequencer sent.
+    pub fault_resets: u32,
+    /// Configurations started (1 at start-up, +1 per retry or reboot).
+    pub configurations: u32,
+}
+
+/// Counters of the master.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[non_exhaustive]
+pub struct MasterStats {
+    /// SYNC cycles run.
+    pub cycles: u64,
+    /// Frames taken.
+    pub frames: u64,
+    /// TPDOs accepted.
+    pub tpdos: u64,
+    /// Frames of a drive that did not decode (short TPDO, EMCY, heartbeat).
+    pub malformed: u64,
+    /// EMCYs received.
+    pub emcys: u64,
+    /// Boot-up messages received.
+    pub boot_ups: u64,
+    /// Configurations that failed.
+    pub configuration_failures: u64,
+    /// Times a drive was lost.
+    pub nodes_lost: u64,
+}
+
+/// What the base is asked to do.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum BaseGoal {
+    Disabled,
+    Enabled,
+    /// Braking to rest under control, then disabled.
+    Disabling,
+    QuickStop,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Step {
+    ReadDeviceType,
+    ReadDeviceName,
+    ReadModeDisplay,
+    Write(SdoWrite, &'static str),
+}
+
+impl Step {
+    fn what(&self) -> &'static str {
+        match self {
+            Step::ReadDeviceType => "read 0x1000 device type",
+            Step::ReadDeviceName => "read 0x1008 device name",
+            Step::ReadModeDisplay => "read 0x6061 mode display",
+            Step::Write(_, what) => what,
+        }
+    }
+}
+
+#[derive(Debug)]
+struct Drive {
+    wheel: usize,
+    node: NodeId,
+    sign: f64,
+    phase: NodePhase,
+    steps: Vec<Step>,
+    step: usize,
+    sdo: SdoClient,
+    heartbeat: HeartbeatConsumer,
+    sequencer: DriveSequencer,
+    failure: Option<CanOpenError>,
+    failed_at: MonoTime,
+    statusword: Option<u16>,
+    controlword: u16,
+    target: i32,
+    velocity: i32,
+    position: i64,
+    last_raw_position: Option<i32>,
+    error_code: u16,
+    last_emcy: Option<Emcy>,
+    emcy_fault: Option<u16>,
+    fault_seen: bool,
+    resets_at_enable: u32,
+    device_name: Option<String>,
+    configurations: u32,
+}
+
+impl Drive {
+    fn faulted(&self) -> bool {
+        self.emcy_fault.is_some()
+            || self
+                .statusword
+                .and_then(DriveState::from_statusword)
+                .is_some_and(DriveState::is_fault)
+    }
+
+    fn fault_code(&self) -> u16 {
+        if self.error_code != 0 {
+            self.error_code
+        } else {
+            self.emcy_fault.unwrap_or(GENERIC_ERROR)
+        }
+    }
+
+    fn exchanging(&self) -> bool {
+        matches!(self.phase, NodePhase::Starting | NodePhase::Operational)
+    }
+}
+
+/// The CANopen master of the omni base, without I/O (see the module documentation).
+#[derive(Debug)]
+pub struct Master {
+    s: Settings,
+    drives: Vec<Drive>,
+    sync: SyncProducer,
+    goal: BaseGoal,
+    held: bool,
+    quick_stop: bool,
+    command: Twist2,
+    setpoint: Twist2,
+    measured: Twist2,
+    odometry: Pose2,
+    last_poll: Option<MonoTime>,
+    last_cycle: Option<MonoTime>,
+    disabling_since: MonoTime,
+    started: bool,
+    stats: MasterStats,
+}
+
+fn frame_or_default(id: u16, data: &[u8]) -> CanFrame {
+    CanFrame::new(id, data).unwrap_or_default()
+}
+
+impl Master {
+    /// A master for `config`; the first [`poll`](Master::poll) starts configuring the drives.
+    ///
+    /// # Errors
+    /// [`CanOpenError::Config`] naming the bad key.
+    pub fn new(config: &CanOpenBaseConfig) -> Result<Self, CanOpenError> {
+        let s = config.settings()?;
+        let mut drives = Vec::with_capacity(s.nodes.len());
+        for (wheel, &node) in s.nodes.iter().enumerate() {
+            let quick_stop = s.quick_stop_counts.get(wheel).copied().unwrap_or(1);
+            drives.push(Drive {
+                wheel,
+                node,
+                sign: s.signs.get(wheel).copied().unwrap_or(1.0),
+                phase: NodePhase::Configuring,
+                steps: configuration_steps(&s, node, quick_stop)?,
+                step: 0,
+                sdo: SdoClient::new(node, s.sdo_timeout),
+                heartbeat: HeartbeatConsumer::new(node, s.heartbeat_timeout),
+                sequencer: DriveSequencer::new(),
+                failure: None,
+                failed_at: MonoTime::ZERO,
+                statusword: None,
+                controlword: 0,
+                target: 0,
+                velocity: 0,
+                position: 0,
+                last_raw_position: None,
+                error_code: 0,
+                last_emcy: None,
+                emcy_fault: None,
+                fault_seen: false,
+                resets_at_enable: 0,
+                device_name: None,
+                configurations: 0,
+            });
+        }
+        Ok(Master {
+            sync: SyncProducer::new(s.sync_period),
+            s,
+            drives,
+            goal: BaseGoal::Disabled,
+            held: false,
+            quick_stop: false,
+            command: Twist2::ZERO,
+            setpoint: Twist2::ZERO,
+            measured: Twist2::ZERO,
+            odometry: Pose2::IDENTITY,
+            last_poll: None,
+            last_cycle: None,
+            disabling_since: MonoTime::ZERO,
+            started: false,
+            stats: MasterStats::default(),
+        })
+    }
+
+    // -----------------------------------------------------------------------------------
+    // I/O entry points
+
+    /// Takes one received frame at `now`; frames to send in answer go to `out`.
+    pub fn handle(&mut self, frame: &CanFrame, now: MonoTime, out: &mut impl FnMut(CanFrame)) {
+        self.stats.frames += 1;
+        let (node, kind) = match Cob::classify(frame.id()) {
+            Cob::Heartbeat(n) => (n, Incoming::Heartbeat),
+            Cob::SdoResponse(n) => (n, Incoming::Sdo),
+            Cob::Tpdo(1, n) => (n, Incoming::Tpdo1),
+            Cob::Tpdo(2, n) => (n, Incoming::Tpdo2),
+            Cob::Emcy(n) => (n, Incoming::Emcy),
+            _ => return,
+        };
+        let Some(i) = self.drives.iter().position(|d| d.node == node) else {
+            return;
+        };
+        match kind {
+            Incoming::Heartbeat => self.on_heartbeat(i, frame, now, out),
+            Incoming::Sdo => {
+                let Some(d) = self.drives.get_mut(i) else {
+                    return;
+                };
+                let step = d.sdo.handle(frame, now);
+                self.on_sdo_step(i, step, now, out);
+            }
+            Incoming::Tpdo1 | Incoming::Tpdo2 => {
+                self.on_tpdo(i, kind, frame);
+                self.check_faults();
+            }
+            Incoming::Emcy => {
+                self.on_emcy(i, frame);
+                self.check_faults();
+            }
+        }
+    }
+
+    /// Runs the master at `now`: starts the configuration on the first call, checks SDO and
+    /// heartbeat timeouts, retries failed configurations, and every `sync_period` sends the
+    /// RPDOs and the SYNC. Integrates odometry. Frames to send go to `out`.
+    pub fn poll(&mut self, now: MonoTime, out: &mut impl FnMut(CanFrame)) {
+        if !self.started {
+            self.started = true;
+            for i in 0..self.drives.len() {
+                self.configure(i, now, out);
+            }
+        }
+        for i in 0..self.drives.len() {
+            self.check_drive(i, now, out);
+        }
+        self.measure();
+        self.integrate(now);
+        if self.drives.iter().any(Drive::exchanging)
+            && let Some(sync) = self.sync.poll(now)
+        {
+            self.cycle(now, out);
+            out(sync);
+        }
+        self.last_poll = Some(now);
+    }
+
+    // -----------------------------------------------------------------------------------
+    // The base's commands
+
+    /// Queues a twist (base frame, m/s and rad/s), as [`OmniBase::set_twist`](
+    /// tandem_hal::OmniBase::set_twist).
+    ///
+    /// # Errors
+    /// [`CanOpenError::Command`] beyond the limits or not finite; [`CanOpenError::NotReady`]
+    /// for a non-zero twist while the base is not enabled.
+    pub fn set_twist(&mut self, twist: Twist2) -> Result<(), CanOpenError> {
+        self.s.limits.check(&twist).map_err(CanOpenError::Command)?;
+        if twist.vx == 0.0 && twist.vy == 0.0 && twist.wz == 0.0 {
+            self.command = Twist2::ZERO;
+            return Ok(());
+        }
+        if let Some(reason) = self.not_ready_reason() {
+            return Err(CanOpenError::NotReady {
+                command: "set_twist",
+                reason,
+            });
+        }
+        self.command = twist;
+        Ok(())
+    }
+
+    /// Requests operation: clears a quick stop and the hold of a fault or a lost drive, and
+    /// lets the sequencers reset faults and enable the drives.
+    ///
+    /// # Errors
+    /// [`CanOpenError::NodeLost`] or [`CanOpenError::Configuration`] when a drive is not
+    /// there (the request stands), [`CanOpenError::FaultNotReset`] when a drive stayed in
+    /// fault through the resets since the previous `enable`.
+    pub fn enable(&mut self) -> Result<(), CanOpenError> {
+        let mut stuck = None;
+        for d in &mut self.drives {
+            let resets = d.sequencer.fault_resets();
+            let attempts = resets.saturating_sub(d.resets_at_enable);
+            if self.goal == BaseGoal::Enabled
+                && d.faulted()
+                && attempts >= MAX_FAULT_RESETS
+                && stuck.is_none()
+            {
+                stuck = Some(CanOpenError::FaultNotReset {
+                    wheel: d.wheel,
+                    node: d.node,
+                    code: d.fault_code(),
+                    attempts,
+                });
+            }
+            d.resets_at_enable = resets;
+            d.emcy_fault = None;
+        }
+        self.goal = BaseGoal::Enabled;
+        self.held = false;
+        self.quick_stop = false;
+        self.command = Twist2::ZERO;
+        self.presence()?;
+        stuck.map_or(Ok(()), Err)
+    }
+
+    /// Requests the drives to leave operation after a controlled stop (the command ramps to
+    /// zero within the acceleration limits, then the drives are disabled).
+    ///
+    /// # Errors
+    /// [`CanOpenError::NodeLost`] or [`CanOpenError::Configuration`] when a drive is not
+    /// there (the request stands).
+    pub fn disable(&mut self, now: MonoTime) -> Result<(), CanOpenError> {
+        self.command = Twist2::ZERO;
+        let moving = self.drives.iter().any(|d| d.sequencer.enabled());
+        self.goal = if matches!(self.goal, BaseGoal::Enabled | BaseGoal::Disabling) && moving {
+            self.disabling_since = now;
+            BaseGoal::Disabling
+        } else {
+            BaseGoal::Disabled
+        };
+        self.presence()
+    }
+
+    /// Quick stop: every drive brakes at its quick-stop deceleration (0x6085) and the base
+    /// refuses motion until the next [`enable`](Master::enable).
+    ///
+    /// # Errors
+    /// [`CanOpenError::NodeLost`] or [`CanOpenError::Configuration`] when a drive is not
+    /// there (the others stop all the same).
+    pub fn quick_stop(&mut self) -> Result<(), CanOpenError> {
+        self.quick_stop = true;
+        self.goal = BaseGoal::QuickStop;
+        self.command = Twist2::ZERO;
+        self.setpoint = Twist2::ZERO;
+        self.presence()
+    }
+
+    /// The newest state, stamped with the time of the last [`poll`](Master::poll).
+    ///
+    /// # Errors
+    /// [`CanOpenError::NodeLost`] when a drive's heartbeat stopped;
+    /// [`CanOpenError::Configuration`] or [`CanOpenError::NotADrive`] while a drive's
+    /// configuration has failed.
+    pub fn state(&self) -> Result<BaseState, CanOpenError> {
+        self.presence()?;
+        let mut wheels = Wheels::from_slice(&[WheelState::default(); MAX_WHEELS]);
+        for (slot, d) in wheels.as_mut_slice().iter_mut().zip(&self.drives) {
+            *slot = WheelState {
+                position: self.s.scaling.counts_to_rad(d.position) * d.sign,
+                velocity: self.s.scaling.counts_s_to_rad_s(d.velocity) * d.sign,
+                torque: 0.0,
+                fault_code: d.faulted().then(|| d.fault_code()),
+            };
+        }
+        let wheels = Wheels::from_slice(wheels.as_slice().get(..self.drives.len()).unwrap_or(&[]));
+        Ok(BaseState {
+            stamp: self.last_poll.unwrap_or(MonoTime::ZERO),
+            odometry: self.odometry,
+            twist: self.measured,
+            commanded: self.command,
+            wheels,
+            drive: self.drive_status(),
+        })
+    }
+
+    /// The drives' state as the HAL reports it.
+    pub fn drive_status(&self) -> DriveStatus {
+        DriveStatus {
+            enabled: self.enabled(),
+            quick_stop: self.quick_stop,
+            fault: self
+                .drives
+                .iter()
+                .find(|d| d.faulted())
+                .map(|d| DriveFault {
+                    wheel: d.wheel,
+                    code: d.fault_code(),
+                }),
+        }
+    }
+
+    /// The base's limits.
+    pub fn limits(&self) -> BaseLimits {
+        self.s.limits
+    }
+
+    /// What the master knows of the drive of `wheel`.
+    pub fn drive(&self, wheel: usize) -> Option<DriveInfo> {
+        let d = self.drives.get(wheel)?;
+        Some(DriveInfo {
+            wheel: d.wheel,
+            node: d.node,
+            phase: d.phase,
+            nmt: d.heartbeat.state(),
+            drive_state: d.statusword.and_then(DriveState::from_statusword),
+            statusword: d.statusword,
+            controlword: d.controlword,
+            target_velocity: d.target,
+            velocity_actual: d.velocity,
+            position_actual: d.position,
+            error_code: d.error_code,
+            last_emcy: d.last_emcy,
+            device_name: d.device_name.clone(),
+            fault_resets: d.sequencer.fault_resets(),
+            configurations: d.configurations,
+        })
+    }
+
+    /// How many drives.
+    pub fn drive_count(&self) -> usize {
+        self.drives.len()
+    }
+
+    /// Whether every drive is operational (configured, started, PDOs flowing).
+    pub fn all_operational(&self) -> bool {
+        self.drives
+            .iter()
+            .all(|d| d.phase == NodePhase::Operational)
+    }
+
+    /// When the next SYNC is due (`None` before the first).
+    pub fn next_sync(&self) -> Option<MonoTime> {
+        self.sync.next_due()
+    }
+
+    /// The counters.
+    pub fn stats(&self) -> MasterStats {
+        self.stats
+    }
+
+    /// The twist setpoint after the acceleration ramp, base frame (m/s, rad/s).
+    pub fn setpoint(&self) -> Twist2 {
+        self.setpoint
+    }
+
+    // -----------------------------------------------------------------------------------
+    // State
+
+    fn enabled(&self) -> bool {
+        self.goal == BaseGoal::Enabled
+            && !self.held
+            && !self.quick_stop
+            && self
+                .drives
+                .iter()
+                .all(|d| d.phase == NodePhase::Operational && d.sequencer.enabled() && !d.faulted())
+    }
+
+    fn not_ready_reason(&self) -> Option<&'static str> {
+        if self.quick_stop {
+            Some("quick stop latched (enable to clear)")
+        } else if self.drives.iter().any(|d| d.phase == NodePhase::Lost) {
+            Some("a drive is lost")
+        } else if self.drives.iter().any(Drive::faulted) {
+            Some("drive fault (enable to reset)")
+        } else if self.held {
+            Some("held after a fault or a lost drive (enable to resume)")
+        } else if self.goal != BaseGoal::Enabled {
+            Some("not enabled")
+        } else if !self.enabled() {
+            Some("drives not yet in operation")
+        } else {
+            None
+        }
+    }
+
+    /// The first drive that is not there, as an error.
+    fn presence(&self) -> Result<(), CanOpenError> {
+        let now = self.last_poll.unwrap_or(MonoTime::ZERO);
+        for d in &self.drives {
+            match d.phase {
+                NodePhase::Lost => {
+                    let silent = match d.heartbeat.check(now) {
+                        Liveness::Lost { silent } => silent,
+                        _ => d.heartbeat.timeout(),
+                    };
+                    return Err(CanOpenError::NodeLost {
+                        wheel: d.wheel,
+                        node: d.node,
+                        silent,
+                        timeout: d.heartbeat.timeout(),
+                    });
+                }
+                NodePhase::Failed => {
+                    if let Some(e) = &d.failure {
+                        return Err(e.clone());
+                    }
+                }
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+
+    // -----------------------------------------------------------------------------------
+    // Configuration
+
+    fn configure(&mut self, i: usize, now: MonoTime, out: &mut impl FnMut(CanFrame)) {
+        let Some(d) = self.drives.get_mut(i) else {
+            return;
+        };
+        d.phase = NodePhase::Configuring;
+        d.step = 0;
+        d.sdo.reset();
+        d.heartbeat.disarm();
+        d.sequencer = DriveSequencer::new();
+        d.resets_at_enable = 0;
+        d.statusword = None;
+        d.velocity = 0;
+        d.last_raw_position = None;
+        d.failure = None;
+        d.configurations += 1;
+        out(NmtCommand::EnterPreOperational.frame(Some(d.node)));
+        self.issue(i, now, out);
+    }
+
+    fn issue(&mut self, i: usize, now: MonoTime, out: &mut impl FnMut(CanFrame)) {
+        let Some(d) = self.drives.get_mut(i) else {
+            return;
+        };
+        let Some(step) = d.steps.get(d.step).copied() else {
+            return;
+        };
+        let request = match step {
+            Step::ReadDeviceType => d.sdo.upload(obj::DEVICE_TYPE, 0, now),
+            Step::ReadDeviceName => d.sdo.upload(DEVICE_NAME, 0, now),
+            Step::ReadModeDisplay => d.sdo.upload(obj::MODES_OF_OPERATION_DISPLAY, 0, now),
+            Step::Write(w, _) => d.sdo.download(w.index, w.sub, w.data(), now),
+        };
+        match request {
+            Ok(frame) => out(frame),
+            Err(e) => self.fail(i, step.what(), e, now),
+        }
+    }
+
+    fn fail(&mut self, i: usize, step: &'static str, source: SdoError, now: MonoTime) {
+        let Some(d) = self.drives.get_mut(i) else {
+            return;
+        };
+        let error = CanOpenError::Configuration {
+            wheel: d.wheel,
+            node: d.node,
+            step,
+            source,
+        };
+        self.fail_with(i, error, now);
+    }
+
+    fn fail_with(&mut self, i: usize, error: CanOpenError, now: MonoTime) {
+        let Some(d) = self.drives.get_mut(i) else {
+            return;
+        };
+        d.phase = NodePhase::Failed;
+        d.failure = Some(error);
+        d.failed_at = now;
+        d.sdo.reset();
+        self.stats.configuration_failures += 1;
+    }
+
+    fn on_sdo_step(
+        &mut self,
+        i: usize,
+        step: SdoStep,
+        now: MonoTime,
+        out: &mut impl FnMut(CanFrame),
+    ) {
+        if let Some(frame) = step.send {
+            out(frame);
+        }
+        let Some(done) = step.done else {
+            return;
+        };
+        let Some(d) = self.drives.get_mut(i) else {
+            return;
+        };
+        if d.phase != NodePhase::Configuring {
+            return;
+        }
+        let Some(current) = d.steps.get(d.step).copied() else {
+            return;
+        };
+        match (current, done) {
+            (Step::ReadDeviceType, Ok(outcome)) => {
+                let value = outcome.as_u32().unwrap_or(0);
+                if value & 0xFFFF != u32::from(obj::DEVICE_PROFILE_402) {
+                    let error = CanOpenError::NotADrive {
+                        wheel: d.wheel,
+                        node: d.node,
+                        what: "device type 0x1000",
+                        value,
+                    };
+                    self.fail_with(i, error, now);
+                    return;
+                }
+            }
+            (Step::ReadDeviceName, Ok(outcome)) => {
+                d.device_name = Some(String::from_utf8_lossy(outcome.data()).into_owned());
+            }
+            // A drive without a name is still a drive.
+            (Step::ReadDeviceName, Err(SdoError::Aborted { .. })) => d.device_name = None,
+            (Step::ReadModeDisplay, Ok(outcome)) => {
+                let value = outcome.as_u32().unwrap_or(0);
+                if value as u8 as i8 != ModeOfOperation::CyclicSynchronousVelocity.raw() {
+                    let error = CanOpenError::NotADrive {
+                        wheel: d.wheel,
+                        node: d.node,
+                        what: "mode display 0x6061",
+                        value,
+                    };
+                    self.fail_with(i, error, now);
+                    return;
+                }
+            }
+            (Step::Write(w, _), Ok(SdoOutcome::Downloaded { .. })) => {
+                if w.index == obj::HEARTBEAT_PRODUCER {
+                    // The producer runs from now: the first heartbeat is due within the timeout.
+                    d.heartbeat.arm(now);
+                }
+            }
+            (step, Ok(_)) => {
+                // An upload answer to a download or the reverse cannot happen: the client
+                // matches answers to its request.
+                let _ = step;
+            }
+            (step, Err(e)) => {
+                self.fail(i, step.what(), e, now);
+                return;
+            }
+        }
+        let Some(d) = self.drives.get_mut(i) else {
+            return;
+        };
+        d.step += 1;
+        if d.step >= d.steps.len() {
+            d.phase = NodePhase::Starting;
+            out(NmtCommand::Start.frame(Some(d.node)));
+        } else {
+            self.issue(i, now, out);
+        }
+    }
+
+    fn check_drive(&mut self, i: usize, now: MonoTime, out: &mut impl FnMut(CanFrame)) {
+        let Some(d) = self.drives.get_mut(i) else {
+            return;
+        };
+        let step = d.sdo.poll(now);
+        if step.send.is_some() || step.done.is_some() {
+            self.on_sdo_step(i, step, now, out);
+        }
+        let Some(d) = self.drives.get_mut(i) else {
+            return;
+        };
+        match d.phase {
+            NodePhase::Failed => {
+                if now.saturating_duration_since(d.failed_at) >= self.s.retry_delay {
+                    self.configure(i, now, out);
+                }
+            }
+            NodePhase::Lost => {}
+            NodePhase::Configuring | NodePhase::Starting | NodePhase::Operational => {
+                if let Liveness::Lost { .. } = d.heartbeat.check(now) {
+                    d.phase = NodePhase::Lost;
+                    d.sdo.reset();
+                    self.stats.nodes_lost += 1;
+                    self.hold();
+                }
+            }
+        }
+    }
+
+    /// A fault or a lost drive: the command drops to zero, and motion waits for `enable`.
+    fn hold(&mut self) {
+        if matches!(self.goal, BaseGoal::Enabled | BaseGoal::Disabling) {
+            self.held = true;
+        }
+        self.command = Twist2::ZERO;
+        self.setpoint = Twist2::ZERO;
+    }
+
+    // -----------------------------------------------------------------------------------
+    // Received frames
+
+    fn on_heartbeat(
+        &mut self,
+        i: usize,
+        frame: &CanFrame,
+        now: MonoTime,
+        out: &mut impl FnMut(CanFrame),
+    ) {
+        let Some(d) = self.drives.get_mut(i) else {
+            return;
+        };
+        let Some(state) = d.heartbeat.handle(frame, now) else {
+            self.stats.malformed += 1;
+            return;
+        };
+        let restart = match (d.phase, state) {
+            // The node booted while its configuration had only just begun (at start-up the
+            // master and the node start together): it is pre-operational now and answers
+            // the request in flight; an SDO timeout covers a request it lost.
+            (NodePhase::Configuring, NmtState::BootUp) if d.step == 0 => {
+                self.stats.boot_ups += 1;
+                false
+            }
+            (_, NmtState::BootUp) => {
+                self.stats.boot_ups += 1;
+                true
+            }
+            (NodePhase::Lost, NmtState::Operational) => {
+                d.phase = NodePhase::Operational;
+                false
+            }
+            (NodePhase::Lost, _) => true,
+            // Someone else took the node out of operational: PDOs stopped; configure again.
+            (NodePhase::Operational, NmtState::PreOperational | NmtState::Stopped) => true,
+            _ => false,
+        };
+        if restart && d.phase != NodePhase::Failed {
+            self.configure(i, now, out);
+        }
+    }
+
+    fn on_tpdo(&mut self, i: usize, kind: Incoming, frame: &CanFrame) {
+        let Some(d) = self.drives.get_mut(i) else {
+            return;
+        };
+        if !d.exchanging() {
+            return;
+        }
+        let Some(&[a, b, c, e, f, g]) = frame
+            .data()
+            .get(..6)
+            .and_then(|s| <&[u8; 6]>::try_from(s).ok())
+        else {
+            self.stats.malformed += 1;
+            return;
+        };
+        self.stats.tpdos += 1;
+        d.phase = NodePhase::Operational;
+        match kind {
+            Incoming::Tpdo1 => {
+                d.statusword = Some(u16::from_le_bytes([a, b]));
+                d.velocity = i32::from_le_bytes([c, e, f, g]);
+            }
+            _ => {
+                let raw = i32::from_le_bytes([a, b, c, e]);
+                d.position = match d.last_raw_position {
+                    // 0x6064 wraps like a 32-bit counter: accumulate the wrapped difference.
+                    Some(last) => d.position + i64::from(raw.wrapping_sub(last)),
+                    None => i64::from(raw),
+                };
+                d.last_raw_position = Some(raw);
+                d.error_code = u16::from_le_bytes([f, g]);
+            }
+        }
+    }
+
+    fn on_emcy(&mut self, i: usize, frame: &CanFrame) {
+        let Some(d) = self.drives.get_mut(i) else {
+            return;
+        };
+        let Some(emcy) = Emcy::decode(frame.data()) else {
+            self.stats.malformed += 1;
+            return;
+        };
+        self.stats.emcys += 1;
+        d.last_emcy = Some(emcy);
+        d.emcy_fault = emcy.is_error().then_some(emcy.code);
+    }
+
+    // -----------------------------------------------------------------------------------
+    // The cycle
+
+    /// A drive that has newly gone into fault (statusword or EMCY) holds the base at once.
+    fn check_faults(&mut self) {
+        let mut new_fault = false;
+        for d in &mut self.drives {
+            let faulted = d.faulted();
+            if faulted && !d.fault_seen {
+                new_fault = true;
+            }
+            d.fault_seen = faulted;
+        }
+        if new_fault {
+            self.hold();
+        }
+    }
+
+    fn measure(&mut self) {
+        let mut speeds = [0.0; MAX_WHEELS];
+        for (speed, d) in speeds.iter_mut().zip(&self.drives) {
+            *speed = self.s.scaling.counts_s_to_rad_s(d.velocity) * d.sign;
+        }
+        self.measured = self
+            .s
+            .layout
+            .twist_from_wheel_speeds(speeds.get(..self.drives.len()).unwrap_or(&[]));
+    }
+
+    fn integrate(&mut self, now: MonoTime) {
+        let Some(last) = self.last_poll else {
+            return;
+        };
+        let dt = now
+            .saturating_duration_since(last)
+            .as_secs_f64()
+            .min(MAX_INTEGRATION_STEP);
+        if dt <= 0.0 {
+            return;
+        }
+        let t = self.measured;
+        let heading = self.odometry.theta + t.wz * dt / 2.0;
+        let (s, c) = heading.sin_cos();
+        self.odometry = Pose2::new(
+            self.odometry.x + (t.vx * c - t.vy * s) * dt,
+            self.odometry.y + (t.vx * s + t.vy * c) * dt,
+            wrap_angle(self.odometry.theta + t.wz * dt),
+        );
+    }
+
+    fn cycle(&mut self, now: MonoTime, out: &mut impl FnMut(CanFrame)) {
+        self.stats.cycles += 1;
+        let dt = self
+            .last_cycle
+            .map_or(self.s.sync_period, |last| {
+                now.saturating_duration_since(last)
+            })
+            .min(self.s.sync_period * 4)
+            .as_secs_f64();
+        self.last_cycle = Some(now);
+
+        self.check_faults();
+        if self.goal == BaseGoal::Disabling {
+            let at_rest = self.setpoint == Twist2::ZERO
+                && self.drives.iter().all(|d| {
+                    !d.sequencer.enabled()
+                        || self.s.scaling.counts_s_to_rad_s(d.velocity).abs() < STOP_SPEED
+                });
+            if at_rest || now.saturating_duration_since(self.disabling_since) > DISABLE_TIMEOUT {
+                self.goal = BaseGoal::Disabled;
+            }
+        }
+        if self.goal == BaseGoal::Enabled && !self.held && !self.quick_stop && !self.enabled() {
+            // A drive dropped out of operation: no motion until it is back.
+            self.command = Twist2::ZERO;
+        }
+        self.ramp(dt);
+
+        let mut speeds = [0.0; MAX_WHEELS];
+        self.s.layout.wheel_speeds(&self.setpoint, &mut speeds);
+        for (d, speed) in self.drives.iter_mut().zip(speeds) {
+            if !d.exchanging() {
+                continue;
+            }
+            let goal = match self.goal {
+                BaseGoal::Disabled => Goal::SwitchedOff,
+                BaseGoal::QuickStop => Goal::QuickStop,
+                BaseGoal::Enabled | BaseGoal::Disabling => {
+                    let operating = !d.faulted()
+                        && d.statusword.and_then(DriveState::from_statusword)
+                            == Some(DriveState::OperationEnabled);
+                    if self.held && !operating {
+                        // Leave a faulted or restarted drive alone until `enable`.
+                        Goal::SwitchedOff
+                    } else {
+                        Goal::OperationEnabled
+                    }
+                }
+            };
+            d.sequencer.set_goal(goal);
+            d.controlword = match d.statusword {
+                Some(sw) => d.sequencer.next(sw).bits(),
+                None => 0,
+            };
+            d.target = if d.sequencer.enabled() {
+                self.s.scaling.rad_s_to_counts(speed * d.sign)
+            } else {
+                0
+            };
+            let mut data = [0u8; tandem_cia402::CsvRxPdo::LEN];
+            let pdo = tandem_cia402::CsvRxPdo {
+                controlword: d.controlword,
+                target_velocity: d.target,
+            };
+            if pdo.encode(&mut data).is_ok() {
+                out(frame_or_default(d.node.cob(cob::RPDO[0]), &data));
+            }
+        }
+    }
+
+    /// Moves the setpoint toward the command within the acceleration limits (a quick stop, a
+    /// hold and a disabled base drop it at once: the drives brake on their own ramps).
+    fn ramp(&mut self, dt: f64) {
+        let motion = self.goal == BaseGoal::Enabled && !self.held && !self.quick_stop;
+        let target = if motion { self.command } else { Twist2::ZERO };
+        if !matches!(self.goal, BaseGoal::Enabled | BaseGoal::Disabling) || self.held {
+            self.setpoint = Twist2::ZERO;
+            return;
+        }
+        let l = self.s.limits;
+        let (dx, dy) = (target.vx - self.setpoint.vx, target.vy - self.setpoint.vy);
+        let norm = dx.hypot(dy);
+        let max = l.max_linear_acceleration * dt;
+        let scale = if norm > max && norm > 0.0 {
+            max / norm
+        } else {
+            1.0
+        };
+        let dw = (target.wz - self.setpoint.wz).clamp(
+            -l.max_angular_acceleration * dt,
+            l.max_angular_acceleration * dt,
+        );
+        self.setpoint = Twist2::new(
+            self.setpoint.vx + dx * scale,
+            self.setpoint.vy + dy * scale,
+            self.setpoint.wz + dw,
+        );
+        if scale == 1.0 && (target.wz - self.setpoint.wz).abs() < 1e-12 {
+            self.setpoint = target;
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Incoming {
+    Heartbeat,
+    Sdo,
+    Tpdo1,
+    Tpdo2,
+    Emcy,
+}
+
+/// The configuration of one drive, in order (see the module documentation).
+fn configuration_steps(
+    s: &Settings,
+    node: NodeId,
+    quick_stop: u32,
+) -> Result<Vec<Step>, CanOpenError> {
+    let pdo = |direction, n, entries: &[u32]| {
+        PdoConfig::new(direction, n, node, TRANSMISSION_SYNC, entries)
+            .map_err(|e| CanOpenError::Config(tandem_hal::InvalidConfig::new("nodes", e)))
+    };
+    let rpdo1 = pdo(PdoDirection::Receive, 1, &tandem_cia402::CsvRxPdo::MAPPING)?;
+    let tpdo1 = pdo(
+        PdoDirection::Transmit,
+        1,
+        &[
+            mapping_entry(obj::STATUSWORD, 0, 16),
+            mapping_entry(obj::VELOCITY_ACTUAL, 0, 32),
+        ],
+    )?;
+    let tpdo2 = pdo(
+        PdoDirection::Transmit,
+        2,
+        &[
+            mapping_entry(obj::POSITION_ACTUAL, 0, 32),
+            mapping_entry(obj::ERROR_CODE, 0, 16),
+        ],
+    )?;
+    let mut steps = vec![
+        Step::ReadDeviceType,
+        Step::ReadDeviceName,
+        Step::Write(
+            SdoWrite::u16(obj::HEARTBEAT_PRODUCER, 0, s.heartbeat_ms),
+            "write 0x1017 heartbeat period",
+        ),
+        Step::Write(
+            SdoWrite::i8(
+                obj::MODES_OF_OPERATION,
+                0,
+                ModeOfOperation::CyclicSynchronousVelocity.raw(),
+            ),
+            "write 0x6060 mode 9 (CSV)",
+        ),
+        Step::ReadModeDisplay,
+        Step::Write(
+            SdoWrite::u32(obj::QUICK_STOP_DECELERATION, 0, quick_stop),
+            "write 0x6085 quick-stop deceleration",
+        ),
+    ];
+    for (config, what) in [
+        (rpdo1, "map RPDO1 {0x6040, 0x60FF}"),
+        (tpdo1, "map TPDO1 {0x6041, 0x606C}"),
+        (tpdo2, "map TPDO2 {0x6064, 0x603F}"),
+    ] {
+        steps.extend(
+            config
+                .remap_writes()
+                .into_iter()
+                .map(|w| Step::Write(w, what)),
+        );
+    }
+    Ok(steps)
+}
