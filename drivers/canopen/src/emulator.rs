@@ -28,7 +28,8 @@
 //!   deceleration 0x6085 in quick stop active and in every other state (a model choice: a
 //!   disabled drive on a real base would coast).
 //! - **Faults**: [`inject_fault`](DriveNode::inject_fault) sends the EMCY (code = 0x603F,
-//!   register 0x1001 bit 0 and bit 5, device profile); the fault reset sends EMCY 0x0000.
+//!   register 0x1001 bit 0 and bit 5, device profile); the fault reset sends EMCY 0x0000,
+//!   unless [`set_fault_persistent`](DriveNode::set_fault_persistent) keeps the drive in fault.
 //! - **Bad input** (short SDO or NMT frames, unknown NMT commands, RPDOs shorter than their
 //!   mapping, SYNC of more than one byte) is counted in [`EmulatorStats::malformed`] and
 //!   otherwise ignored.
@@ -283,6 +284,7 @@ pub struct DriveNode {
     next_heartbeat: Option<MonoTime>,
     heartbeat_paused: bool,
     offline: bool,
+    fault_persistent: bool,
     rpdo: [PdoSlot; 4],
     tpdo: [PdoSlot; 4],
     sm: DriveStateMachine,
@@ -319,6 +321,7 @@ impl DriveNode {
             next_heartbeat: None,
             heartbeat_paused: false,
             offline: false,
+            fault_persistent: false,
             rpdo: default_pdos(node, true),
             tpdo: default_pdos(node, false),
             sm: DriveStateMachine::new(),
@@ -438,6 +441,13 @@ impl DriveNode {
         };
         self.push(emcy.frame(self.node));
         self.stats.emcys += 1;
+    }
+
+    /// Makes faults persistent (`true`): a fault reset finds the cause still there and the
+    /// drive faults again at once with the same code (no EMCY), as a drive with a lasting
+    /// hardware fault does.
+    pub fn set_fault_persistent(&mut self, persistent: bool) {
+        self.fault_persistent = persistent;
     }
 
     /// Stops (`true`) or resumes the heartbeat, everything else unchanged.
@@ -606,9 +616,15 @@ impl DriveNode {
     /// was reset.
     fn drive_cycle(&mut self) {
         let was_fault = self.sm.state().is_fault();
+        let code = self.sm.error_code();
         self.sm.apply(self.controlword);
         if was_fault && !self.sm.state().is_fault() {
-            self.send_error_reset();
+            if self.fault_persistent {
+                // The cause is still there: the drive faults again at once.
+                self.sm.inject_fault(code);
+            } else {
+                self.send_error_reset();
+            }
         }
     }
 

@@ -594,3 +594,72 @@ fn the_base_passes_the_hal_contract_against_emulated_drives() {
         .unwrap_or_else(|failure| panic!("{failure}"));
     assert!(report.checks >= 7, "{report:?}");
 }
+
+#[test]
+fn a_fault_that_does_not_reset_is_reported_by_enable() {
+    let mut rig = Rig::new().enabled();
+    rig.drives[0].node_mut().set_fault_persistent(true);
+    rig.drives[0].node_mut().inject_fault(0x4310);
+    rig.run(Duration::from_millis(50));
+    let state = rig.state();
+    assert_eq!(
+        state.drive.fault,
+        Some(DriveFault {
+            wheel: 0,
+            code: 0x4310
+        })
+    );
+    assert_eq!(rig.base.drive(0).unwrap().fault_resets, 0, "held: no reset");
+    // enable resets it, every second cycle, and it stays in fault.
+    rig.base.enable().unwrap();
+    rig.run(Duration::from_millis(100));
+    assert!(rig.base.drive(0).unwrap().fault_resets >= 3);
+    assert!(!rig.state().drive.enabled);
+    let err = rig.base.enable().unwrap_err();
+    assert!(
+        matches!(
+            err,
+            CanOpenError::FaultNotReset {
+                wheel: 0,
+                code: 0x4310,
+                ..
+            }
+        ),
+        "{err}"
+    );
+    assert_eq!(err.kind(), ErrorKind::Fault);
+    // Once the cause is gone, enable succeeds.
+    rig.drives[0].node_mut().set_fault_persistent(false);
+    rig.until("enabled", Duration::from_millis(200), |r| {
+        r.state().drive.enabled
+    });
+}
+
+#[test]
+fn a_failing_bus_is_reported() {
+    let hub = MemBus::new();
+    let clock = ManualClock::new();
+    let endpoint = hub.endpoint();
+    let mut base =
+        CanOpenBase::new(endpoint, clock.clone(), &CanOpenBaseConfig::default()).unwrap();
+    base.poll().unwrap();
+    base.bus().set_unplugged(true);
+    clock.advance(STEP);
+    let err = base.poll().unwrap_err();
+    assert_eq!(err.kind(), ErrorKind::Disconnected);
+    assert!(
+        matches!(
+            err,
+            CanOpenError::Bus {
+                operation: "receiving",
+                ..
+            }
+        ),
+        "{err}"
+    );
+    assert_eq!(base.state().unwrap_err().kind(), ErrorKind::Disconnected);
+    base.bus().set_unplugged(false);
+    clock.advance(STEP);
+    base.poll().unwrap();
+    assert!(base.state().is_ok());
+}

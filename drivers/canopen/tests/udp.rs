@@ -1,0 +1,108 @@
+//! The same driver over UdpBus: the base and three emulated drives on real loopback sockets
+//! (port 0), one manual clock, a shorter run: configure, enable, drive, quick stop.
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::panic,
+    clippy::indexing_slicing
+)]
+
+use core::time::Duration;
+use std::net::SocketAddr;
+
+use tandem_canopen::{
+    CanOpenBase, CanOpenBaseConfig, CanOpenDriveEmulator, DriveEmulatorConfig, UdpBus,
+};
+use tandem_cia402::DriveState;
+use tandem_hal::{Clock, ManualClock, OmniBase, Twist2};
+
+const STEP: Duration = Duration::from_millis(1);
+
+fn loopback() -> SocketAddr {
+    "127.0.0.1:0".parse().unwrap()
+}
+
+struct Rig {
+    clock: ManualClock,
+    base: CanOpenBase<UdpBus, ManualClock>,
+    drives: Vec<CanOpenDriveEmulator<UdpBus>>,
+}
+
+impl Rig {
+    fn new() -> Self {
+        let config = CanOpenBaseConfig::default();
+        let mut master_bus = UdpBus::bind(loopback()).unwrap();
+        let master_addr = master_bus.local_addr().unwrap();
+        let drives: Vec<_> = config
+            .nodes
+            .iter()
+            .map(|&n| {
+                let bus = UdpBus::with_peers(loopback(), &[master_addr]).unwrap();
+                master_bus.add_peer(bus.local_addr().unwrap());
+                CanOpenDriveEmulator::new(bus, DriveEmulatorConfig::new(n)).unwrap()
+            })
+            .collect();
+        let clock = ManualClock::new();
+        let base = CanOpenBase::new(master_bus, clock.clone(), &config).unwrap();
+        Rig {
+            clock,
+            base,
+            drives,
+        }
+    }
+
+    fn step(&mut self) {
+        self.clock.advance(STEP);
+        self.base.poll().unwrap();
+        let now = self.clock.now();
+        for d in &mut self.drives {
+            d.step(now).unwrap();
+        }
+    }
+
+    fn until(&mut self, what: &str, limit: Duration, mut done: impl FnMut(&mut Self) -> bool) {
+        let start = self.clock.now();
+        while !done(self) {
+            assert!(
+                self.clock.now() - start <= limit,
+                "{what} not within {limit:?}"
+            );
+            self.step();
+        }
+    }
+}
+
+#[test]
+fn the_base_drives_emulated_drives_over_udp() {
+    let mut rig = Rig::new();
+    rig.until("operational", Duration::from_millis(1000), |r| {
+        r.base.master().all_operational()
+    });
+    rig.base.enable().unwrap();
+    rig.until("enabled", Duration::from_millis(500), |r| {
+        r.base.state().unwrap().drive.enabled
+    });
+    let twist = Twist2::new(0.2, 0.1, -0.3);
+    rig.base.set_twist(twist).unwrap();
+    rig.until("at speed", Duration::from_millis(1000), |r| {
+        let t = r.base.state().unwrap().twist;
+        (t.vx - twist.vx).abs() < 1e-3
+            && (t.vy - twist.vy).abs() < 1e-3
+            && (t.wz - twist.wz).abs() < 1e-3
+    });
+    let moved = rig.base.state().unwrap().odometry;
+    assert!(
+        moved.x > 0.0 && moved.y > 0.0 && moved.theta < 0.0,
+        "{moved:?}"
+    );
+    rig.base.quick_stop().unwrap();
+    rig.until("stopped", Duration::from_millis(1000), |r| {
+        r.base.state().unwrap().twist.linear_speed() < 1e-6
+    });
+    for d in &rig.drives {
+        assert_eq!(d.node().drive_state(), DriveState::QuickStopActive);
+        assert_eq!(d.bus().stats().malformed, 0);
+    }
+    assert_eq!(rig.base.bus().stats().malformed, 0);
+    assert!(rig.base.stats().tpdos > 100);
+}
