@@ -23,7 +23,8 @@
 //!   asynchronous ones (254, 255) at once; synchronous TPDOs go out on every n-th SYNC,
 //!   asynchronous ones on their event timer (0x1800 + n sub 5, ms; 0: never).
 //! - **CiA 402**: the [`DriveStateMachine`] applied to the controlword at every SYNC and every
-//!   step; mode 9 (CSV) only. The wheel follows 0x60FF (increments/s) in operation enabled,
+//!   step; mode 9 (CSV) only. Quick stop active is kept until commanded out (quick-stop
+//!   option code 0x605A = 6 by default; the value is stored, the behaviour is always this). The wheel follows 0x60FF (increments/s) in operation enabled,
 //!   limited by [`DriveEmulatorConfig::max_acceleration`]; it brakes to rest at the quick-stop
 //!   deceleration 0x6085 in quick stop active and in every other state (a model choice: a
 //!   disabled drive on a real base would coast).
@@ -328,7 +329,7 @@ impl DriveNode {
             controlword: 0,
             target_velocity: 0,
             mode: 0,
-            quick_stop_option: 2,
+            quick_stop_option: 6,
             abort_connection_option: 2,
             quick_stop_deceleration: config.quick_stop_deceleration,
             max_speed: config.max_speed,
@@ -598,7 +599,7 @@ impl DriveNode {
         self.controlword = 0;
         self.target_velocity = 0;
         self.mode = 0;
-        self.quick_stop_option = 2;
+        self.quick_stop_option = 6;
         self.abort_connection_option = 2;
         self.quick_stop_deceleration = self.config.quick_stop_deceleration;
         self.max_speed = self.config.max_speed;

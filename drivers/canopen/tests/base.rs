@@ -663,3 +663,15 @@ fn a_failing_bus_is_reported() {
     base.poll().unwrap();
     assert!(base.state().is_ok());
 }
+
+#[test]
+fn drivers_and_emulators_cross_threads() {
+    const fn check<T: Send>() {}
+    check::<CanOpenBase<MemEndpoint, ManualClock>>();
+    check::<CanOpenBase<tandem_canopen::UdpBus, tandem_hal::MonotonicClock>>();
+    check::<CanOpenBase<tandem_canopen::SocketCanBus, tandem_hal::MonotonicClock>>();
+    check::<CanOpenDriveEmulator<MemEndpoint>>();
+    check::<CanOpenError>();
+    const fn check_sync<T: Sync>() {}
+    check_sync::<CanOpenError>();
+}
