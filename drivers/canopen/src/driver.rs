@@ -11,6 +11,7 @@ use crate::config::CanOpenBaseConfig;
 use crate::error::CanOpenError;
 use crate::frame::CanFrame;
 use crate::master::{DriveInfo, Master, MasterStats};
+use crate::sdo::{SdoError, SdoOutcome};
 
 /// Frames one [`poll`](CanOpenBase::poll) reads at most; the rest wait for the next poll (a
 /// babbling node must not stall the caller's loop).
@@ -100,6 +101,34 @@ impl<B: CanBus, C: Clock> CanOpenBase<B, C> {
     /// What the master knows of the drive of `wheel`.
     pub fn drive(&self, wheel: usize) -> Option<DriveInfo> {
         self.master.drive(wheel)
+    }
+
+    /// Queues an SDO read from the drive of `wheel` (see [`Master::sdo_upload`]); later polls
+    /// run it and [`take_sdo_result`](CanOpenBase::take_sdo_result) hands out the outcome.
+    ///
+    /// # Errors
+    /// As [`Master::sdo_upload`].
+    pub fn sdo_upload(&mut self, wheel: usize, index: u16, sub: u8) -> Result<(), CanOpenError> {
+        self.master.sdo_upload(wheel, index, sub)
+    }
+
+    /// Queues an SDO write to the drive of `wheel` (see [`Master::sdo_download`]).
+    ///
+    /// # Errors
+    /// As [`Master::sdo_download`].
+    pub fn sdo_download(
+        &mut self,
+        wheel: usize,
+        index: u16,
+        sub: u8,
+        data: &[u8],
+    ) -> Result<(), CanOpenError> {
+        self.master.sdo_download(wheel, index, sub, data)
+    }
+
+    /// The outcome of the user SDO transfer of `wheel`, once it has ended.
+    pub fn take_sdo_result(&mut self, wheel: usize) -> Option<Result<SdoOutcome, SdoError>> {
+        self.master.take_sdo_result(wheel)
     }
 
     /// The master's counters.

@@ -198,6 +198,19 @@ struct Drive {
     resets_at_enable: u32,
     device_name: Option<String>,
     configurations: u32,
+    /// A user transfer waiting for the SDO client.
+    user_request: Option<UserSdo>,
+    /// Whether the client runs the user's transfer.
+    user_in_flight: bool,
+    /// The user's finished transfer.
+    user_result: Option<Result<SdoOutcome, SdoError>>,
+}
+
+/// An SDO transfer asked for through [`Master::sdo_upload`] or [`Master::sdo_download`].
+#[derive(Clone, Debug, PartialEq, Eq)]
+enum UserSdo {
+    Upload(u16, u8),
+    Download(u16, u8, Vec<u8>),
 }
 
 impl Drive {
@@ -281,6 +294,9 @@ impl Master {
                 resets_at_enable: 0,
                 device_name: None,
                 configurations: 0,
+                user_request: None,
+                user_in_flight: false,
+                user_result: None,
             });
         }
         Ok(Master {
@@ -351,6 +367,7 @@ impl Master {
         }
         for i in 0..self.drives.len() {
             self.check_drive(i, now, out);
+            self.issue_user_sdo(i, now, out);
         }
         self.measure();
         self.integrate(now);
@@ -526,6 +543,77 @@ impl Master {
         })
     }
 
+    /// Queues an SDO read of `index:sub` from the drive of `wheel`; it runs once the drive is
+    /// started and its SDO client is free, and [`take_sdo_result`](Master::take_sdo_result)
+    /// hands out the outcome.
+    ///
+    /// # Errors
+    /// [`CanOpenError::NotReady`] for an unknown wheel or while another user transfer of
+    /// that wheel is queued or running.
+    pub fn sdo_upload(&mut self, wheel: usize, index: u16, sub: u8) -> Result<(), CanOpenError> {
+        self.queue_user_sdo(wheel, UserSdo::Upload(index, sub))
+    }
+
+    /// Queues an SDO write of `data` (little-endian for numbers; segmented beyond 4 bytes) to
+    /// `index:sub` of the drive of `wheel`, as [`sdo_upload`](Master::sdo_upload).
+    ///
+    /// # Errors
+    /// As [`sdo_upload`](Master::sdo_upload).
+    pub fn sdo_download(
+        &mut self,
+        wheel: usize,
+        index: u16,
+        sub: u8,
+        data: &[u8],
+    ) -> Result<(), CanOpenError> {
+        self.queue_user_sdo(wheel, UserSdo::Download(index, sub, data.to_vec()))
+    }
+
+    /// The outcome of the user transfer of `wheel`, once it has ended.
+    pub fn take_sdo_result(&mut self, wheel: usize) -> Option<Result<SdoOutcome, SdoError>> {
+        self.drives.get_mut(wheel)?.user_result.take()
+    }
+
+    fn queue_user_sdo(&mut self, wheel: usize, request: UserSdo) -> Result<(), CanOpenError> {
+        let d = self.drives.get_mut(wheel).ok_or(CanOpenError::NotReady {
+            command: "sdo",
+            reason: "no such wheel",
+        })?;
+        if d.user_request.is_some() || d.user_in_flight {
+            return Err(CanOpenError::NotReady {
+                command: "sdo",
+                reason: "a transfer of this wheel is queued or running",
+            });
+        }
+        d.user_request = Some(request);
+        d.user_result = None;
+        Ok(())
+    }
+
+    /// Starts a queued user transfer when the drive is started and its client is free.
+    fn issue_user_sdo(&mut self, i: usize, now: MonoTime, out: &mut impl FnMut(CanFrame)) {
+        let Some(d) = self.drives.get_mut(i) else {
+            return;
+        };
+        if !d.exchanging() || !d.sdo.is_idle() {
+            return;
+        }
+        let Some(request) = d.user_request.take() else {
+            return;
+        };
+        let started = match &request {
+            UserSdo::Upload(index, sub) => d.sdo.upload(*index, *sub, now),
+            UserSdo::Download(index, sub, data) => d.sdo.download(*index, *sub, data, now),
+        };
+        match started {
+            Ok(frame) => {
+                d.user_in_flight = true;
+                out(frame);
+            }
+            Err(e) => d.user_result = Some(Err(e)),
+        }
+    }
+
     /// How many drives.
     pub fn drive_count(&self) -> usize {
         self.drives.len()
@@ -630,6 +718,7 @@ impl Master {
         d.last_raw_position = None;
         d.failure = None;
         d.configurations += 1;
+        d.user_in_flight = false;
         out(NmtCommand::EnterPreOperational.frame(Some(d.node)));
         self.issue(i, now, out);
     }
@@ -693,6 +782,11 @@ impl Master {
         let Some(d) = self.drives.get_mut(i) else {
             return;
         };
+        if d.user_in_flight {
+            d.user_in_flight = false;
+            d.user_result = Some(done);
+            return;
+        }
         if d.phase != NodePhase::Configuring {
             return;
         }
@@ -833,6 +927,12 @@ impl Master {
             (NodePhase::Lost, _) => true,
             // Someone else took the node out of operational: PDOs stopped; configure again.
             (NodePhase::Operational, NmtState::PreOperational | NmtState::Stopped) => true,
+            // The start was lost, or this heartbeat left before it arrived: start again
+            // (idempotent).
+            (NodePhase::Starting, NmtState::PreOperational) => {
+                out(NmtCommand::Start.frame(Some(d.node)));
+                false
+            }
             _ => false,
         };
         if restart && d.phase != NodePhase::Failed {

@@ -675,3 +675,45 @@ fn drivers_and_emulators_cross_threads() {
     const fn check_sync<T: Sync>() {}
     check_sync::<CanOpenError>();
 }
+
+#[test]
+fn user_sdo_transfers_run_beside_the_cycle() {
+    let mut rig = Rig::new().enabled();
+    rig.base.set_twist(Twist2::new(0.1, 0.0, 0.0)).unwrap();
+    rig.base.sdo_upload(1, 0x1008, 0).unwrap();
+    assert!(rig.base.sdo_upload(1, 0x1000, 0).is_err(), "one at a time");
+    rig.until("name read", Duration::from_millis(50), |r| {
+        r.base.master().stats().cycles > 0 && {
+            if let Some(result) = r.base.take_sdo_result(1) {
+                assert_eq!(result.unwrap().data(), b"tandem CiA 402 drive emulator");
+                true
+            } else {
+                false
+            }
+        }
+    });
+    let blob: Vec<u8> = (0..30).collect();
+    rig.base.sdo_download(2, 0x2000, 0, &blob).unwrap();
+    rig.until("written", Duration::from_millis(50), |r| {
+        r.base.take_sdo_result(2).is_some()
+    });
+    rig.base.sdo_upload(2, 0x2000, 0).unwrap();
+    let mut read = None;
+    rig.until("read back", Duration::from_millis(50), |r| {
+        read = r.base.take_sdo_result(2);
+        read.is_some()
+    });
+    assert_eq!(read.unwrap().unwrap().data(), blob);
+    rig.base.sdo_upload(0, 0x5555, 0).unwrap();
+    let mut aborted = None;
+    rig.until("aborted", Duration::from_millis(50), |r| {
+        aborted = r.base.take_sdo_result(0);
+        aborted.is_some()
+    });
+    assert_eq!(
+        aborted.unwrap().unwrap_err().abort_code(),
+        Some(tandem_canopen::SdoAbortCode::NoObject)
+    );
+    assert!(rig.state().drive.enabled, "the cycle went on");
+    assert!(rig.base.sdo_upload(7, 0x1000, 0).is_err());
+}
