@@ -9,6 +9,7 @@ use tandem_cli::config::{DEFAULT_RIG, RigConfig};
 use tandem_cli::kin;
 use tandem_controller::clik::Pseudoinverse;
 
+mod canopen;
 mod drone;
 mod fri;
 mod sim;
@@ -37,6 +38,9 @@ enum Command {
     /// Bring up a KUKA LWR 4+ on FRI, or emulate its KRC.
     #[command(subcommand)]
     Fri(fri::FriCommand),
+    /// Find the nodes on a CANopen bus, or emulate CiA 402 drives.
+    #[command(subcommand)]
+    Canopen(canopen::CanOpenCommand),
 }
 
 /// Joint values, mount and tool, shared by every `tandem kin` subcommand.
@@ -181,6 +185,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Sim(args) => sim::run(&args),
         Command::Drone(command) => drone::run(command),
         Command::Fri(command) => fri::run(command),
+        Command::Canopen(command) => canopen::run(command),
         Command::Config(ConfigCommand::PrintDefault) => {
             print!("{DEFAULT_RIG}");
             Ok(())

@@ -291,6 +291,7 @@ impl CanBus for MemEndpoint {
 pub struct UdpBus {
     socket: UdpSocket,
     peers: Vec<SocketAddr>,
+    learn_peers: bool,
     stats: BusStats,
 }
 
@@ -307,6 +308,7 @@ impl UdpBus {
         Ok(UdpBus {
             socket,
             peers: Vec::new(),
+            learn_peers: false,
             stats: BusStats::default(),
         })
     }
@@ -328,6 +330,12 @@ impl UdpBus {
         if !self.peers.contains(&peer) {
             self.peers.push(peer);
         }
+    }
+
+    /// Makes every sender of a valid frame a peer from then on (an emulator that answers
+    /// whoever talks to it, so the other side may bind any free port).
+    pub fn learn_peers(&mut self, on: bool) {
+        self.learn_peers = on;
     }
 
     /// The peers, in the order added.
@@ -377,11 +385,14 @@ impl CanBus for UdpBus {
         let mut buffer = [0u8; UDP_FRAME_LEN + 1];
         loop {
             match self.socket.recv_from(&mut buffer) {
-                Ok((len, _from)) => {
+                Ok((len, from)) => {
                     let datagram = buffer.get(..len).unwrap_or(&[]);
                     match CanFrame::from_udp(datagram) {
                         Ok(frame) => {
                             self.stats.received += 1;
+                            if self.learn_peers {
+                                self.add_peer(from);
+                            }
                             return Ok(Some(frame));
                         }
                         Err(_) => self.stats.malformed += 1,

@@ -12,6 +12,7 @@ pub mod frame;
 pub mod master;
 pub mod nmt;
 pub mod pdo;
+pub mod scan;
 pub mod sdo;
 
 pub use bus::{BusError, BusStats, CanBus, MemBus, MemEndpoint, SocketCanBus, UdpBus};
@@ -23,4 +24,5 @@ pub use error::CanOpenError;
 pub use frame::{CanFrame, FrameError, NodeId};
 pub use master::{DriveInfo, Master, MasterStats, NodePhase};
 pub use nmt::{HeartbeatConsumer, Liveness, NmtCommand, NmtState, SyncProducer};
+pub use scan::{NodeInfo, Scanner, scan};
 pub use sdo::{SdoAbortCode, SdoClient, SdoError, SdoOutcome, SdoStep};

@@ -106,3 +106,33 @@ fn the_base_drives_emulated_drives_over_udp() {
     assert_eq!(rig.base.bus().stats().malformed, 0);
     assert!(rig.base.stats().tpdos > 100);
 }
+
+#[test]
+fn a_learning_bus_answers_whoever_talks_to_it() {
+    use tandem_canopen::{CanBus, CanFrame};
+    let mut listener = UdpBus::bind(loopback()).unwrap();
+    listener.learn_peers(true);
+    let mut talker = UdpBus::with_peers(loopback(), &[listener.local_addr().unwrap()]).unwrap();
+    assert!(listener.peers().is_empty());
+    let hello = CanFrame::new(0x601, &[0x40, 0x00, 0x10, 0x00]).unwrap();
+    talker.send(&hello).unwrap();
+    let mut got = None;
+    for _ in 0..1000 {
+        got = listener.try_recv().unwrap();
+        if got.is_some() {
+            break;
+        }
+    }
+    assert_eq!(got, Some(hello));
+    assert_eq!(listener.peers(), [talker.local_addr().unwrap()]);
+    // Without learning, nobody is added.
+    let mut deaf = UdpBus::bind(loopback()).unwrap();
+    let mut other = UdpBus::with_peers(loopback(), &[deaf.local_addr().unwrap()]).unwrap();
+    other.send(&hello).unwrap();
+    for _ in 0..1000 {
+        if deaf.try_recv().unwrap().is_some() {
+            break;
+        }
+    }
+    assert!(deaf.peers().is_empty());
+}

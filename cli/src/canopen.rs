@@ -1,0 +1,175 @@
+//! `tandem canopen`: find the nodes on a CAN bus, or emulate CiA 402 drives.
+// The emulator is paced on the wall clock here; the library never reads it.
+#![allow(clippy::disallowed_methods)]
+
+use std::net::SocketAddr;
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use tandem_canopen::{
+    CanBus, CanOpenDriveEmulator, DriveEmulatorConfig, MemBus, NodeInfo, SocketCanBus, UdpBus, scan,
+};
+use tandem_hal::{Clock, MonotonicClock};
+
+use crate::drone::interrupt_flag;
+
+/// `tandem canopen` subcommands.
+#[derive(Debug, clap::Subcommand)]
+pub enum CanOpenCommand {
+    /// Find the nodes on the bus: device type, identity and name of each (SDO reads).
+    Scan {
+        #[command(flatten)]
+        bus: BusArgs,
+        /// How long each SDO read waits for its answer, ms.
+        #[arg(long, default_value_t = 50, value_name = "MS")]
+        timeout_ms: u64,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Emulate CiA 402 CSV drives on a UDP-encapsulated bus (this kernel has no CAN), until
+    /// Ctrl-C; they answer whoever sends them frames.
+    Emulate {
+        /// The UDP address to listen on (port 0: any free port).
+        #[arg(long, default_value = "127.0.0.1:0", value_name = "ADDR:PORT")]
+        bind: SocketAddr,
+        /// Node ids, comma-separated.
+        #[arg(long, default_value = "1,2,3", value_name = "LIST")]
+        nodes: String,
+        /// Stop after this many seconds.
+        #[arg(long = "for", value_name = "SECONDS")]
+        run_for: Option<f64>,
+    },
+}
+
+/// Which bus: SocketCAN (`--can IFACE`) or CAN over UDP (`--udp-peer ADDR`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct BusArgs {
+    /// A SocketCAN interface (`can0`).
+    #[arg(long, value_name = "IFACE", conflicts_with = "udp_peer")]
+    can: Option<String>,
+    /// A UDP-encapsulated bus: the peer's address (`tandem canopen emulate` prints it).
+    #[arg(long, value_name = "ADDR:PORT")]
+    udp_peer: Vec<SocketAddr>,
+    /// The local UDP address.
+    #[arg(long, default_value = "127.0.0.1:0", value_name = "ADDR:PORT")]
+    udp_bind: SocketAddr,
+}
+
+/// Runs a `tandem canopen` subcommand.
+pub fn run(command: CanOpenCommand) -> anyhow::Result<()> {
+    match command {
+        CanOpenCommand::Scan {
+            bus,
+            timeout_ms,
+            json,
+        } => {
+            let timeout = Duration::from_millis(timeout_ms.max(1));
+            let clock = MonotonicClock::new();
+            let nodes = match (&bus.can, bus.udp_peer.is_empty()) {
+                (Some(iface), _) => {
+                    let mut can = SocketCanBus::open(iface)?;
+                    scan(&mut can, &clock, timeout)?
+                }
+                (None, false) => {
+                    let mut udp = UdpBus::with_peers(bus.udp_bind, &bus.udp_peer)?;
+                    scan(&mut udp, &clock, timeout)?
+                }
+                (None, true) => bail!("which bus? --can IFACE or --udp-peer ADDR:PORT"),
+            };
+            print_nodes(&nodes, json)
+        }
+        CanOpenCommand::Emulate {
+            bind,
+            nodes,
+            run_for,
+        } => emulate(bind, &nodes, run_for),
+    }
+}
+
+fn print_nodes(nodes: &[NodeInfo], json: bool) -> anyhow::Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(nodes)?);
+        return Ok(());
+    }
+    if nodes.is_empty() {
+        println!("no node answered");
+    }
+    for n in nodes {
+        println!(
+            "node {:3}  profile {:3}  vendor {:#010x}  product {:#010x}  revision {:#010x}  serial {}  {}",
+            n.node,
+            n.profile(),
+            n.identity[0],
+            n.identity[1],
+            n.identity[2],
+            n.identity[3],
+            n.name.as_deref().unwrap_or("")
+        );
+    }
+    Ok(())
+}
+
+fn parse_nodes(list: &str) -> anyhow::Result<Vec<u8>> {
+    let mut nodes = Vec::new();
+    for item in list.split(',') {
+        let id: u8 = item
+            .trim()
+            .parse()
+            .with_context(|| format!("--nodes: `{item}` is not a node id"))?;
+        if !(1..=127).contains(&id) {
+            bail!("--nodes: {id} is outside 1 to 127");
+        }
+        if nodes.contains(&id) {
+            bail!("--nodes: {id} twice");
+        }
+        nodes.push(id);
+    }
+    Ok(nodes)
+}
+
+/// The drives on an in-memory bus, bridged to one UDP socket.
+fn emulate(bind: SocketAddr, list: &str, run_for: Option<f64>) -> anyhow::Result<()> {
+    let ids = parse_nodes(list)?;
+    let limit = match run_for {
+        Some(s) if s.is_finite() && s >= 0.0 => Some(Duration::from_secs_f64(s)),
+        Some(s) => bail!("--for: `{s}` is not a number of seconds"),
+        None => None,
+    };
+    let hub = MemBus::new();
+    let mut bridge = hub.endpoint();
+    let mut drives = Vec::new();
+    for id in &ids {
+        drives.push(
+            CanOpenDriveEmulator::new(hub.endpoint(), DriveEmulatorConfig::new(*id))
+                .map_err(|e| anyhow::anyhow!("node {id}: {e}"))?,
+        );
+    }
+    let mut udp = UdpBus::bind(bind)?;
+    udp.learn_peers(true);
+    eprintln!(
+        "CiA 402 drives {} on UDP {} (tandem canopen scan --udp-peer {})",
+        list,
+        udp.local_addr()?,
+        udp.local_addr()?
+    );
+    let clock = MonotonicClock::new();
+    let interrupted = interrupt_flag();
+    let began = Instant::now();
+    while !interrupted.load(Ordering::Acquire) && limit.is_none_or(|l| began.elapsed() < l) {
+        while let Some(frame) = udp.try_recv()? {
+            hub.inject(&frame);
+        }
+        let now = clock.now();
+        for drive in &mut drives {
+            drive.step(now)?;
+        }
+        while let Some(frame) = bridge.try_recv()? {
+            // Before the first frame from a master there is nobody to send to.
+            let _ = udp.send(&frame);
+        }
+        std::thread::sleep(Duration::from_micros(500));
+    }
+    Ok(())
+}
