@@ -127,6 +127,9 @@ pub enum BaseBackend {
     /// [`SimOmniBase`], configured by `[base.sim]`.
     #[default]
     Sim,
+    /// CiA 402 drives on CANopen ([`tandem_canopen::CanOpenBase`]), configured by
+    /// `[base.canopen]`.
+    Canopen,
 }
 
 /// The backends an arm can use.
@@ -174,6 +177,9 @@ pub struct BaseSection {
     pub backend: BaseBackend,
     /// `[base.sim]`.
     pub sim: SimBaseConfig,
+    /// `[base.canopen]`: the drives' node ids, the wheel layout and scaling, the bus timing and
+    /// the limits.
+    pub canopen: tandem_canopen::CanOpenBaseConfig,
 }
 
 /// `[arm]`.
@@ -338,6 +344,10 @@ impl RigConfig {
             .validate()
             .map_err(|e| e.within("haptic.sim"))?;
         self.base.sim.validate().map_err(|e| e.within("base.sim"))?;
+        self.base
+            .canopen
+            .validate()
+            .map_err(|e| e.within("base.canopen"))?;
         self.arm.sim.validate().map_err(|e| e.within("arm.sim"))?;
         self.arm.fri.validate().map_err(|e| e.within("arm.fri"))?;
         self.drone
