@@ -9,6 +9,7 @@ use tandem_cli::config::{DEFAULT_RIG, RigConfig};
 use tandem_cli::kin;
 use tandem_controller::clik::Pseudoinverse;
 
+mod base;
 mod canopen;
 mod drone;
 mod fri;
@@ -41,6 +42,9 @@ enum Command {
     /// Find the nodes on a CANopen bus, or emulate CiA 402 drives.
     #[command(subcommand)]
     Canopen(canopen::CanOpenCommand),
+    /// Bring up the omni base: jog it by hand.
+    #[command(subcommand)]
+    Base(base::BaseCommand),
 }
 
 /// Joint values, mount and tool, shared by every `tandem kin` subcommand.
@@ -186,6 +190,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Drone(command) => drone::run(command),
         Command::Fri(command) => fri::run(command),
         Command::Canopen(command) => canopen::run(command),
+        Command::Base(command) => base::run(command),
         Command::Config(ConfigCommand::PrintDefault) => {
             print!("{DEFAULT_RIG}");
             Ok(())
