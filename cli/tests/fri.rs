@@ -40,6 +40,31 @@ fn port_in_first_line(stderr: ChildStderr, needle: &str) -> (String, BufReader<C
     (port, reader)
 }
 
+/// `tandem fri emulate` at a 2 ms cycle sending to the remote on `port`, calling friOpen and
+/// friStart as soon as the quality allows it.
+fn emulator_starting_for(port: &str) -> Running {
+    let child = tandem()
+        .args([
+            "fri",
+            "emulate",
+            "--port",
+            "0",
+            "--cycle-ms",
+            "2",
+            "--remote",
+            &format!("127.0.0.1:{port}"),
+            "--start",
+            "--for",
+            "20",
+        ])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    Running(child)
+}
+
 #[test]
 fn the_emulator_takes_krl_calls_on_standard_input() {
     let mut child = tandem()
@@ -87,26 +112,7 @@ fn monitor_and_hold_follow_the_emulated_krc_into_command_mode() {
     let (port, _stderr) = port_in_first_line(monitor.stderr.take().unwrap(), "remote on 0.0.0.0:");
     let stdout = BufReader::new(monitor.stdout.take().unwrap());
     let _monitor = Running(monitor);
-    let emulator = tandem()
-        .args([
-            "fri",
-            "emulate",
-            "--port",
-            "0",
-            "--cycle-ms",
-            "2",
-            "--remote",
-            &format!("127.0.0.1:{port}"),
-            "--start",
-            "--for",
-            "20",
-        ])
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let _emulator = Running(emulator);
+    let _emulator = emulator_starting_for(&port);
     let mut seen = Vec::new();
     for line in stdout.lines() {
         let line = line.unwrap();
@@ -145,26 +151,7 @@ fn hold_says_when_it_holds_the_arm() {
         .unwrap();
     let (port, stderr) = port_in_first_line(hold.stderr.take().unwrap(), "remote on 0.0.0.0:");
     let _hold = Running(hold);
-    let emulator = tandem()
-        .args([
-            "fri",
-            "emulate",
-            "--port",
-            "0",
-            "--cycle-ms",
-            "2",
-            "--remote",
-            &format!("127.0.0.1:{port}"),
-            "--start",
-            "--for",
-            "20",
-        ])
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let _emulator = Running(emulator);
+    let _emulator = emulator_starting_for(&port);
     for line in stderr.lines() {
         let line = line.unwrap();
         if line.contains("holding the arm where it is") {

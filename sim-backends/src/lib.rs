@@ -9,6 +9,7 @@ mod drone;
 mod error;
 pub mod fri;
 mod haptic;
+mod net;
 pub mod noise;
 mod operator;
 mod scenario;

@@ -7,6 +7,7 @@ mod tcp;
 mod telemetry;
 mod video;
 
+use crate::net::{ignorable, would_block};
 use core::sync::atomic::{AtomicBool, Ordering};
 use core::time::Duration;
 use std::io;
@@ -443,22 +444,7 @@ impl ArDroneEmulator {
             addr,
             source,
         };
-        self.at.set_nonblocking(false).map_err(fail)?;
-        let waited = self
-            .at
-            .set_read_timeout(Some(wait.max(Duration::from_millis(1))))
-            .and_then(|()| {
-                let mut probe = [0u8; 1];
-                match self.at.peek_from(&mut probe) {
-                    Ok(_) => Ok(()),
-                    Err(e) if would_block(&e) || ignorable(&e) => Ok(()),
-                    // Windows reports a datagram larger than the probe this way.
-                    Err(e) if e.raw_os_error() == Some(10040) => Ok(()),
-                    Err(e) => Err(e),
-                }
-            });
-        self.at.set_nonblocking(true).map_err(fail)?;
-        waited.map_err(fail)
+        crate::net::wait_readable(&self.at, wait, Duration::from_millis(1)).map_err(fail)
     }
 
     /// The simulated drone: ground truth for tests (`true_pose`, `true_velocity`, ...).
@@ -645,22 +631,4 @@ impl ArDroneEmulator {
     pub fn control_clients(&self) -> impl Iterator<Item = SocketAddr> + '_ {
         self.control_clients.peers()
     }
-}
-
-fn would_block(e: &io::Error) -> bool {
-    matches!(
-        e.kind(),
-        io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
-    )
-}
-
-/// Errors of one datagram, not of the socket: an ICMP error of an earlier send (Windows
-/// reports it on the next receive) or an interrupted call.
-fn ignorable(e: &io::Error) -> bool {
-    matches!(
-        e.kind(),
-        io::ErrorKind::Interrupted
-            | io::ErrorKind::ConnectionReset
-            | io::ErrorKind::ConnectionRefused
-    )
 }

@@ -5,10 +5,10 @@ mod events;
 mod kinematics;
 mod quality;
 
+use crate::net::{ignorable, would_block};
 use core::sync::atomic::{AtomicBool, Ordering};
 use core::time::Duration;
 use std::collections::VecDeque;
-use std::io;
 use std::net::{SocketAddr, UdpSocket};
 
 use rand::{RngExt as _, SeedableRng as _};
@@ -276,24 +276,6 @@ const NEEDED_ORDER: [CmdFlags; 8] = [
 
 fn to_f32(q: &[f64; 7]) -> [f32; LBR_MNJ] {
     q.map(|v| v as f32)
-}
-
-fn would_block(e: &io::Error) -> bool {
-    matches!(
-        e.kind(),
-        io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
-    )
-}
-
-/// Errors of one datagram, not of the socket: an ICMP error of an earlier send or an
-/// interrupted call.
-fn ignorable(e: &io::Error) -> bool {
-    matches!(
-        e.kind(),
-        io::ErrorKind::Interrupted
-            | io::ErrorKind::ConnectionReset
-            | io::ErrorKind::ConnectionRefused
-    )
 }
 
 impl KrcEmulator {
@@ -606,22 +588,7 @@ impl KrcEmulator {
     pub fn wait_for_datagram(&mut self, wait: Duration) -> Result<(), KrcError> {
         let addr = self.local;
         let fail = |source| KrcError::Io { addr, source };
-        self.socket.set_nonblocking(false).map_err(fail)?;
-        let waited = self
-            .socket
-            .set_read_timeout(Some(wait.max(Duration::from_micros(50))))
-            .and_then(|()| {
-                let mut probe = [0u8; 1];
-                match self.socket.peek_from(&mut probe) {
-                    Ok(_) => Ok(()),
-                    Err(e) if would_block(&e) || ignorable(&e) => Ok(()),
-                    // Windows reports a datagram larger than the probe this way.
-                    Err(e) if e.raw_os_error() == Some(10040) => Ok(()),
-                    Err(e) => Err(e),
-                }
-            });
-        self.socket.set_nonblocking(true).map_err(fail)?;
-        waited.map_err(fail)
+        crate::net::wait_readable(&self.socket, wait, Duration::from_micros(50)).map_err(fail)
     }
 
     // ---- what tests and the CLI look at ----
