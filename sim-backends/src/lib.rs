@@ -7,6 +7,7 @@ mod base;
 mod config;
 mod drone;
 mod error;
+pub mod ethercat;
 pub mod fri;
 mod haptic;
 mod net;
