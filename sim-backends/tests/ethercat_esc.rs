@@ -311,3 +311,65 @@ proptest! {
         let _ = chain(&mut devs, &mut bytes);
     }
 }
+
+#[test]
+fn brd_ors_the_devices_data() {
+    let mut devs = line(3, vec![]);
+    devs[0].memory_mut()[0x2000] = 0x01;
+    devs[2].memory_mut()[0x2000] = 0x80;
+    devs[1].memory_mut()[0x2001] = 0x10;
+    let mut f = frame(&[(Command::Brd, physical(0, 0x2000), &[0, 0])]);
+    chain(&mut devs, &mut f).unwrap();
+    let p = pdus(&mut f);
+    assert_eq!(p[0].1, vec![0x81, 0x10]);
+    assert_eq!(p[0].0, 3);
+}
+
+#[test]
+fn more_follows_links_the_pdus() {
+    let mut f = frame(&[
+        (Command::Fprd, physical(1, 2), &[0; 3]),
+        (Command::Lrw, 0x0102_0304, &[5; 2]),
+    ]);
+    {
+        let mut parsed = EcatFrame::parse(&mut f).unwrap();
+        let v: Vec<_> = parsed
+            .pdus()
+            .map(|p| {
+                (
+                    p.command(),
+                    p.more_follows(),
+                    p.circulating(),
+                    p.len(),
+                    p.irq(),
+                )
+            })
+            .collect();
+        assert_eq!(
+            v,
+            vec![
+                (Some(Command::Fprd), true, false, 3, 0),
+                (Some(Command::Lrw), false, false, 2, 0)
+            ]
+        );
+        let mut it = parsed.pdus();
+        let first = it.next().unwrap();
+        assert_eq!((first.adp(), first.ado()), (1, 2));
+        assert_eq!(it.next().unwrap().logical(), 0x0102_0304);
+    }
+    // Clearing more-follows on the first PDU hides the second; setting it on the last one
+    // asks for a PDU that is not there.
+    let mut one = f.clone();
+    one[16 + 7] &= 0x7F;
+    assert_eq!(EcatFrame::parse(&mut one).unwrap().pdus().count(), 1);
+    let mut missing = f.clone();
+    missing[16 + 15 + 7] |= 0x80;
+    assert!(matches!(
+        EcatFrame::parse(&mut missing),
+        Err(FrameError::Truncated { .. })
+    ));
+    for code in 0..=14u8 {
+        assert_eq!(Command::from_code(code).unwrap().code(), code);
+    }
+    assert_eq!(Command::from_code(15), None);
+}
