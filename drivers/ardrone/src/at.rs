@@ -147,6 +147,33 @@ pub enum AtCommand<'a> {
 }
 
 impl AtCommand<'_> {
+    /// Whether every float argument is finite (PCMD and PCMD_MAG; true for the others). The
+    /// bits of a NaN are a valid integer on the wire, so a receiver checks this before it
+    /// uses the values, and the encoder refuses what fails it.
+    pub fn floats_finite(&self) -> bool {
+        match *self {
+            AtCommand::Pcmd {
+                roll,
+                pitch,
+                gaz,
+                yaw,
+                ..
+            } => [roll, pitch, gaz, yaw].iter().all(|v| v.is_finite()),
+            AtCommand::PcmdMag {
+                roll,
+                pitch,
+                gaz,
+                yaw,
+                psi,
+                psi_accuracy,
+                ..
+            } => [roll, pitch, gaz, yaw, psi, psi_accuracy]
+                .iter()
+                .all(|v| v.is_finite()),
+            _ => true,
+        }
+    }
+
     /// The command's name, as after `AT*`.
     pub fn name(&self) -> &str {
         match self {
@@ -330,13 +357,9 @@ fn unencodable(s: &str) -> bool {
 
 fn check(command: &AtCommand<'_>) -> Result<(), AtEncodeError> {
     let name = static_name(command);
-    let floats_ok = |values: &[f32]| {
-        if values.iter().all(|v| v.is_finite()) {
-            Ok(())
-        } else {
-            Err(AtEncodeError::NotFinite { command: name })
-        }
-    };
+    if !command.floats_finite() {
+        return Err(AtEncodeError::NotFinite { command: name });
+    }
     let strings_ok = |values: &[&str]| {
         if values.iter().any(|s| unencodable(s)) {
             Err(AtEncodeError::UnencodableString { command: name })
@@ -345,22 +368,6 @@ fn check(command: &AtCommand<'_>) -> Result<(), AtEncodeError> {
         }
     };
     match *command {
-        AtCommand::Pcmd {
-            roll,
-            pitch,
-            gaz,
-            yaw,
-            ..
-        } => floats_ok(&[roll, pitch, gaz, yaw]),
-        AtCommand::PcmdMag {
-            roll,
-            pitch,
-            gaz,
-            yaw,
-            psi,
-            psi_accuracy,
-            ..
-        } => floats_ok(&[roll, pitch, gaz, yaw, psi, psi_accuracy]),
         AtCommand::Config { key, value } => strings_ok(&[key, value]),
         AtCommand::ConfigIds {
             session,

@@ -926,16 +926,10 @@ impl DriveNode {
     }
 
     fn initiate_download(&mut self, cmd: u8, index: u16, sub: u8, data: &[u8; 8]) {
-        let expedited = cmd & 0x02 != 0;
-        let sized = cmd & 0x01 != 0;
         let [_, _, _, _, d @ ..] = *data;
-        if expedited {
-            let len = if sized {
-                4 - usize::from((cmd >> 2) & 3)
-            } else {
-                // Size not indicated: the object's own length.
-                Self::natural_len(index, sub).unwrap_or(4).min(4)
-            };
+        if let Some(size) = crate::sdo::expedited_len(cmd) {
+            // Size not indicated: the object's own length.
+            let len = size.unwrap_or_else(|| Self::natural_len(index, sub).unwrap_or(4).min(4));
             let value = d.get(..len).unwrap_or(&[]);
             match self.write(index, sub, value) {
                 Ok(()) => {
@@ -952,6 +946,8 @@ impl DriveNode {
             return;
         }
         // Segmented: check the object can take it before accepting.
+        // Segmented: bit 0 says whether d holds the total size.
+        let sized = cmd & 0x01 != 0;
         let size = sized.then(|| u32::from_le_bytes(d));
         if let Err(code) = self.check_writable(index, sub, size.map(|s| s as usize)) {
             self.sdo_abort(index, sub, code);

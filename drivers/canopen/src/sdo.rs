@@ -545,6 +545,15 @@ pub fn multiplexer(data: &[u8; 8]) -> (u16, u8) {
     (u16::from_le_bytes([lo, hi]), sub)
 }
 
+/// How an initiate message's command byte frames its data (ethercat_canopen.md 5.2): `None`
+/// for a segmented transfer, `Some(Some(n))` for an expedited one with `n` bytes (1 to 4),
+/// `Some(None)` for an expedited one whose size is not indicated.
+pub fn expedited_len(cmd: u8) -> Option<Option<usize>> {
+    let expedited = cmd & 0x02 != 0;
+    let sized = cmd & 0x01 != 0;
+    expedited.then(|| sized.then(|| 4 - usize::from((cmd >> 2) & 3)))
+}
+
 impl SdoClient {
     /// The client of `node`'s server; a transfer fails when a response takes longer than
     /// `timeout` (per frame, not per transfer).
@@ -791,15 +800,9 @@ impl SdoClient {
         if cmd & 0xE0 != 0x40 {
             return Err(SdoAbortCode::BadCommand);
         }
-        let expedited = cmd & 0x02 != 0;
-        let sized = cmd & 0x01 != 0;
         let [_, _, _, _, d @ ..] = *data;
-        if expedited {
-            let len = if sized {
-                4 - usize::from((cmd >> 2) & 3)
-            } else {
-                4
-            };
+        if let Some(size) = expedited_len(cmd) {
+            let len = size.unwrap_or(4);
             let value = d.get(..len).unwrap_or(&[]).to_vec();
             return Ok(SdoStep::done(Ok(SdoOutcome::Uploaded {
                 index: t.index,
@@ -807,6 +810,8 @@ impl SdoClient {
                 data: value,
             })));
         }
+        // Segmented: bit 0 says whether d holds the total size.
+        let sized = cmd & 0x01 != 0;
         let size = sized.then(|| u32::from_le_bytes(d));
         if size.is_some_and(|s| s as usize > MAX_UPLOAD) {
             return Err(SdoAbortCode::OutOfMemory);

@@ -367,7 +367,7 @@ impl Machine {
             self.stats.malformed_commands += 1;
             return;
         };
-        if !well_formed(&command) {
+        if !command.floats_finite() {
             self.stats.malformed_commands += 1;
             return;
         }
@@ -579,30 +579,4 @@ fn tilt(fraction: f64, max: f64) -> f64 {
 /// A PCMD argument as a fraction in [-1, 1] (ardrone.md 2.4).
 fn fraction(value: f32) -> f64 {
     f64::from(value).clamp(-1.0, 1.0)
-}
-
-/// Whether a parsed command's values can be used: PCMD floats must be finite (the bits of a
-/// NaN parse as a valid integer).
-fn well_formed(command: &AtCommand<'_>) -> bool {
-    match *command {
-        AtCommand::Pcmd {
-            roll,
-            pitch,
-            gaz,
-            yaw,
-            ..
-        } => [roll, pitch, gaz, yaw].iter().all(|v| v.is_finite()),
-        AtCommand::PcmdMag {
-            roll,
-            pitch,
-            gaz,
-            yaw,
-            psi,
-            psi_accuracy,
-            ..
-        } => [roll, pitch, gaz, yaw, psi, psi_accuracy]
-            .iter()
-            .all(|v| v.is_finite()),
-        _ => true,
-    }
 }
