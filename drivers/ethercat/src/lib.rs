@@ -1,0 +1,1 @@
+//! EtherCAT master for the omni base (work in progress, issue 7).
