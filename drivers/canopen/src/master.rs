@@ -26,10 +26,10 @@
 
 use core::time::Duration;
 
+use tandem_cia402::motion::{integrate_odometry, ramp_twist};
 use tandem_cia402::objects as obj;
 use tandem_cia402::{DriveSequencer, DriveState, Goal, ModeOfOperation};
 use tandem_hal::base::MAX_WHEELS;
-use tandem_hal::types::wrap_angle;
 use tandem_hal::{
     BaseLimits, BaseState, DriveFault, DriveStatus, MonoTime, Pose2, Twist2, WheelState, Wheels,
 };
@@ -1028,14 +1028,7 @@ impl Master {
         if dt <= 0.0 {
             return;
         }
-        let t = self.measured;
-        let heading = self.odometry.theta + t.wz * dt / 2.0;
-        let (s, c) = heading.sin_cos();
-        self.odometry = Pose2::new(
-            self.odometry.x + (t.vx * c - t.vy * s) * dt,
-            self.odometry.y + (t.vx * s + t.vy * c) * dt,
-            wrap_angle(self.odometry.theta + t.wz * dt),
-        );
+        self.odometry = integrate_odometry(self.odometry, self.measured, dt);
     }
 
     fn cycle(&mut self, now: MonoTime, out: &mut impl FnMut(CanFrame)) {
@@ -1117,27 +1110,7 @@ impl Master {
             self.setpoint = Twist2::ZERO;
             return;
         }
-        let l = self.s.limits;
-        let (dx, dy) = (target.vx - self.setpoint.vx, target.vy - self.setpoint.vy);
-        let norm = dx.hypot(dy);
-        let max = l.max_linear_acceleration * dt;
-        let scale = if norm > max && norm > 0.0 {
-            max / norm
-        } else {
-            1.0
-        };
-        let dw = (target.wz - self.setpoint.wz).clamp(
-            -l.max_angular_acceleration * dt,
-            l.max_angular_acceleration * dt,
-        );
-        self.setpoint = Twist2::new(
-            self.setpoint.vx + dx * scale,
-            self.setpoint.vy + dy * scale,
-            self.setpoint.wz + dw,
-        );
-        if scale == 1.0 && (target.wz - self.setpoint.wz).abs() < 1e-12 {
-            self.setpoint = target;
-        }
+        self.setpoint = ramp_twist(self.setpoint, target, &self.s.limits, dt);
     }
 }
 
