@@ -1,1 +1,15 @@
-//! EtherCAT master for the omni base (work in progress, issue 7).
+#![doc = include_str!("../README.md")]
+#![deny(missing_docs)]
+
+pub mod config;
+pub mod cyclic;
+mod driver;
+mod error;
+
+pub use config::{EthercatBaseConfig, ExpectedDrive, WheelConfig};
+pub use cyclic::{CycleStats, Cyclic};
+pub use driver::{
+    EthercatBase, EthercatBaseHandle, MAX_PDI, MAX_SUBDEVICES, PduPump, PumpStarter, Storage,
+    SubDeviceInfo, Transport, scan,
+};
+pub use error::EthercatError;

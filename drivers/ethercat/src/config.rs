@@ -1,0 +1,301 @@
+//! The configuration of [`EthercatBase`](crate::EthercatBase) (TOML section
+//! `[base.ethercat]` of a rig file).
+
+use core::time::Duration;
+
+use serde::Deserialize;
+use tandem_cia402::Scaling;
+use tandem_hal::BaseLimits;
+use tandem_hal::base::MAX_WHEELS;
+use tandem_hal::config::{InvalidConfig, positive};
+use tandem_hal::wheels::{Wheel, WheelLayout};
+
+/// Elmo Motion Control's EtherCAT vendor id (ethercat_canopen.md 2.5).
+pub const ELMO_VENDOR_ID: u32 = 0x0000_009A;
+/// The Elmo Gold product code the default configuration expects.
+pub const ELMO_GOLD_PRODUCT: u32 = 0x0003_0924;
+
+/// The identity one wheel's SubDevice must have (SII words 0x0008..0x000F), checked at start-up
+/// before anything is written to it.
+#[derive(Clone, Debug, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExpectedDrive {
+    /// Vendor id (default Elmo, 0x9A).
+    #[serde(default = "default_vendor")]
+    pub vendor_id: u32,
+    /// Product code (default Elmo Gold, 0x00030924).
+    #[serde(default = "default_product")]
+    pub product_code: u32,
+    /// Revision, when it must match (default: any).
+    #[serde(default)]
+    pub revision: Option<u32>,
+    /// Serial number, when it must match (default: any; set it to pin each wheel to its drive).
+    #[serde(default)]
+    pub serial: Option<u32>,
+}
+
+fn default_vendor() -> u32 {
+    ELMO_VENDOR_ID
+}
+
+fn default_product() -> u32 {
+    ELMO_GOLD_PRODUCT
+}
+
+impl Default for ExpectedDrive {
+    fn default() -> Self {
+        ExpectedDrive {
+            vendor_id: ELMO_VENDOR_ID,
+            product_code: ELMO_GOLD_PRODUCT,
+            revision: None,
+            serial: None,
+        }
+    }
+}
+
+impl ExpectedDrive {
+    /// Whether a SubDevice with this identity is the drive expected.
+    pub fn matches(&self, vendor_id: u32, product_code: u32, revision: u32, serial: u32) -> bool {
+        self.vendor_id == vendor_id
+            && self.product_code == product_code
+            && self.revision.is_none_or(|r| r == revision)
+            && self.serial.is_none_or(|s| s == serial)
+    }
+}
+
+/// One wheel given explicitly, in the base frame.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WheelConfig {
+    /// Contact position `[x, y]`, m, base frame.
+    pub position: [f64; 2],
+    /// Drive direction `[x, y]`, base frame (normalised): where the contact point moves when
+    /// the wheel turns positively.
+    pub drive_direction: [f64; 2],
+    /// Radius, m.
+    pub radius: f64,
+}
+
+/// Configuration of the EtherCAT omni base: one CiA 402 drive per wheel, the SubDevices in
+/// chain order being the wheels in order. Defaults are a plausible BMM1-sized base (its own
+/// figures are not published, ethercat_canopen.md 6) with three Elmo Gold drives.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+#[non_exhaustive]
+pub struct EthercatBaseConfig {
+    /// Network interface of the EtherCAT line (default "eth0"); the process needs CAP_NET_RAW.
+    pub interface: String,
+    /// The drives expected, in chain order = wheel order (default three Elmo Gold).
+    pub drives: Vec<ExpectedDrive>,
+    /// Distance of the evenly spaced wheels from the centre, m (default 0.35), when `wheels`
+    /// is empty.
+    pub wheel_distance: f64,
+    /// Radius of the evenly spaced wheels, m (default 0.1), when `wheels` is empty.
+    pub wheel_radius: f64,
+    /// An explicit wheel layout, one per drive; replaces the evenly spaced one when not empty.
+    pub wheels: Vec<WheelConfig>,
+    /// Wheels whose drive counts the other way (empty: none; else one flag per drive).
+    pub invert: Vec<bool>,
+    /// Encoder increments per motor revolution (default 4096).
+    pub encoder_counts_per_rev: f64,
+    /// Motor revolutions per wheel revolution (default 20).
+    pub gear_ratio: f64,
+    /// Process-data cycle period, s (default 0.001), 0.000125..=0.1.
+    pub cycle_period: f64,
+    /// How long one frame may take to come back, s (default 0.03, ethercrab's default).
+    pub pdu_timeout: f64,
+    /// How long an AL state change may take, s (default 5).
+    pub state_timeout: f64,
+    /// How long a drive may take to answer an SDO, s (default 1).
+    pub mailbox_timeout: f64,
+    /// Static drift-compensation frames sent to the DC reference at start-up (default 10 000,
+    /// ethercrab's default; 0 skips them).
+    pub dc_sync_iterations: u32,
+    /// Largest planar speed, m/s (default 1.0).
+    pub max_linear_speed: f64,
+    /// Largest yaw rate, rad/s (default 1.0).
+    pub max_angular_speed: f64,
+    /// Largest planar acceleration of the commanded ramp, m/s^2 (default 1.0).
+    pub max_linear_acceleration: f64,
+    /// Largest yaw acceleration of the commanded ramp, rad/s^2 (default 2.0).
+    pub max_angular_acceleration: f64,
+    /// Deceleration of the wheel rims in a quick stop, m/s^2 (default 2.0), written to each
+    /// drive's 0x6085 in increments/s^2.
+    pub quick_stop_deceleration: f64,
+}
+
+impl Default for EthercatBaseConfig {
+    fn default() -> Self {
+        EthercatBaseConfig {
+            interface: "eth0".to_string(),
+            drives: vec![ExpectedDrive::default(); 3],
+            wheel_distance: 0.35,
+            wheel_radius: 0.1,
+            wheels: Vec::new(),
+            invert: Vec::new(),
+            encoder_counts_per_rev: 4096.0,
+            gear_ratio: 20.0,
+            cycle_period: 0.001,
+            pdu_timeout: 0.03,
+            state_timeout: 5.0,
+            mailbox_timeout: 1.0,
+            dc_sync_iterations: 10_000,
+            max_linear_speed: 1.0,
+            max_angular_speed: 1.0,
+            max_linear_acceleration: 1.0,
+            max_angular_acceleration: 2.0,
+            quick_stop_deceleration: 2.0,
+        }
+    }
+}
+
+/// A validated configuration, in the units the driver works in.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Settings {
+    pub drives: Vec<ExpectedDrive>,
+    pub layout: WheelLayout,
+    pub signs: Vec<f64>,
+    pub scaling: Scaling,
+    pub cycle_period: Duration,
+    pub pdu_timeout: Duration,
+    pub state_timeout: Duration,
+    pub mailbox_timeout: Duration,
+    pub dc_sync_iterations: u32,
+    pub limits: BaseLimits,
+    /// 0x6085 per wheel, increments/s^2.
+    pub quick_stop_counts: Vec<u32>,
+}
+
+fn seconds(key: &str, value: f64) -> Result<Duration, InvalidConfig> {
+    positive(key, value)?;
+    Duration::try_from_secs_f64(value)
+        .map_err(|e| InvalidConfig::new(key, format!("not a duration: {e}")))
+}
+
+impl EthercatBaseConfig {
+    /// Checks every value.
+    ///
+    /// # Errors
+    /// The first [`InvalidConfig`], naming the key (`drives`, `wheels`, `cycle_period`, ...).
+    pub fn validate(&self) -> Result<(), InvalidConfig> {
+        self.settings().map(|_| ())
+    }
+
+    /// The wheel layout this configuration describes.
+    ///
+    /// # Errors
+    /// [`InvalidConfig`] at `wheels` (or `wheel_radius`) when the layout is unusable, or
+    /// `wheels` when it has not one wheel per drive.
+    pub fn layout(&self) -> Result<WheelLayout, InvalidConfig> {
+        if self.wheels.is_empty() {
+            return WheelLayout::symmetric(
+                self.drives.len(),
+                self.wheel_distance,
+                self.wheel_radius,
+            )
+            .map_err(|e| InvalidConfig::new("wheel_radius", e));
+        }
+        if self.wheels.len() != self.drives.len() {
+            return Err(InvalidConfig::new(
+                "wheels",
+                format!(
+                    "{} wheels for {} drives: give one wheel per drive",
+                    self.wheels.len(),
+                    self.drives.len()
+                ),
+            ));
+        }
+        let wheels: Vec<Wheel> = self
+            .wheels
+            .iter()
+            .map(|w| Wheel {
+                position: w.position,
+                drive_direction: w.drive_direction,
+                radius: w.radius,
+            })
+            .collect();
+        WheelLayout::new(&wheels).map_err(|e| InvalidConfig::new("wheels", e))
+    }
+
+    pub(crate) fn settings(&self) -> Result<Settings, InvalidConfig> {
+        if self.drives.len() < 3 || self.drives.len() > MAX_WHEELS {
+            return Err(InvalidConfig::new(
+                "drives",
+                format!(
+                    "a holonomic base needs 3..={MAX_WHEELS} drives, got {}",
+                    self.drives.len()
+                ),
+            ));
+        }
+        if self.interface.is_empty() {
+            return Err(InvalidConfig::new("interface", "empty: name the NIC"));
+        }
+        let layout = self.layout()?;
+        if !self.invert.is_empty() && self.invert.len() != self.drives.len() {
+            return Err(InvalidConfig::new(
+                "invert",
+                format!(
+                    "{} flags for {} drives: give none or one per drive",
+                    self.invert.len(),
+                    self.drives.len()
+                ),
+            ));
+        }
+        let signs = (0..self.drives.len())
+            .map(|i| {
+                if self.invert.get(i).copied().unwrap_or(false) {
+                    -1.0
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        positive("encoder_counts_per_rev", self.encoder_counts_per_rev)?;
+        positive("gear_ratio", self.gear_ratio)?;
+        let scaling = Scaling::from_gear(self.encoder_counts_per_rev, self.gear_ratio);
+        let cycle_period = seconds("cycle_period", self.cycle_period)?;
+        if cycle_period < Duration::from_micros(125) || cycle_period > Duration::from_millis(100) {
+            return Err(InvalidConfig::new(
+                "cycle_period",
+                format!("must be 0.000125..=0.1 s, got {}", self.cycle_period),
+            ));
+        }
+        let pdu_timeout = seconds("pdu_timeout", self.pdu_timeout)?;
+        let state_timeout = seconds("state_timeout", self.state_timeout)?;
+        let mailbox_timeout = seconds("mailbox_timeout", self.mailbox_timeout)?;
+        positive("max_linear_speed", self.max_linear_speed)?;
+        positive("max_angular_speed", self.max_angular_speed)?;
+        positive("max_linear_acceleration", self.max_linear_acceleration)?;
+        positive("max_angular_acceleration", self.max_angular_acceleration)?;
+        positive("quick_stop_deceleration", self.quick_stop_deceleration)?;
+        let quick_stop_counts = layout
+            .wheels()
+            .iter()
+            .map(|w| {
+                // Rim deceleration to wheel rad/s^2, then increments/s^2, at least 1.
+                let counts = (self.quick_stop_deceleration / w.radius)
+                    * scaling.counts_per_wheel_rev
+                    / core::f64::consts::TAU;
+                counts.round().clamp(1.0, f64::from(u32::MAX)) as u32
+            })
+            .collect();
+        Ok(Settings {
+            drives: self.drives.clone(),
+            layout,
+            signs,
+            scaling,
+            cycle_period,
+            pdu_timeout,
+            state_timeout,
+            mailbox_timeout,
+            dc_sync_iterations: self.dc_sync_iterations,
+            limits: BaseLimits {
+                max_linear_speed: self.max_linear_speed,
+                max_angular_speed: self.max_angular_speed,
+                max_linear_acceleration: self.max_linear_acceleration,
+                max_angular_acceleration: self.max_angular_acceleration,
+            },
+            quick_stop_counts,
+        })
+    }
+}

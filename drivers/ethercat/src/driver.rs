@@ -1,0 +1,697 @@
+//! The EtherCAT master on ethercrab, as an [`OmniBase`].
+
+use core::time::Duration;
+use std::io;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+
+use ethercrab::subdevice_group::Op;
+use ethercrab::{
+    DefaultLock, MainDevice, MainDeviceConfig, PduRx, PduStorage, PduTx, RetryBehaviour,
+    SubDeviceGroup, Timeouts,
+};
+use futures_lite::future::block_on;
+use parking_lot::{Condvar, Mutex};
+use tandem_cia402::objects as obj;
+use tandem_cia402::{CsvRxPdo, CsvTxPdo, ModeOfOperation};
+use tandem_hal::base::MAX_WHEELS;
+use tandem_hal::{BaseLimits, BaseState, Clock, ErrorType, MonotonicClock, OmniBase, Twist2};
+
+use crate::config::{EthercatBaseConfig, Settings};
+use crate::cyclic::{CycleStats, Cyclic};
+use crate::error::{EthercatError, bus};
+
+/// SubDevices one group holds at most (a power of two, ethercat_canopen.md 1.1).
+pub const MAX_SUBDEVICES: usize = 16;
+/// Process-image bytes one group holds at most.
+pub const MAX_PDI: usize = 512;
+/// Frames in flight at most (a power of two below 256).
+const FRAMES: usize = 16;
+/// Ethernet frame bytes per frame slot: a standard 1500-byte MTU frame.
+const FRAME_DATA: usize = PduStorage::element_size(1100);
+/// ethercrab's PDU storage as this driver sizes it.
+pub type Storage = PduStorage<FRAMES, FRAME_DATA>;
+/// How often ethercrab polls a SubDevice while it waits for a state or the EEPROM.
+const WAIT_LOOP_DELAY: Duration = Duration::from_millis(1);
+
+type OpGroup = SubDeviceGroup<MAX_SUBDEVICES, MAX_PDI, DefaultLock, Op>;
+
+/// Something that keeps moving frames between ethercrab's PDU loop and the wire for as long
+/// as it lives (a thread handle, an emulator link).
+pub type PduPump = Box<dyn Send>;
+
+/// Starts a PDU pump on the two ends of ethercrab's PDU loop.
+pub type PumpStarter =
+    Box<dyn FnOnce(PduTx<'static>, PduRx<'static>) -> io::Result<PduPump> + Send>;
+
+/// Where the frames go.
+pub enum Transport {
+    /// A raw socket (AF_PACKET, EtherType 0x88A4) on this network interface, driven by
+    /// ethercrab's `tx_rx_task` on its own thread. Needs root or CAP_NET_RAW.
+    Interface(String),
+    /// Any other pump, e.g. an in-process emulator (ethercat_canopen.md 2.8 (1)).
+    Custom(PumpStarter),
+}
+
+impl Transport {
+    /// A custom pump from a closure.
+    pub fn custom(
+        start: impl FnOnce(PduTx<'static>, PduRx<'static>) -> io::Result<PduPump> + Send + 'static,
+    ) -> Self {
+        Transport::Custom(Box::new(start))
+    }
+}
+
+impl core::fmt::Debug for Transport {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Transport::Interface(name) => f.debug_tuple("Interface").field(name).finish(),
+            Transport::Custom(_) => f.write_str("Custom(..)"),
+        }
+    }
+}
+
+/// One SubDevice as discovery found it.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct SubDeviceInfo {
+    /// Position in the chain, from 0.
+    pub index: usize,
+    /// Configured station address (0x1000 + index).
+    pub address: u16,
+    /// Station alias (0 = none).
+    pub alias: u16,
+    /// Vendor id (SII word 0x0008).
+    pub vendor_id: u32,
+    /// Product code.
+    pub product_code: u32,
+    /// Revision.
+    pub revision: u32,
+    /// Serial number.
+    pub serial: u32,
+    /// The SII name (General category's order string), or ethercrab's fallback.
+    pub name: String,
+    /// AL state after discovery ("PRE-OP" normally).
+    pub state: String,
+    /// Whether it supports distributed clocks.
+    pub dc: bool,
+}
+
+/// The ethercrab master and its PDU loop, the part discovery and the base share.
+struct Master {
+    md: Arc<MainDevice<'static>>,
+    _pump: PduPump,
+}
+
+fn start_master(transport: Transport, s: &Settings) -> Result<Master, EthercatError> {
+    // The PDU loop borrows its storage for as long as the master lives; leaking one storage
+    // (about 18 KiB) per master gives it the 'static lifetime ethercrab's threads need.
+    let storage: &'static Storage = Box::leak(Box::new(Storage::new()));
+    let (tx, rx, pdu_loop) = storage.try_split().map_err(|()| EthercatError::Stopped {
+        reason: "the PDU storage was split twice".to_string(),
+    })?;
+    let pump = match transport {
+        Transport::Interface(interface) => spawn_raw_socket(&interface, tx, rx)?,
+        Transport::Custom(start) => start(tx, rx).map_err(|e| EthercatError::Interface {
+            interface: "custom transport".to_string(),
+            reason: e.to_string(),
+        })?,
+    };
+    let timeouts = Timeouts {
+        state_transition: s.state_timeout,
+        pdu: s.pdu_timeout,
+        wait_loop_delay: WAIT_LOOP_DELAY,
+        mailbox_response: s.mailbox_timeout,
+        ..Timeouts::default()
+    };
+    let config = MainDeviceConfig {
+        dc_static_sync_iterations: s.dc_sync_iterations,
+        retry_behaviour: RetryBehaviour::None,
+    };
+    Ok(Master {
+        md: Arc::new(MainDevice::new(pdu_loop, timeouts, config)),
+        _pump: pump,
+    })
+}
+
+/// ethercrab's raw-socket task on its own thread. The thread stays parked after the master
+/// is dropped (ethercrab stops it only through its unsafe `release`); it ends with the
+/// process.
+fn spawn_raw_socket(
+    interface: &str,
+    tx: PduTx<'static>,
+    rx: PduRx<'static>,
+) -> Result<PduPump, EthercatError> {
+    let open_error = |e: io::Error| EthercatError::Interface {
+        interface: interface.to_string(),
+        reason: e.to_string(),
+    };
+    let task = ethercrab::std::tx_rx_task(interface, tx, rx).map_err(open_error)?;
+    let thread = std::thread::Builder::new()
+        .name(format!("ethercat-{interface}"))
+        .spawn(move || {
+            let _ = block_on(task);
+        })
+        .map_err(open_error)?;
+    Ok(Box::new(thread))
+}
+
+fn state_name(state: ethercrab::SubDeviceState) -> String {
+    use ethercrab::SubDeviceState as S;
+    match state {
+        S::None => "NONE".to_string(),
+        S::Init => "INIT".to_string(),
+        S::PreOp => "PRE-OP".to_string(),
+        S::Bootstrap => "BOOT".to_string(),
+        S::SafeOp => "SAFE-OP".to_string(),
+        S::Op => "OP".to_string(),
+        S::Other(raw) => format!("0x{raw:02x}"),
+    }
+}
+
+/// Discovers the chain on `transport` and lists every SubDevice (ethercat_canopen.md 2.3
+/// steps 1-8: they end in PRE-OP). Uses the timeouts of `config`; its drive list is not
+/// checked.
+///
+/// # Errors
+/// [`EthercatError::Interface`] when the transport does not open, [`EthercatError::Bus`]
+/// when discovery fails.
+pub fn scan<C: Clock>(
+    transport: Transport,
+    clock: &C,
+    config: &EthercatBaseConfig,
+) -> Result<Vec<SubDeviceInfo>, EthercatError> {
+    let mut relaxed = config.clone();
+    if relaxed.drives.len() < 3 {
+        relaxed.drives = vec![crate::ExpectedDrive::default(); 3];
+    }
+    let s = relaxed.settings()?;
+    let master = start_master(transport, &s)?;
+    let md = &*master.md;
+    let now = || clock.now().as_nanos();
+    block_on(async {
+        let group = md
+            .init_single_group::<MAX_SUBDEVICES, MAX_PDI>(now)
+            .await
+            .map_err(bus("discovering the chain"))?;
+        let mut found = Vec::with_capacity(group.len());
+        for (index, sd) in group.iter(md).enumerate() {
+            let identity = sd.identity();
+            let state = sd
+                .status()
+                .await
+                .map_or_else(|e| format!("unknown ({e})"), |(st, _)| state_name(st));
+            found.push(SubDeviceInfo {
+                index,
+                address: sd.configured_address(),
+                alias: sd.alias_address(),
+                vendor_id: identity.vendor_id,
+                product_code: identity.product_id,
+                revision: identity.revision,
+                serial: identity.serial,
+                name: sd.name().to_string(),
+                state,
+                dc: !matches!(sd.dc_support(), ethercrab::DcSupport::None),
+            });
+        }
+        Ok(found)
+    })
+}
+
+/// The EtherCAT omni base: one CiA 402 drive per wheel, in CSV (ethercat_canopen.md 1.3,
+/// 2.3, 4).
+///
+/// [`connect`](EthercatBase::connect) discovers the chain, checks every SubDevice's
+/// identity against the configuration before writing anything, maps the CSV PDOs by SDO in
+/// PRE-OP (0x1C12/0x1C13 cleared, 0x1600 = {0x6040, 0x60FF}, 0x1A00 = {0x6041, 0x6064,
+/// 0x606C}, assigned again), sets 0x6060 = 9 (checked through 0x6061) and 0x6085, and
+/// brings the group to OP with process data running. Each [`cycle`](EthercatBase::cycle)
+/// then exchanges the process image once and runs the [`Cyclic`] logic on it. Call it every
+/// `cycle_period` yourself, or hand the base to [`spawn`](EthercatBase::spawn).
+pub struct EthercatBase<C: Clock = MonotonicClock> {
+    master: Master,
+    group: OpGroup,
+    core: Arc<Mutex<Cyclic>>,
+    clock: C,
+    drives: Vec<SubDeviceInfo>,
+    cycle_period: Duration,
+}
+
+impl<C: Clock> core::fmt::Debug for EthercatBase<C> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("EthercatBase")
+            .field("drives", &self.drives)
+            .field("cycle_period", &self.cycle_period)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<C: Clock> EthercatBase<C> {
+    /// Brings the chain on `transport` to OP as described on [`EthercatBase`]. Blocks until
+    /// it is there (a few hundred milliseconds with DC drift compensation on real drives).
+    ///
+    /// # Errors
+    /// [`EthercatError::Config`], [`EthercatError::Interface`], [`EthercatError::DriveCount`]
+    /// and [`EthercatError::Identity`] for the wrong chain, [`EthercatError::Mapping`] when
+    /// the process image is not CSV after mapping, [`EthercatError::Bus`] for a failed step
+    /// (an SDO abort names the object).
+    pub fn connect(
+        transport: Transport,
+        clock: C,
+        config: &EthercatBaseConfig,
+    ) -> Result<Self, EthercatError> {
+        let s = config.settings()?;
+        let master = start_master(transport, &s)?;
+        let (group, drives) = block_on(bring_up(&master.md, &clock, &s))?;
+        let cycle_period = s.cycle_period;
+        Ok(EthercatBase {
+            master,
+            group,
+            core: Arc::new(Mutex::new(Cyclic::new(s))),
+            clock,
+            drives,
+            cycle_period,
+        })
+    }
+
+    /// The SubDevices driving the wheels, in wheel order.
+    pub fn drives(&self) -> &[SubDeviceInfo] {
+        &self.drives
+    }
+
+    /// One process-data exchange: the outputs computed by the previous cycle go out, the
+    /// inputs come back and run the [`Cyclic`] logic (a newly faulted drive's 0x603F is read
+    /// by SDO in the same call), whose outputs wait for the next cycle. Blocks for one round
+    /// trip. Does not allocate.
+    ///
+    /// # Errors
+    /// [`EthercatError::WorkingCounter`] when the working counter is wrong (the base has
+    /// quick-stopped), [`EthercatError::Bus`] when the frame did not come back (treated the
+    /// same way).
+    pub fn cycle(&mut self) -> Result<(), EthercatError> {
+        let md = &*self.master.md;
+        let result = block_on(self.group.tx_rx(md));
+        let now = self.clock.now();
+        let (working_counter, failure) = match result {
+            Ok(response) => (Some(response.working_counter), None),
+            Err(e) => (None, Some(bus("the cyclic exchange")(e))),
+        };
+        let mut inputs = [None; MAX_WHEELS];
+        if working_counter.is_some() {
+            for (slot, sd) in inputs.iter_mut().zip(self.group.iter(md)) {
+                *slot = CsvTxPdo::decode(&sd.inputs_raw()).ok();
+            }
+        }
+        let count = self.drives.len().min(MAX_WHEELS);
+        let (new_faults, expected) = {
+            let mut core = self.core.lock();
+            let new = core.exchange(now, working_counter, inputs.get(..count).unwrap_or(&[]));
+            (new, core.expected_working_counter())
+        };
+        if new_faults != 0 {
+            self.read_fault_codes(new_faults);
+        }
+        {
+            let core = self.core.lock();
+            for (i, sd) in self.group.iter(md).enumerate() {
+                if let Some(pdo) = core.outputs(i) {
+                    let _ = pdo.encode(&mut sd.outputs_raw_mut());
+                }
+            }
+        }
+        if let Some(failure) = failure {
+            return Err(failure);
+        }
+        match working_counter {
+            Some(got) if got != expected => Err(EthercatError::WorkingCounter { got, expected }),
+            _ => Ok(()),
+        }
+    }
+
+    fn read_fault_codes(&self, wheels: u32) {
+        let md = &*self.master.md;
+        for (i, sd) in self.group.iter(md).enumerate() {
+            if wheels & (1 << i) == 0 {
+                continue;
+            }
+            if let Ok(code) = block_on(sd.sdo_read::<u16>(obj::ERROR_CODE, 0)) {
+                self.core.lock().set_fault_code(i, code);
+            }
+        }
+    }
+
+    /// The counters of the cyclic exchange.
+    pub fn stats(&self) -> CycleStats {
+        self.core.lock().stats()
+    }
+
+    /// The last statusword of `wheel`'s drive.
+    pub fn statusword(&self, wheel: usize) -> Option<u16> {
+        self.core.lock().statusword(wheel)
+    }
+
+    /// The configured cycle period.
+    pub fn cycle_period(&self) -> Duration {
+        self.cycle_period
+    }
+}
+
+impl<C: Clock + 'static> EthercatBase<C> {
+    /// Hands the base to its own thread, which runs [`cycle`](EthercatBase::cycle) every
+    /// `cycle_period` on the injected clock (a late cycle runs at once; cycles missed by a
+    /// stall are skipped, not made up). The handle is the [`OmniBase`].
+    ///
+    /// # Errors
+    /// [`EthercatError::Stopped`] when the thread cannot start.
+    pub fn spawn(self) -> Result<EthercatBaseHandle, EthercatError>
+    where
+        C: Send,
+    {
+        let core = Arc::clone(&self.core);
+        let limits = core.lock().limits();
+        let stop = Arc::new((Mutex::new(false), Condvar::new()));
+        let overruns = Arc::new(std::sync::atomic::AtomicU64::new(0));
+        let running = Arc::new(AtomicBool::new(true));
+        let thread = {
+            let stop = Arc::clone(&stop);
+            let overruns = Arc::clone(&overruns);
+            let running = Arc::clone(&running);
+            std::thread::Builder::new()
+                .name("ethercat-cycle".to_string())
+                .spawn(move || {
+                    run_cycles(self, &stop, &overruns);
+                    running.store(false, Ordering::Release);
+                })
+                .map_err(|e| EthercatError::Stopped {
+                    reason: format!("cannot start the cycle thread: {e}"),
+                })?
+        };
+        Ok(EthercatBaseHandle {
+            core,
+            limits,
+            stop,
+            overruns,
+            running,
+            thread: Some(thread),
+        })
+    }
+}
+
+fn run_cycles<C: Clock>(
+    mut base: EthercatBase<C>,
+    stop: &(Mutex<bool>, Condvar),
+    overruns: &std::sync::atomic::AtomicU64,
+) {
+    let period = base.cycle_period;
+    let mut next = base.clock.now();
+    loop {
+        // Errors are in the state: the cyclic logic has already reacted to them.
+        let _ = base.cycle();
+        next = next.saturating_add(period);
+        let now = base.clock.now();
+        if now.saturating_duration_since(next) >= period {
+            // A stall: skip the missed cycles rather than burst them.
+            overruns.fetch_add(1, Ordering::Relaxed);
+            next = now;
+        }
+        let (lock, wake) = stop;
+        let mut stopped = lock.lock();
+        if *stopped {
+            return;
+        }
+        let remaining = next.saturating_duration_since(base.clock.now());
+        if !remaining.is_zero() {
+            // Waiting on the stop signal doubles as the cycle timer.
+            let _ = wake.wait_for(&mut stopped, remaining);
+        }
+        if *stopped {
+            return;
+        }
+    }
+}
+
+async fn bring_up<C: Clock>(
+    md: &MainDevice<'static>,
+    clock: &C,
+    s: &Settings,
+) -> Result<(OpGroup, Vec<SubDeviceInfo>), EthercatError> {
+    let now = || clock.now().as_nanos();
+    let group = md
+        .init_single_group::<MAX_SUBDEVICES, MAX_PDI>(now)
+        .await
+        .map_err(bus("discovering the chain"))?;
+    if group.len() != s.drives.len() {
+        return Err(EthercatError::DriveCount {
+            found: group.len(),
+            expected: s.drives.len(),
+        });
+    }
+    let mut drives = Vec::with_capacity(group.len());
+    for ((index, sd), expected) in group.iter(md).enumerate().zip(&s.drives) {
+        let id = sd.identity();
+        if !expected.matches(id.vendor_id, id.product_id, id.revision, id.serial) {
+            return Err(EthercatError::Identity {
+                index,
+                address: sd.configured_address(),
+                name: sd.name().to_string(),
+                vendor_id: id.vendor_id,
+                product_code: id.product_id,
+                revision: id.revision,
+                serial: id.serial,
+                expected: expected.clone(),
+            });
+        }
+        drives.push(SubDeviceInfo {
+            index,
+            address: sd.configured_address(),
+            alias: sd.alias_address(),
+            vendor_id: id.vendor_id,
+            product_code: id.product_id,
+            revision: id.revision,
+            serial: id.serial,
+            name: sd.name().to_string(),
+            state: "PRE-OP".to_string(),
+            dc: !matches!(sd.dc_support(), ethercrab::DcSupport::None),
+        });
+    }
+    for ((wheel, sd), quick_stop) in group.iter(md).enumerate().zip(&s.quick_stop_counts) {
+        map_csv(&sd, wheel, *quick_stop).await?;
+    }
+    let group = group
+        .into_safe_op(md)
+        .await
+        .map_err(bus("PRE-OP to SAFE-OP"))?;
+    for (wheel, sd) in group.iter(md).enumerate() {
+        let (inputs, outputs) = (sd.inputs_raw().len(), sd.outputs_raw().len());
+        if inputs != CsvTxPdo::LEN || outputs != CsvRxPdo::LEN {
+            return Err(EthercatError::Mapping {
+                wheel,
+                inputs,
+                outputs,
+                want_inputs: CsvTxPdo::LEN,
+                want_outputs: CsvRxPdo::LEN,
+            });
+        }
+    }
+    let group = group
+        .request_into_op(md)
+        .await
+        .map_err(bus("requesting OP"))?;
+    // Drives may want valid process data before they enter OP (ethercat_canopen.md 1.3):
+    // exchange zeros (controlword 0: no motion) until the whole group is there.
+    let mut attempts = 0u32;
+    let limit = (s.state_timeout.as_secs_f64() / WAIT_LOOP_DELAY.as_secs_f64()).ceil() as u32;
+    loop {
+        let response = group.tx_rx(md).await.map_err(bus("SAFE-OP to OP"))?;
+        if response.all_op() {
+            break;
+        }
+        attempts += 1;
+        if attempts > limit {
+            return Err(EthercatError::Bus {
+                step: "SAFE-OP to OP",
+                source: ethercrab::error::Error::StateTransition,
+            });
+        }
+        async_io::Timer::after(WAIT_LOOP_DELAY).await;
+    }
+    for d in &mut drives {
+        d.state = "OP".to_string();
+    }
+    Ok((group, drives))
+}
+
+/// The CSV mapping by SDO in PRE-OP (ethercat_canopen.md 1.3 and 4.5).
+async fn map_csv<S>(
+    sd: &ethercrab::SubDeviceRef<'_, S>,
+    wheel: usize,
+    quick_stop_counts: u32,
+) -> Result<(), EthercatError>
+where
+    S: core::ops::Deref<Target = ethercrab::SubDevice>,
+{
+    let step = |what: &'static str| bus(what);
+    sd.sdo_write(obj::SM2_ASSIGN, 0, 0u8)
+        .await
+        .map_err(step("SDO 0x1C12:00 = 0"))?;
+    sd.sdo_write(obj::RXPDO1_MAPPING, 0, 0u8)
+        .await
+        .map_err(step("SDO 0x1600:00 = 0"))?;
+    for (sub, entry) in (1u8..).zip(CsvRxPdo::MAPPING) {
+        sd.sdo_write(obj::RXPDO1_MAPPING, sub, entry)
+            .await
+            .map_err(step("SDO 0x1600 entries"))?;
+    }
+    sd.sdo_write(obj::RXPDO1_MAPPING, 0, 2u8)
+        .await
+        .map_err(step("SDO 0x1600:00 = 2"))?;
+    sd.sdo_write_array(obj::SM2_ASSIGN, [obj::RXPDO1_MAPPING])
+        .await
+        .map_err(step("SDO 0x1C12 = [0x1600]"))?;
+    sd.sdo_write(obj::SM3_ASSIGN, 0, 0u8)
+        .await
+        .map_err(step("SDO 0x1C13:00 = 0"))?;
+    sd.sdo_write(obj::TXPDO1_MAPPING, 0, 0u8)
+        .await
+        .map_err(step("SDO 0x1A00:00 = 0"))?;
+    for (sub, entry) in (1u8..).zip(CsvTxPdo::MAPPING) {
+        sd.sdo_write(obj::TXPDO1_MAPPING, sub, entry)
+            .await
+            .map_err(step("SDO 0x1A00 entries"))?;
+    }
+    sd.sdo_write(obj::TXPDO1_MAPPING, 0, 3u8)
+        .await
+        .map_err(step("SDO 0x1A00:00 = 3"))?;
+    sd.sdo_write_array(obj::SM3_ASSIGN, [obj::TXPDO1_MAPPING])
+        .await
+        .map_err(step("SDO 0x1C13 = [0x1A00]"))?;
+    sd.sdo_write(
+        obj::MODES_OF_OPERATION,
+        0,
+        ModeOfOperation::CyclicSynchronousVelocity.raw(),
+    )
+    .await
+    .map_err(step("SDO 0x6060 = 9 (CSV)"))?;
+    sd.sdo_write(obj::QUICK_STOP_DECELERATION, 0, quick_stop_counts)
+        .await
+        .map_err(step("SDO 0x6085 (quick-stop deceleration)"))?;
+    let mode: i8 = sd
+        .sdo_read(obj::MODES_OF_OPERATION_DISPLAY, 0)
+        .await
+        .map_err(step("SDO read 0x6061"))?;
+    if mode != ModeOfOperation::CyclicSynchronousVelocity.raw() {
+        return Err(EthercatError::ModeNotAccepted { wheel, mode });
+    }
+    Ok(())
+}
+
+/// The base running on its own thread (from [`EthercatBase::spawn`]): the [`OmniBase`]
+/// calls only record what the next cycle sends. Dropping it stops the thread.
+#[derive(Debug)]
+pub struct EthercatBaseHandle {
+    core: Arc<Mutex<Cyclic>>,
+    limits: BaseLimits,
+    stop: Arc<(Mutex<bool>, Condvar)>,
+    overruns: Arc<std::sync::atomic::AtomicU64>,
+    running: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl EthercatBaseHandle {
+    /// The counters of the cyclic exchange.
+    pub fn stats(&self) -> CycleStats {
+        self.core.lock().stats()
+    }
+
+    /// Cycles the thread skipped because it woke a whole period late (VM or scheduler stalls).
+    pub fn overruns(&self) -> u64 {
+        self.overruns.load(Ordering::Relaxed)
+    }
+
+    /// Stops the cycle thread and waits for it.
+    pub fn stop(mut self) {
+        self.halt();
+    }
+
+    fn halt(&mut self) {
+        let (lock, wake) = &*self.stop;
+        *lock.lock() = true;
+        wake.notify_all();
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+
+    fn alive(&self) -> Result<(), EthercatError> {
+        if self.running.load(Ordering::Acquire) {
+            Ok(())
+        } else {
+            Err(EthercatError::Stopped {
+                reason: "the cycle thread ended".to_string(),
+            })
+        }
+    }
+}
+
+impl Drop for EthercatBaseHandle {
+    fn drop(&mut self) {
+        self.halt();
+    }
+}
+
+impl<C: Clock> ErrorType for EthercatBase<C> {
+    type Error = EthercatError;
+}
+
+impl<C: Clock> OmniBase for EthercatBase<C> {
+    fn set_twist(&mut self, twist: Twist2) -> Result<(), EthercatError> {
+        self.core.lock().set_twist(twist)
+    }
+    fn state(&mut self) -> Result<BaseState, EthercatError> {
+        self.core.lock().state()
+    }
+    fn enable(&mut self) -> Result<(), EthercatError> {
+        self.core.lock().enable()
+    }
+    fn disable(&mut self) -> Result<(), EthercatError> {
+        self.core.lock().disable();
+        Ok(())
+    }
+    fn quick_stop(&mut self) -> Result<(), EthercatError> {
+        self.core.lock().quick_stop();
+        Ok(())
+    }
+    fn limits(&self) -> BaseLimits {
+        self.core.lock().limits()
+    }
+}
+
+impl ErrorType for EthercatBaseHandle {
+    type Error = EthercatError;
+}
+
+impl OmniBase for EthercatBaseHandle {
+    fn set_twist(&mut self, twist: Twist2) -> Result<(), EthercatError> {
+        self.alive()?;
+        self.core.lock().set_twist(twist)
+    }
+    fn state(&mut self) -> Result<BaseState, EthercatError> {
+        self.alive()?;
+        self.core.lock().state()
+    }
+    fn enable(&mut self) -> Result<(), EthercatError> {
+        self.alive()?;
+        self.core.lock().enable()
+    }
+    fn disable(&mut self) -> Result<(), EthercatError> {
+        self.core.lock().disable();
+        self.alive()
+    }
+    fn quick_stop(&mut self) -> Result<(), EthercatError> {
+        self.core.lock().quick_stop();
+        self.alive()
+    }
+    fn limits(&self) -> BaseLimits {
+        self.limits
+    }
+}

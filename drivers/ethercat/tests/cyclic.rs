@@ -1,0 +1,195 @@
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::panic,
+    clippy::indexing_slicing
+)]
+//! The cyclic logic without a bus: three CiA 402 state machines stand in for the drives.
+
+use core::time::Duration;
+
+use tandem_cia402::{CsvTxPdo, DriveState, DriveStateMachine};
+use tandem_ethercat::{Cyclic, EthercatBaseConfig, EthercatError};
+use tandem_hal::{Error as _, ErrorKind, MonoTime, Twist2};
+
+const PERIOD: Duration = Duration::from_millis(1);
+
+struct Rig {
+    core: Cyclic,
+    drives: Vec<DriveStateMachine>,
+    velocity: Vec<i32>,
+    now: MonoTime,
+    /// Drives from this index on are unplugged.
+    present: usize,
+}
+
+impl Rig {
+    fn new() -> Self {
+        let core = Cyclic::from_config(&EthercatBaseConfig::default()).unwrap();
+        Rig {
+            core,
+            drives: vec![DriveStateMachine::new(); 3],
+            velocity: vec![0; 3],
+            now: MonoTime::ZERO,
+            present: 3,
+        }
+    }
+
+    /// One cycle: the drives take the outputs of the previous cycle, then report.
+    fn cycle(&mut self) -> u32 {
+        self.now = self.now.saturating_add(PERIOD);
+        let mut inputs = [None; 3];
+        for i in 0..self.present {
+            let out = self.core.outputs(i).unwrap();
+            self.drives[i].apply(out.controlword);
+            self.velocity[i] = if self.drives[i].operation_enabled() {
+                out.target_velocity
+            } else {
+                0
+            };
+            inputs[i] = Some(CsvTxPdo {
+                statusword: self.drives[i].statusword(),
+                position_actual: 0,
+                velocity_actual: self.velocity[i],
+            });
+        }
+        let wkc = u16::try_from(3 * self.present).unwrap();
+        self.core.exchange(self.now, Some(wkc), &inputs)
+    }
+
+    fn run(&mut self, cycles: usize) {
+        for _ in 0..cycles {
+            self.cycle();
+        }
+    }
+
+    fn enabled(mut self) -> Self {
+        self.run(3);
+        self.core.enable().unwrap();
+        self.run(10);
+        assert!(
+            self.core.drive_status().enabled,
+            "{:?}",
+            self.core.drive_status()
+        );
+        self
+    }
+}
+
+#[test]
+fn enable_walks_every_drive_to_operation_enabled() {
+    let rig = Rig::new().enabled();
+    for d in &rig.drives {
+        assert_eq!(d.state(), DriveState::OperationEnabled);
+    }
+}
+
+#[test]
+fn a_twist_becomes_wheel_speeds_after_the_ramp() {
+    let mut rig = Rig::new().enabled();
+    rig.core.set_twist(Twist2::new(0.2, 0.0, 0.0)).unwrap();
+    rig.run(1000);
+    let state = rig.core.state().unwrap();
+    assert!((state.twist.vx - 0.2).abs() < 1e-3, "{:?}", state.twist);
+    assert!(state.twist.vy.abs() < 1e-3 && state.twist.wz.abs() < 1e-3);
+    assert!(state.odometry.x > 0.05, "{:?}", state.odometry);
+}
+
+#[test]
+fn a_wrong_working_counter_quick_stops_the_drives_still_there_in_the_next_frame() {
+    let mut rig = Rig::new().enabled();
+    rig.core.set_twist(Twist2::new(0.1, 0.0, 0.0)).unwrap();
+    rig.run(200);
+    rig.present = 2;
+    rig.cycle();
+    // Detected in this cycle: the outputs for the next frame already carry quick stop.
+    for i in 0..2 {
+        let out = rig.core.outputs(i).unwrap();
+        assert_eq!(out.controlword & 0x0006, 0x0002, "quick stop: {out:?}");
+        assert_eq!(out.target_velocity, 0);
+    }
+    rig.cycle();
+    for d in &rig.drives[..2] {
+        assert_eq!(d.state(), DriveState::QuickStopActive);
+    }
+    let err = rig.core.state().unwrap_err();
+    assert!(
+        matches!(
+            err,
+            EthercatError::WorkingCounter {
+                got: 6,
+                expected: 9
+            }
+        ),
+        "{err}"
+    );
+    assert_eq!(err.kind(), ErrorKind::Disconnected);
+    assert!(rig.core.set_twist(Twist2::new(0.1, 0.0, 0.0)).is_err());
+    assert_eq!(rig.core.stats().automatic_quick_stops, 1);
+    // Plugged back: enable brings the base back.
+    rig.present = 3;
+    rig.cycle();
+    rig.core.enable().unwrap();
+    rig.run(10);
+    assert!(rig.core.drive_status().enabled);
+}
+
+#[test]
+fn a_drive_fault_holds_the_base_and_enable_resets_it() {
+    let mut rig = Rig::new().enabled();
+    rig.core.set_twist(Twist2::new(0.1, 0.0, 0.0)).unwrap();
+    rig.run(50);
+    rig.drives[1].inject_fault(0x7305);
+    let new = rig.cycle();
+    assert_eq!(new, 0b010, "wheel 1's fault is new");
+    rig.core.set_fault_code(1, 0x7305);
+    rig.run(2);
+    let status = rig.core.drive_status();
+    assert_eq!(status.fault.map(|f| (f.wheel, f.code)), Some((1, 0x7305)));
+    assert!(!status.enabled);
+    assert_eq!(rig.core.state().unwrap().commanded, Twist2::ZERO);
+    // The others hold at zero speed, still enabled.
+    assert_eq!(rig.drives[0].state(), DriveState::OperationEnabled);
+    assert_eq!(rig.core.outputs(0).unwrap().target_velocity, 0);
+    rig.core.enable().unwrap();
+    rig.run(10);
+    assert!(rig.core.drive_status().enabled);
+    assert_eq!(rig.drives[1].state(), DriveState::OperationEnabled);
+    assert!(rig.core.drive_status().fault.is_none());
+}
+
+#[test]
+fn quick_stop_refuses_motion_until_enable() {
+    let mut rig = Rig::new().enabled();
+    rig.core.quick_stop();
+    rig.run(3);
+    assert!(rig.core.drive_status().quick_stop);
+    let err = rig.core.set_twist(Twist2::new(0.1, 0.0, 0.0)).unwrap_err();
+    assert_eq!(err.kind(), ErrorKind::Rejected);
+    rig.core.enable().unwrap();
+    rig.run(10);
+    rig.core.set_twist(Twist2::new(0.1, 0.0, 0.0)).unwrap();
+}
+
+#[test]
+fn bad_configuration_names_the_key() {
+    let config: EthercatBaseConfig = toml::from_str("cycle_period = 0.5").unwrap();
+    let err = config.validate().unwrap_err();
+    assert!(err.to_string().contains("cycle_period"), "{err}");
+    let config: EthercatBaseConfig = toml::from_str("drives = [{ vendor_id = 0x9A }]").unwrap();
+    assert!(
+        config
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("drives")
+    );
+    assert!(toml::from_str::<EthercatBaseConfig>("cycle = 1").is_err());
+    let config: EthercatBaseConfig = toml::from_str(
+        "interface = \"ecm0\"\n[[drives]]\nserial = 1\n[[drives]]\nserial = 2\n[[drives]]\nproduct_code = 0x1234\n",
+    )
+    .unwrap();
+    config.validate().unwrap();
+    assert_eq!(config.drives[0].vendor_id, 0x9A);
+    assert_eq!(config.drives[2].product_code, 0x1234);
+}
