@@ -39,7 +39,7 @@ impl Rig {
     fn cycle(&mut self) -> u32 {
         self.now = self.now.saturating_add(PERIOD);
         let mut inputs = [None; 3];
-        for i in 0..self.present {
+        for (i, input) in inputs.iter_mut().enumerate().take(self.present) {
             let out = self.core.outputs(i).unwrap();
             self.drives[i].apply(out.controlword);
             self.velocity[i] = if self.drives[i].operation_enabled() {
@@ -47,7 +47,7 @@ impl Rig {
             } else {
                 0
             };
-            inputs[i] = Some(CsvTxPdo {
+            *input = Some(CsvTxPdo {
                 statusword: self.drives[i].statusword(),
                 position_actual: 0,
                 velocity_actual: self.velocity[i],
