@@ -32,15 +32,19 @@ pub enum BaseCommand {
 #[derive(Debug, clap::Args)]
 pub struct JogArgs {
     /// The simulated base (default when no bus is given).
-    #[arg(long, conflicts_with_all = ["can", "udp_peer"])]
+    #[arg(long, conflicts_with_all = ["can", "udp_peer", "ecat"])]
     sim: bool,
+    /// CiA 402 drives on EtherCAT on this network interface (root or CAP_NET_RAW; the drives
+    /// expected are `[base.ethercat] drives`).
+    #[arg(long, value_name = "IFACE", conflicts_with_all = ["can", "udp_peer"])]
+    ecat: Option<String>,
     /// CiA 402 drives on this SocketCAN interface.
     #[arg(long, value_name = "IFACE", conflicts_with = "udp_peer")]
     can: Option<String>,
     /// CiA 402 drives on a UDP-encapsulated CAN bus at this address (`tandem canopen emulate`).
     #[arg(long, value_name = "ADDR:PORT")]
     udp_peer: Option<SocketAddr>,
-    /// A rig file whose `[base.canopen]` (or `[base.sim]`) section describes the base.
+    /// A rig file whose `[base.canopen]`, `[base.ethercat]` (or `[base.sim]`) section describes the base.
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
     /// The jog speed, m/s.
@@ -141,6 +145,23 @@ fn jog(args: &JogArgs) -> anyhow::Result<()> {
     let limit = args.run_for.map(|s| Duration::from_secs_f64(s.max(0.0)));
     let rig = rig(args)?;
     let clock = MonotonicClock::new();
+    if let Some(iface) = &args.ecat {
+        let mut config = rig.base.ethercat.clone();
+        config.interface.clone_from(iface);
+        let base = tandem_ethercat::EthercatBase::connect(
+            tandem_ethercat::Transport::Interface(iface.clone()),
+            clock,
+            &config,
+        )?;
+        for d in base.drives() {
+            eprintln!(
+                "wheel {}: {:#06x} `{}` serial {:#x}",
+                d.index, d.address, d.name, d.serial
+            );
+        }
+        let mut base = base.spawn()?;
+        return drive(&mut base, args, hold, first_hold, limit, |_| Ok(()));
+    }
     if let Some(iface) = &args.can {
         let bus = SocketCanBus::open(iface)?;
         let mut base = CanOpenBase::new(bus, clock, &rig.base.canopen)?;

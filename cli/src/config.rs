@@ -130,6 +130,9 @@ pub enum BaseBackend {
     /// CiA 402 drives on CANopen ([`tandem_canopen::CanOpenBase`]), configured by
     /// `[base.canopen]`.
     Canopen,
+    /// CiA 402 drives on EtherCAT ([`tandem_ethercat::EthercatBase`]), configured by
+    /// `[base.ethercat]`.
+    Ethercat,
 }
 
 /// The backends an arm can use.
@@ -180,6 +183,9 @@ pub struct BaseSection {
     /// `[base.canopen]`: the drives' node ids, the wheel layout and scaling, the bus timing and
     /// the limits.
     pub canopen: tandem_canopen::CanOpenBaseConfig,
+    /// `[base.ethercat]`: the interface, the drives expected in chain order, the wheel layout
+    /// and scaling, the cycle and the limits.
+    pub ethercat: tandem_ethercat::EthercatBaseConfig,
 }
 
 /// `[arm]`.
@@ -348,6 +354,10 @@ impl RigConfig {
             .canopen
             .validate()
             .map_err(|e| e.within("base.canopen"))?;
+        self.base
+            .ethercat
+            .validate()
+            .map_err(|e| e.within("base.ethercat"))?;
         self.arm.sim.validate().map_err(|e| e.within("arm.sim"))?;
         self.arm.fri.validate().map_err(|e| e.within("arm.fri"))?;
         self.drone

@@ -16,8 +16,10 @@ use nalgebra::{Matrix3, Vector3};
 use crate::base::MAX_WHEELS;
 use crate::types::Twist2;
 
-/// One wheel of a holonomic base, in the base frame `b`.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+/// One wheel of a holonomic base, in the base frame `b`. In a rig file it is the table
+/// `{ position = [x, y], drive_direction = [x, y], radius = r }`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Wheel {
     /// Contact position `(x, y)` in the base frame, m.
     pub position: [f64; 2],

@@ -18,17 +18,8 @@ use crate::world::{Model, SimLink, SimWorld, seconds_between};
 
 const DEVICE: &str = "sim base";
 
-/// One wheel given explicitly, in the base frame.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct WheelConfig {
-    /// Contact position `[x, y]`, m, base frame.
-    pub position: [f64; 2],
-    /// Drive direction `[x, y]`, base frame (normalised).
-    pub drive_direction: [f64; 2],
-    /// Radius, m.
-    pub radius: f64,
-}
+/// One wheel given explicitly, in the base frame (`[base.sim] wheels`).
+pub use tandem_hal::Wheel as WheelConfig;
 
 /// Configuration of [`SimOmniBase`] (TOML section `[base.sim]`). Defaults are a plausible
 /// BMM1-sized base; BMM1's own figures are not published.
@@ -130,11 +121,7 @@ impl SimBaseConfig {
                 ));
             }
             for (slot, w) in wheels.iter_mut().zip(&self.wheels) {
-                *slot = Wheel {
-                    position: w.position,
-                    drive_direction: w.drive_direction,
-                    radius: w.radius,
-                };
+                *slot = *w;
             }
             WheelLayout::new(wheels.get(..self.wheels.len()).unwrap_or(&[]))
                 .map_err(|e| InvalidConfig::new("wheels", e))

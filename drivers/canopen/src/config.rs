@@ -5,25 +5,15 @@ use core::time::Duration;
 
 use serde::Deserialize;
 use tandem_cia402::Scaling;
+use tandem_cia402::drivetrain::DriveTrainSpec;
 use tandem_hal::BaseLimits;
-use tandem_hal::base::MAX_WHEELS;
 use tandem_hal::config::{InvalidConfig, positive};
-use tandem_hal::wheels::{Wheel, WheelLayout};
+use tandem_hal::wheels::WheelLayout;
 
 use crate::frame::NodeId;
 
-/// One wheel given explicitly, in the base frame.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct WheelConfig {
-    /// Contact position `[x, y]`, m, base frame.
-    pub position: [f64; 2],
-    /// Drive direction `[x, y]`, base frame (normalised): where the contact point moves when
-    /// the wheel turns positively.
-    pub drive_direction: [f64; 2],
-    /// Radius, m.
-    pub radius: f64,
-}
+/// One wheel given explicitly, in the base frame (`wheels`).
+pub use tandem_hal::Wheel as WheelConfig;
 
 /// Configuration of the CANopen omni base: one CiA 402 drive per wheel. Defaults are a
 /// plausible BMM1-sized base (its own figures are not published, ethercat_canopen.md 6) and
@@ -135,46 +125,31 @@ impl CanOpenBaseConfig {
     /// [`InvalidConfig`] at `wheels` (or `wheel_radius`) when the layout is unusable, or
     /// `wheels` when it has not one wheel per node.
     pub fn layout(&self) -> Result<WheelLayout, InvalidConfig> {
-        if self.wheels.is_empty() {
-            return WheelLayout::symmetric(
-                self.nodes.len(),
-                self.wheel_distance,
-                self.wheel_radius,
-            )
-            .map_err(|e| InvalidConfig::new("wheel_radius", e));
+        self.drive_train_spec().layout()
+    }
+
+    fn drive_train_spec(&self) -> DriveTrainSpec<'_> {
+        DriveTrainSpec {
+            drives_key: "nodes",
+            drives: self.nodes.len(),
+            wheel_distance: self.wheel_distance,
+            wheel_radius: self.wheel_radius,
+            wheels: &self.wheels,
+            invert: &self.invert,
+            encoder_counts_per_rev: self.encoder_counts_per_rev,
+            gear_ratio: self.gear_ratio,
+            limits: BaseLimits {
+                max_linear_speed: self.max_linear_speed,
+                max_angular_speed: self.max_angular_speed,
+                max_linear_acceleration: self.max_linear_acceleration,
+                max_angular_acceleration: self.max_angular_acceleration,
+            },
+            quick_stop_deceleration: self.quick_stop_deceleration,
         }
-        if self.wheels.len() != self.nodes.len() {
-            return Err(InvalidConfig::new(
-                "wheels",
-                format!(
-                    "{} wheels for {} nodes: give one wheel per node",
-                    self.wheels.len(),
-                    self.nodes.len()
-                ),
-            ));
-        }
-        let wheels: Vec<Wheel> = self
-            .wheels
-            .iter()
-            .map(|w| Wheel {
-                position: w.position,
-                drive_direction: w.drive_direction,
-                radius: w.radius,
-            })
-            .collect();
-        WheelLayout::new(&wheels).map_err(|e| InvalidConfig::new("wheels", e))
     }
 
     pub(crate) fn settings(&self) -> Result<Settings, InvalidConfig> {
-        if self.nodes.len() < 3 || self.nodes.len() > MAX_WHEELS {
-            return Err(InvalidConfig::new(
-                "nodes",
-                format!(
-                    "a holonomic base needs 3..={MAX_WHEELS} drives, got {}",
-                    self.nodes.len()
-                ),
-            ));
-        }
+        let train = self.drive_train_spec().build()?;
         let mut nodes = Vec::with_capacity(self.nodes.len());
         for (i, &n) in self.nodes.iter().enumerate() {
             let node = NodeId::new(n).map_err(|e| InvalidConfig::new(format!("nodes[{i}]"), e))?;
@@ -186,29 +161,6 @@ impl CanOpenBaseConfig {
             }
             nodes.push(node);
         }
-        let layout = self.layout()?;
-        if !self.invert.is_empty() && self.invert.len() != nodes.len() {
-            return Err(InvalidConfig::new(
-                "invert",
-                format!(
-                    "{} flags for {} nodes: give none or one per node",
-                    self.invert.len(),
-                    nodes.len()
-                ),
-            ));
-        }
-        let signs = (0..nodes.len())
-            .map(|i| {
-                if self.invert.get(i).copied().unwrap_or(false) {
-                    -1.0
-                } else {
-                    1.0
-                }
-            })
-            .collect();
-        positive("encoder_counts_per_rev", self.encoder_counts_per_rev)?;
-        positive("gear_ratio", self.gear_ratio)?;
-        let scaling = Scaling::from_gear(self.encoder_counts_per_rev, self.gear_ratio);
         let sync_period = seconds("sync_period", self.sync_period)?;
         if sync_period < Duration::from_millis(1) {
             return Err(InvalidConfig::new(
@@ -239,40 +191,19 @@ impl CanOpenBaseConfig {
         }
         let sdo_timeout = seconds("sdo_timeout", self.sdo_timeout)?;
         let retry_delay = seconds("retry_delay", self.retry_delay)?;
-        positive("max_linear_speed", self.max_linear_speed)?;
-        positive("max_angular_speed", self.max_angular_speed)?;
-        positive("max_linear_acceleration", self.max_linear_acceleration)?;
-        positive("max_angular_acceleration", self.max_angular_acceleration)?;
-        positive("quick_stop_deceleration", self.quick_stop_deceleration)?;
-        let quick_stop_counts = layout
-            .wheels()
-            .iter()
-            .map(|w| {
-                // Rim deceleration to wheel rad/s^2, then increments/s^2, at least 1.
-                let counts = (self.quick_stop_deceleration / w.radius)
-                    * scaling.counts_per_wheel_rev
-                    / core::f64::consts::TAU;
-                counts.round().clamp(1.0, f64::from(u32::MAX)) as u32
-            })
-            .collect();
         Ok(Settings {
             nodes,
-            layout,
-            signs,
-            scaling,
+            layout: train.layout,
+            signs: train.signs,
+            scaling: train.scaling,
             sync_period,
             // Checked above: a whole number in 1..=65535.
             heartbeat_ms: ms.round() as u16,
             heartbeat_timeout,
             sdo_timeout,
             retry_delay,
-            limits: BaseLimits {
-                max_linear_speed: self.max_linear_speed,
-                max_angular_speed: self.max_angular_speed,
-                max_linear_acceleration: self.max_linear_acceleration,
-                max_angular_acceleration: self.max_angular_acceleration,
-            },
-            quick_stop_counts,
+            limits: train.limits,
+            quick_stop_counts: train.quick_stop_counts,
         })
     }
 }

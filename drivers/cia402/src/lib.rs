@@ -2,6 +2,7 @@
 #![deny(missing_docs)]
 
 mod drive;
+pub mod drivetrain;
 pub mod motion;
 pub mod objects;
 mod pdo;

@@ -5,10 +5,10 @@ use core::time::Duration;
 
 use serde::Deserialize;
 use tandem_cia402::Scaling;
+use tandem_cia402::drivetrain::DriveTrainSpec;
 use tandem_hal::BaseLimits;
-use tandem_hal::base::MAX_WHEELS;
 use tandem_hal::config::{InvalidConfig, positive};
-use tandem_hal::wheels::{Wheel, WheelLayout};
+use tandem_hal::wheels::WheelLayout;
 
 /// Elmo Motion Control's EtherCAT vendor id (ethercat_canopen.md 2.5).
 pub const ELMO_VENDOR_ID: u32 = 0x0000_009A;
@@ -63,18 +63,8 @@ impl ExpectedDrive {
     }
 }
 
-/// One wheel given explicitly, in the base frame.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct WheelConfig {
-    /// Contact position `[x, y]`, m, base frame.
-    pub position: [f64; 2],
-    /// Drive direction `[x, y]`, base frame (normalised): where the contact point moves when
-    /// the wheel turns positively.
-    pub drive_direction: [f64; 2],
-    /// Radius, m.
-    pub radius: f64,
-}
+/// One wheel given explicitly, in the base frame (`wheels`).
+pub use tandem_hal::Wheel as WheelConfig;
 
 /// Configuration of the EtherCAT omni base: one CiA 402 drive per wheel, the SubDevices in
 /// chain order being the wheels in order. Defaults are a plausible BMM1-sized base (its own
@@ -187,72 +177,34 @@ impl EthercatBaseConfig {
     /// [`InvalidConfig`] at `wheels` (or `wheel_radius`) when the layout is unusable, or
     /// `wheels` when it has not one wheel per drive.
     pub fn layout(&self) -> Result<WheelLayout, InvalidConfig> {
-        if self.wheels.is_empty() {
-            return WheelLayout::symmetric(
-                self.drives.len(),
-                self.wheel_distance,
-                self.wheel_radius,
-            )
-            .map_err(|e| InvalidConfig::new("wheel_radius", e));
+        self.drive_train_spec().layout()
+    }
+
+    fn drive_train_spec(&self) -> DriveTrainSpec<'_> {
+        DriveTrainSpec {
+            drives_key: "drives",
+            drives: self.drives.len(),
+            wheel_distance: self.wheel_distance,
+            wheel_radius: self.wheel_radius,
+            wheels: &self.wheels,
+            invert: &self.invert,
+            encoder_counts_per_rev: self.encoder_counts_per_rev,
+            gear_ratio: self.gear_ratio,
+            limits: BaseLimits {
+                max_linear_speed: self.max_linear_speed,
+                max_angular_speed: self.max_angular_speed,
+                max_linear_acceleration: self.max_linear_acceleration,
+                max_angular_acceleration: self.max_angular_acceleration,
+            },
+            quick_stop_deceleration: self.quick_stop_deceleration,
         }
-        if self.wheels.len() != self.drives.len() {
-            return Err(InvalidConfig::new(
-                "wheels",
-                format!(
-                    "{} wheels for {} drives: give one wheel per drive",
-                    self.wheels.len(),
-                    self.drives.len()
-                ),
-            ));
-        }
-        let wheels: Vec<Wheel> = self
-            .wheels
-            .iter()
-            .map(|w| Wheel {
-                position: w.position,
-                drive_direction: w.drive_direction,
-                radius: w.radius,
-            })
-            .collect();
-        WheelLayout::new(&wheels).map_err(|e| InvalidConfig::new("wheels", e))
     }
 
     pub(crate) fn settings(&self) -> Result<Settings, InvalidConfig> {
-        if self.drives.len() < 3 || self.drives.len() > MAX_WHEELS {
-            return Err(InvalidConfig::new(
-                "drives",
-                format!(
-                    "a holonomic base needs 3..={MAX_WHEELS} drives, got {}",
-                    self.drives.len()
-                ),
-            ));
-        }
+        let train = self.drive_train_spec().build()?;
         if self.interface.is_empty() {
             return Err(InvalidConfig::new("interface", "empty: name the NIC"));
         }
-        let layout = self.layout()?;
-        if !self.invert.is_empty() && self.invert.len() != self.drives.len() {
-            return Err(InvalidConfig::new(
-                "invert",
-                format!(
-                    "{} flags for {} drives: give none or one per drive",
-                    self.invert.len(),
-                    self.drives.len()
-                ),
-            ));
-        }
-        let signs = (0..self.drives.len())
-            .map(|i| {
-                if self.invert.get(i).copied().unwrap_or(false) {
-                    -1.0
-                } else {
-                    1.0
-                }
-            })
-            .collect();
-        positive("encoder_counts_per_rev", self.encoder_counts_per_rev)?;
-        positive("gear_ratio", self.gear_ratio)?;
-        let scaling = Scaling::from_gear(self.encoder_counts_per_rev, self.gear_ratio);
         let cycle_period = seconds("cycle_period", self.cycle_period)?;
         if cycle_period < Duration::from_micros(125) || cycle_period > Duration::from_millis(100) {
             return Err(InvalidConfig::new(
@@ -260,42 +212,18 @@ impl EthercatBaseConfig {
                 format!("must be 0.000125..=0.1 s, got {}", self.cycle_period),
             ));
         }
-        let pdu_timeout = seconds("pdu_timeout", self.pdu_timeout)?;
-        let state_timeout = seconds("state_timeout", self.state_timeout)?;
-        let mailbox_timeout = seconds("mailbox_timeout", self.mailbox_timeout)?;
-        positive("max_linear_speed", self.max_linear_speed)?;
-        positive("max_angular_speed", self.max_angular_speed)?;
-        positive("max_linear_acceleration", self.max_linear_acceleration)?;
-        positive("max_angular_acceleration", self.max_angular_acceleration)?;
-        positive("quick_stop_deceleration", self.quick_stop_deceleration)?;
-        let quick_stop_counts = layout
-            .wheels()
-            .iter()
-            .map(|w| {
-                // Rim deceleration to wheel rad/s^2, then increments/s^2, at least 1.
-                let counts = (self.quick_stop_deceleration / w.radius)
-                    * scaling.counts_per_wheel_rev
-                    / core::f64::consts::TAU;
-                counts.round().clamp(1.0, f64::from(u32::MAX)) as u32
-            })
-            .collect();
         Ok(Settings {
             drives: self.drives.clone(),
-            layout,
-            signs,
-            scaling,
+            layout: train.layout,
+            signs: train.signs,
+            scaling: train.scaling,
             cycle_period,
-            pdu_timeout,
-            state_timeout,
-            mailbox_timeout,
+            pdu_timeout: seconds("pdu_timeout", self.pdu_timeout)?,
+            state_timeout: seconds("state_timeout", self.state_timeout)?,
+            mailbox_timeout: seconds("mailbox_timeout", self.mailbox_timeout)?,
             dc_sync_iterations: self.dc_sync_iterations,
-            limits: BaseLimits {
-                max_linear_speed: self.max_linear_speed,
-                max_angular_speed: self.max_angular_speed,
-                max_linear_acceleration: self.max_linear_acceleration,
-                max_angular_acceleration: self.max_angular_acceleration,
-            },
-            quick_stop_counts,
+            limits: train.limits,
+            quick_stop_counts: train.quick_stop_counts,
         })
     }
 }

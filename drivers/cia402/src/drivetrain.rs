@@ -1,0 +1,195 @@
+//! The drive train of an omni base on CiA 402 drives, as the field-bus masters configure it:
+//! the wheel layout, each drive's counting direction, the increment scaling, the base limits
+//! and each drive's quick-stop deceleration (ethercat_canopen.md 6, 4.6). The CANopen and the
+//! EtherCAT configurations share these keys and their checks.
+
+use tandem_hal::BaseLimits;
+use tandem_hal::base::MAX_WHEELS;
+use tandem_hal::config::{InvalidConfig, positive};
+use tandem_hal::wheels::{Wheel, WheelLayout};
+
+use crate::Scaling;
+
+/// The drive-train keys of a base configuration, borrowed from it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DriveTrainSpec<'a> {
+    /// The configuration key that lists the drives (`nodes`, `drives`), for messages.
+    pub drives_key: &'static str,
+    /// How many drives (one per wheel).
+    pub drives: usize,
+    /// Distance of evenly spaced wheels from the centre, m, when `wheels` is empty.
+    pub wheel_distance: f64,
+    /// Radius of evenly spaced wheels, m, when `wheels` is empty.
+    pub wheel_radius: f64,
+    /// An explicit layout, one wheel per drive, base frame.
+    pub wheels: &'a [Wheel],
+    /// Drives that count the other way: none, or one flag per drive.
+    pub invert: &'a [bool],
+    /// Encoder increments per motor revolution.
+    pub encoder_counts_per_rev: f64,
+    /// Motor revolutions per wheel revolution.
+    pub gear_ratio: f64,
+    /// The base's speed and acceleration limits.
+    pub limits: BaseLimits,
+    /// Deceleration of the wheel rims in a quick stop, m/s^2.
+    pub quick_stop_deceleration: f64,
+}
+
+/// A checked drive train, in the units the masters work in.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DriveTrain {
+    /// The wheel layout.
+    pub layout: WheelLayout,
+    /// +1 or -1 per drive: wheel speed = sign x drive speed.
+    pub signs: Vec<f64>,
+    /// Increments per wheel revolution.
+    pub scaling: Scaling,
+    /// The base's limits.
+    pub limits: BaseLimits,
+    /// 0x6085 per drive, increments/s^2 (at least 1).
+    pub quick_stop_counts: Vec<u32>,
+}
+
+impl DriveTrainSpec<'_> {
+    /// The wheel layout: evenly spaced wheels when `wheels` is empty, else `wheels`.
+    ///
+    /// # Errors
+    /// [`InvalidConfig`] at `wheels` (or `wheel_radius`) when the layout is unusable, or
+    /// `wheels` when it has not one wheel per drive.
+    pub fn layout(&self) -> Result<WheelLayout, InvalidConfig> {
+        if self.wheels.is_empty() {
+            return WheelLayout::symmetric(self.drives, self.wheel_distance, self.wheel_radius)
+                .map_err(|e| InvalidConfig::new("wheel_radius", e));
+        }
+        if self.wheels.len() != self.drives {
+            return Err(InvalidConfig::new(
+                "wheels",
+                format!(
+                    "{} wheels for {} drives in `{}`: give one wheel per drive",
+                    self.wheels.len(),
+                    self.drives,
+                    self.drives_key
+                ),
+            ));
+        }
+        WheelLayout::new(self.wheels).map_err(|e| InvalidConfig::new("wheels", e))
+    }
+
+    /// Checks every key and builds the drive train.
+    ///
+    /// # Errors
+    /// The first [`InvalidConfig`], naming its key.
+    pub fn build(&self) -> Result<DriveTrain, InvalidConfig> {
+        if self.drives < 3 || self.drives > MAX_WHEELS {
+            return Err(InvalidConfig::new(
+                self.drives_key,
+                format!(
+                    "a holonomic base needs 3..={MAX_WHEELS} drives, got {}",
+                    self.drives
+                ),
+            ));
+        }
+        let layout = self.layout()?;
+        if !self.invert.is_empty() && self.invert.len() != self.drives {
+            return Err(InvalidConfig::new(
+                "invert",
+                format!(
+                    "{} flags for {} drives: give none or one per drive",
+                    self.invert.len(),
+                    self.drives
+                ),
+            ));
+        }
+        let signs = (0..self.drives)
+            .map(|i| {
+                if self.invert.get(i).copied().unwrap_or(false) {
+                    -1.0
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        positive("encoder_counts_per_rev", self.encoder_counts_per_rev)?;
+        positive("gear_ratio", self.gear_ratio)?;
+        let scaling = Scaling::from_gear(self.encoder_counts_per_rev, self.gear_ratio);
+        let l = self.limits;
+        positive("max_linear_speed", l.max_linear_speed)?;
+        positive("max_angular_speed", l.max_angular_speed)?;
+        positive("max_linear_acceleration", l.max_linear_acceleration)?;
+        positive("max_angular_acceleration", l.max_angular_acceleration)?;
+        positive("quick_stop_deceleration", self.quick_stop_deceleration)?;
+        let quick_stop_counts = layout
+            .wheels()
+            .iter()
+            .map(|w| {
+                // Rim deceleration to wheel rad/s^2, then increments/s^2, at least 1.
+                let counts = (self.quick_stop_deceleration / w.radius)
+                    * scaling.counts_per_wheel_rev
+                    / core::f64::consts::TAU;
+                counts.round().clamp(1.0, f64::from(u32::MAX)) as u32
+            })
+            .collect();
+        Ok(DriveTrain {
+            layout,
+            signs,
+            scaling,
+            limits: l,
+            quick_stop_counts,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(
+        clippy::unwrap_used,
+        clippy::expect_used,
+        clippy::panic,
+        clippy::indexing_slicing
+    )]
+    use super::*;
+
+    fn spec(invert: &[bool]) -> DriveTrainSpec<'_> {
+        DriveTrainSpec {
+            drives_key: "drives",
+            drives: 3,
+            wheel_distance: 0.35,
+            wheel_radius: 0.1,
+            wheels: &[],
+            invert,
+            encoder_counts_per_rev: 4096.0,
+            gear_ratio: 20.0,
+            limits: BaseLimits {
+                max_linear_speed: 1.0,
+                max_angular_speed: 1.0,
+                max_linear_acceleration: 1.0,
+                max_angular_acceleration: 2.0,
+            },
+            quick_stop_deceleration: 2.0,
+        }
+    }
+
+    #[test]
+    fn quick_stop_is_the_rim_deceleration_in_increments() {
+        let t = spec(&[]).build().unwrap();
+        // 2 m/s^2 / 0.1 m = 20 rad/s^2; x 81920 / 2 pi.
+        assert_eq!(t.quick_stop_counts, vec![260_759; 3]);
+        assert_eq!(t.signs, vec![1.0; 3]);
+    }
+
+    #[test]
+    fn every_bad_key_is_named() {
+        let bad = spec(&[true]).build().unwrap_err();
+        assert!(bad.to_string().contains("invert"), "{bad}");
+        let mut few = spec(&[]);
+        few.drives = 2;
+        assert!(few.build().unwrap_err().to_string().contains("drives"));
+        let mut gear = spec(&[]);
+        gear.gear_ratio = 0.0;
+        assert!(gear.build().unwrap_err().to_string().contains("gear_ratio"));
+        let wheels = [Wheel::default()];
+        let mut one = spec(&[]);
+        one.wheels = &wheels;
+        assert!(one.build().unwrap_err().to_string().contains("wheels"));
+    }
+}
