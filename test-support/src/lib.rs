@@ -13,8 +13,14 @@
 //!
 //! Only allocations made on the thread running `counted` are counted, so the other tests of the
 //! binary, running in parallel, do not disturb the count.
+//!
+//! [`netns`] (Linux) sets up a throwaway network namespace with a veth pair for tests that put an
+//! emulator behind a real interface.
 // A global allocator is unsafe to implement; this crate is only ever a dev-dependency.
 #![allow(unsafe_code)]
+
+#[cfg(target_os = "linux")]
+pub mod netns;
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;

@@ -3,6 +3,8 @@
 
 pub mod esc;
 pub mod frame;
+pub mod raw;
 
 pub use esc::{Esc, EscConfig, chain};
 pub use frame::{Command, EcatFrame, FrameBuilder, FrameError, PduMut, physical};
+pub use raw::{RawEthernet, RawLinkError, RawServeStats, serve_raw};

@@ -1,0 +1,306 @@
+//! A throwaway network namespace holding one end of a veth pair, for tests that put an emulator
+//! behind a real network interface (ethercat_canopen.md 2.8 (2)).
+//!
+//! [`VethNamespace::create`] runs, as root (or with `CAP_SYS_ADMIN` + `CAP_NET_ADMIN`):
+//!
+//! ```text
+//! ip netns add tandem-<tag>-<pid>-<n>
+//! ip link add tm<pid>-<n> type veth peer name ts<pid>-<n>     # pid and n in hex
+//! ip link set ts<pid>-<n> netns tandem-<tag>-<pid>-<n>
+//! sysctl -w net.ipv6.conf.<iface>.disable_ipv6=1               # both ends, best effort
+//! ip link set tm<pid>-<n> up
+//! ip -n tandem-<tag>-<pid>-<n> link set lo up
+//! ip -n tandem-<tag>-<pid>-<n> link set ts<pid>-<n> up
+//! ```
+//!
+//! The master end (`tm…`) stays in the caller's namespace; the device end (`ts…`) lives in the
+//! new one, where [`VethNamespace::spawn_inside`] runs code (an emulator opening its socket).
+//! Drop deletes the namespace, which destroys the device end and with it the pair, and then
+//! deletes the master end in case it outlived that.
+//!
+//! Decisions:
+//!
+//! * Names are unique per process (pid) and per call (a counter), so parallel tests and parallel
+//!   test binaries never collide. Interface names must stay under 16 bytes (IFNAMSIZ): `tm`, the
+//!   pid in hex (at most 6 digits), `-`, the counter in hex modulo 0x10000 make at most 13. A
+//!   name left over by a crashed run ("File exists") is skipped by taking the next counter.
+//! * IPv6 is disabled on both ends before they come up, so the kernel sends no router
+//!   solicitations or MLD reports: less foreign traffic for a raw socket to filter. Failure to do
+//!   so (no IPv6 in the kernel) is ignored.
+//! * Everything goes through the `ip` and `sysctl` tools (iproute2, procps) rather than netlink
+//!   code: the commands are the ones the spec documents, and a failure message can show the
+//!   exact command and its stderr.
+//! * "Operation not permitted" / "Permission denied" become [`NetnsError::Forbidden`], so a test
+//!   can tell "this machine does not let us" from "this is broken"; [`veth_or_loud`] makes the
+//!   former loud rather than a silent pass.
+
+use std::fs::File;
+use std::io;
+use std::process::Command;
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::mpsc;
+use std::thread::JoinHandle;
+
+use nix::sched::{CloneFlags, setns};
+use thiserror::Error;
+
+/// Environment variable that turns a forbidden set-up into a skip (loud on stderr) instead of a
+/// panic, for developer machines without root.
+pub const OPTIONAL_ENV: &str = "TANDEM_NETNS_OPTIONAL";
+
+/// Where `ip netns add` leaves the namespace handles.
+const NETNS_DIR: &str = "/var/run/netns";
+
+/// Attempts at finding unused names before giving up.
+const NAME_ATTEMPTS: u32 = 16;
+
+static COUNTER: AtomicU32 = AtomicU32::new(0);
+
+/// Why a namespace could not be set up.
+#[derive(Debug, Error)]
+pub enum NetnsError {
+    /// The kernel refused: not root / no CAP_SYS_ADMIN + CAP_NET_ADMIN (or a sandbox forbids
+    /// namespaces).
+    #[error("`{command}` was refused (needs root, or CAP_SYS_ADMIN and CAP_NET_ADMIN): {stderr}")]
+    Forbidden {
+        /// The command line that failed.
+        command: String,
+        /// What it printed on stderr.
+        stderr: String,
+    },
+    /// A command ran and failed for another reason.
+    #[error("`{command}` failed ({status}): {stderr}")]
+    Command {
+        /// The command line that failed.
+        command: String,
+        /// Its exit status, as text.
+        status: String,
+        /// What it printed on stderr.
+        stderr: String,
+    },
+    /// A tool (`ip`, `sysctl`) could not be started, e.g. iproute2 is not installed.
+    #[error("could not run `{command}`: {source}")]
+    Spawn {
+        /// The command line.
+        command: String,
+        /// The OS error.
+        source: io::Error,
+    },
+    /// No unused interface name was found after several attempts.
+    #[error("no free veth name after {attempts} attempts (last: `{command}`: {stderr})")]
+    NamesExhausted {
+        /// How many names were tried.
+        attempts: u32,
+        /// The last command that failed.
+        command: String,
+        /// Its stderr.
+        stderr: String,
+    },
+}
+
+impl NetnsError {
+    /// Whether the failure means "this machine does not allow or support it" (not root, no
+    /// `ip`), as opposed to a bug.
+    pub fn is_unavailable(&self) -> bool {
+        match self {
+            NetnsError::Forbidden { .. } => true,
+            NetnsError::Spawn { source, .. } => source.kind() == io::ErrorKind::NotFound,
+            NetnsError::Command { .. } | NetnsError::NamesExhausted { .. } => false,
+        }
+    }
+}
+
+/// A network namespace holding the device end of a veth pair whose master end stays in the
+/// caller's namespace. Drop deletes both.
+#[derive(Debug)]
+pub struct VethNamespace {
+    namespace: String,
+    master: String,
+    device: String,
+}
+
+impl VethNamespace {
+    /// Creates the namespace and the pair, both ends up (module docs). `tag` (letters, digits,
+    /// `-`, `_`; others are replaced by `_`, at most 16 kept) goes into the namespace name to
+    /// tell tests apart.
+    pub fn create(tag: &str) -> Result<VethNamespace, NetnsError> {
+        let tag: String = tag
+            .chars()
+            .take(16)
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .collect();
+        let pid = std::process::id();
+        let mut last = None;
+        for _ in 0..NAME_ATTEMPTS {
+            let n = COUNTER.fetch_add(1, Ordering::Relaxed) % 0x1_0000;
+            let candidate = VethNamespace {
+                namespace: format!("tandem-{tag}-{pid}-{n}"),
+                master: format!("tm{pid:x}-{n:x}"),
+                device: format!("ts{pid:x}-{n:x}"),
+            };
+            match candidate.set_up() {
+                Ok(()) => return Ok(candidate),
+                // Drop of `candidate` removes whatever part was made.
+                Err(NetnsError::Command {
+                    command, stderr, ..
+                }) if stderr.contains("File exists") => last = Some((command, stderr)),
+                Err(e) => return Err(e),
+            }
+        }
+        let (command, stderr) = last.unwrap_or_default();
+        Err(NetnsError::NamesExhausted {
+            attempts: NAME_ATTEMPTS,
+            command,
+            stderr,
+        })
+    }
+
+    fn set_up(&self) -> Result<(), NetnsError> {
+        let (ns, m, d) = (
+            self.namespace.as_str(),
+            self.master.as_str(),
+            self.device.as_str(),
+        );
+        run("ip", &["netns", "add", ns])?;
+        run("ip", &["link", "add", m, "type", "veth", "peer", "name", d])?;
+        run("ip", &["link", "set", d, "netns", ns])?;
+        // Best effort: a kernel without IPv6 has no such sysctl.
+        let _ = run(
+            "sysctl",
+            &["-q", "-w", &format!("net.ipv6.conf.{m}.disable_ipv6=1")],
+        );
+        let _ = run(
+            "ip",
+            &[
+                "netns",
+                "exec",
+                ns,
+                "sysctl",
+                "-q",
+                "-w",
+                &format!("net.ipv6.conf.{d}.disable_ipv6=1"),
+            ],
+        );
+        run("ip", &["link", "set", m, "up"])?;
+        run("ip", &["-n", ns, "link", "set", "lo", "up"])?;
+        run("ip", &["-n", ns, "link", "set", d, "up"])?;
+        Ok(())
+    }
+
+    /// The namespace's name (as `ip netns` lists it).
+    pub fn namespace(&self) -> &str {
+        &self.namespace
+    }
+
+    /// The veth end in the caller's namespace, where a master (ethercrab) opens its socket.
+    pub fn master_iface(&self) -> &str {
+        &self.master
+    }
+
+    /// The veth end inside the namespace, where the emulated devices listen.
+    pub fn device_iface(&self) -> &str {
+        &self.device
+    }
+
+    /// Runs `f` on a new thread that has entered the namespace (setns CLONE_NEWNET), e.g. to
+    /// open the emulator's socket there; the socket stays in the namespace. Returns once the
+    /// thread is inside, or the error if it could not enter (then `f` never runs).
+    pub fn spawn_inside<T: Send + 'static>(
+        &self,
+        f: impl FnOnce() -> T + Send + 'static,
+    ) -> io::Result<JoinHandle<T>> {
+        let path = format!("{NETNS_DIR}/{}", self.namespace);
+        let (entered_tx, entered_rx) = mpsc::channel::<io::Result<()>>();
+        let handle = std::thread::Builder::new()
+            .name(format!("netns-{}", self.namespace))
+            .spawn(move || {
+                let entered = File::open(&path)
+                    .and_then(|ns| setns(&ns, CloneFlags::CLONE_NEWNET).map_err(io::Error::from));
+                let ok = entered.is_ok();
+                let _ = entered_tx.send(entered);
+                if !ok {
+                    // Only a thread inside the namespace may run `f`, and there is no T to
+                    // return: unwind quietly (no panic hook, no message); the caller gets the
+                    // error from the channel and joins.
+                    std::panic::resume_unwind(Box::new("setns failed"));
+                }
+                f()
+            })?;
+        let entered = entered_rx
+            .recv()
+            .unwrap_or_else(|_| Err(io::Error::other("netns thread ended before setns")));
+        if let Err(e) = entered {
+            let _ = handle.join();
+            return Err(io::Error::new(
+                e.kind(),
+                format!("entering network namespace {}: {e}", self.namespace),
+            ));
+        }
+        Ok(handle)
+    }
+}
+
+impl Drop for VethNamespace {
+    fn drop(&mut self) {
+        // Deleting the namespace destroys the device end and, with it, the master end.
+        let _ = run("ip", &["netns", "del", &self.namespace]);
+        // The master end outlives that only if the device never moved into the namespace; the
+        // usual "Cannot find device" is expected and ignored.
+        let _ = run("ip", &["link", "del", &self.master]);
+    }
+}
+
+/// Runs a tool, mapping a refusal to [`NetnsError::Forbidden`].
+fn run(program: &str, args: &[&str]) -> Result<(), NetnsError> {
+    let command = format!("{program} {}", args.join(" "));
+    let out = Command::new(program)
+        .args(args)
+        .output()
+        .map_err(|source| NetnsError::Spawn {
+            command: command.clone(),
+            source,
+        })?;
+    if out.status.success() {
+        return Ok(());
+    }
+    let stderr = String::from_utf8_lossy(&out.stderr).trim().to_owned();
+    if stderr.contains("Operation not permitted") || stderr.contains("Permission denied") {
+        return Err(NetnsError::Forbidden { command, stderr });
+    }
+    Err(NetnsError::Command {
+        command,
+        status: out.status.to_string(),
+        stderr,
+    })
+}
+
+/// For tests: the namespace, or, when this machine does not allow it (not root, no `ip`), a
+/// panic with a loud message naming the reason; with `TANDEM_NETNS_OPTIONAL=1` the message goes
+/// to stderr and the result is `None` (the caller returns early). Any other failure panics
+/// regardless: it is a bug, not a missing privilege.
+#[allow(clippy::panic)]
+pub fn veth_or_loud(tag: &str) -> Option<VethNamespace> {
+    match VethNamespace::create(tag) {
+        Ok(ns) => Some(ns),
+        Err(e) if e.is_unavailable() => {
+            let optional = std::env::var(OPTIONAL_ENV).is_ok_and(|v| v == "1");
+            let msg = format!(
+                "NETNS TEST NOT RUN ({tag}): {e}. This test needs root (veth + network \
+                 namespaces); set {OPTIONAL_ENV}=1 to skip it on a machine without them."
+            );
+            if optional {
+                eprintln!("!!!!!!!! {msg}");
+                None
+            } else {
+                panic!("{msg}");
+            }
+        }
+        Err(e) => panic!("setting up a veth namespace for {tag} failed: {e}"),
+    }
+}
