@@ -11,6 +11,7 @@
 //! ip link set tm<pid>-<n> up
 //! ip -n tandem-<tag>-<pid>-<n> link set lo up
 //! ip -n tandem-<tag>-<pid>-<n> link set ts<pid>-<n> up
+//! ip [-n …] -o link show dev <iface>                           # until both ends are "state UP"
 //! ```
 //!
 //! The master end (`tm…`) stays in the caller's namespace; the device end (`ts…`) lives in the
@@ -24,12 +25,20 @@
 //!   test binaries never collide. Interface names must stay under 16 bytes (IFNAMSIZ): `tm`, the
 //!   pid in hex (at most 6 digits), `-`, the counter in hex modulo 0x10000 make at most 13. A
 //!   name left over by a crashed run ("File exists") is skipped by taking the next counter.
+//! * `create` returns only once both ends report operational state UP: until the kernel's
+//!   link-watch worker has activated an end, frames sent on it are dropped without an error.
 //! * IPv6 is disabled on both ends before they come up, so the kernel sends no router
 //!   solicitations or MLD reports: less foreign traffic for a raw socket to filter. Failure to do
 //!   so (no IPv6 in the kernel) is ignored.
 //! * Everything goes through the `ip` and `sysctl` tools (iproute2, procps) rather than netlink
 //!   code: the commands are the ones the spec documents, and a failure message can show the
 //!   exact command and its stderr.
+//! * **Cross-talk in the caller's namespace.** An `AF_PACKET` socket hears every interface of its
+//!   namespace between `socket()` and `bind()`, so a socket opened on a master end can receive a
+//!   frame that another test just sent on *its* master end (seen under parallel load).
+//!   ethercrab 0.7.1's `tx_rx_task` treats such a frame as fatal (`Error::ReceiveFrame`, the task
+//!   ends, every later PDU times out). Tests that open raw sockets on master ends therefore hold
+//!   [`serial`] for their whole run, which takes a process-wide mutex and a machine-wide `flock`.
 //! * "Operation not permitted" / "Permission denied" become [`NetnsError::Forbidden`], so a test
 //!   can tell "this machine does not let us" from "this is broken"; [`veth_or_loud`] makes the
 //!   former loud rather than a silent pass.
@@ -38,9 +47,10 @@ use std::fs::File;
 use std::io;
 use std::process::Command;
 use std::sync::atomic::{AtomicU32, Ordering};
-use std::sync::mpsc;
+use std::sync::{Mutex, MutexGuard, PoisonError, mpsc};
 use std::thread::JoinHandle;
 
+use nix::fcntl::{Flock, FlockArg};
 use nix::sched::{CloneFlags, setns};
 use thiserror::Error;
 
@@ -50,6 +60,10 @@ pub const OPTIONAL_ENV: &str = "TANDEM_NETNS_OPTIONAL";
 
 /// Where `ip netns add` leaves the namespace handles.
 const NETNS_DIR: &str = "/var/run/netns";
+
+/// Polls of a veth end's operational state before giving up (each poll runs `ip`, about a
+/// millisecond; the kernel normally needs far less than one).
+const UP_POLLS: u32 = 5_000;
 
 /// Attempts at finding unused names before giving up.
 const NAME_ATTEMPTS: u32 = 16;
@@ -86,6 +100,14 @@ pub enum NetnsError {
         /// The OS error.
         source: io::Error,
     },
+    /// A veth end never reported operational state UP.
+    #[error("{iface} did not come up after {polls} polls of `ip link show`")]
+    NotUp {
+        /// The interface.
+        iface: String,
+        /// How many times it was asked.
+        polls: u32,
+    },
     /// No unused interface name was found after several attempts.
     #[error("no free veth name after {attempts} attempts (last: `{command}`: {stderr})")]
     NamesExhausted {
@@ -105,7 +127,9 @@ impl NetnsError {
         match self {
             NetnsError::Forbidden { .. } => true,
             NetnsError::Spawn { source, .. } => source.kind() == io::ErrorKind::NotFound,
-            NetnsError::Command { .. } | NetnsError::NamesExhausted { .. } => false,
+            NetnsError::Command { .. }
+            | NetnsError::NotUp { .. }
+            | NetnsError::NamesExhausted { .. } => false,
         }
     }
 }
@@ -190,6 +214,8 @@ impl VethNamespace {
         run("ip", &["link", "set", m, "up"])?;
         run("ip", &["-n", ns, "link", "set", "lo", "up"])?;
         run("ip", &["-n", ns, "link", "set", d, "up"])?;
+        wait_until_up(None, m)?;
+        wait_until_up(Some(ns), d)?;
         Ok(())
     }
 
@@ -256,8 +282,39 @@ impl Drop for VethNamespace {
     }
 }
 
+/// Waits until `iface` (in namespace `ns`, or the caller's) reports operational state UP.
+///
+/// Why: whichever veth end comes up first has no carrier at that moment, so the kernel defers
+/// activating its transmit queue to the carrier-on event, which the link-watch worker handles
+/// asynchronously; until then every frame sent on that end is silently dropped (seen as a flaky
+/// first frame). The same worker sets the operational state, so "state UP" means the end can
+/// send. The poll re-runs `ip` (a process per poll, yielding in between), bounded by
+/// [`UP_POLLS`]; no sleep, no clock.
+fn wait_until_up(ns: Option<&str>, iface: &str) -> Result<(), NetnsError> {
+    let mut args = Vec::with_capacity(7);
+    if let Some(ns) = ns {
+        args.extend(["-n", ns]);
+    }
+    args.extend(["-o", "link", "show", "dev", iface]);
+    for _ in 0..UP_POLLS {
+        if output("ip", &args)?.contains(" state UP ") {
+            return Ok(());
+        }
+        std::thread::yield_now();
+    }
+    Err(NetnsError::NotUp {
+        iface: iface.to_owned(),
+        polls: UP_POLLS,
+    })
+}
+
 /// Runs a tool, mapping a refusal to [`NetnsError::Forbidden`].
 fn run(program: &str, args: &[&str]) -> Result<(), NetnsError> {
+    output(program, args).map(drop)
+}
+
+/// Runs a tool and returns its stdout, mapping a refusal to [`NetnsError::Forbidden`].
+fn output(program: &str, args: &[&str]) -> Result<String, NetnsError> {
     let command = format!("{program} {}", args.join(" "));
     let out = Command::new(program)
         .args(args)
@@ -267,7 +324,7 @@ fn run(program: &str, args: &[&str]) -> Result<(), NetnsError> {
             source,
         })?;
     if out.status.success() {
-        return Ok(());
+        return Ok(String::from_utf8_lossy(&out.stdout).into_owned());
     }
     let stderr = String::from_utf8_lossy(&out.stderr).trim().to_owned();
     if stderr.contains("Operation not permitted") || stderr.contains("Permission denied") {
@@ -278,6 +335,41 @@ fn run(program: &str, args: &[&str]) -> Result<(), NetnsError> {
         status: out.status.to_string(),
         stderr,
     })
+}
+
+static SERIAL: Mutex<()> = Mutex::new(());
+
+/// Lock file shared by all test processes of the machine (`flock`, released when the holder
+/// exits, however it exits).
+const SERIAL_LOCK_FILE: &str = "/run/lock/tandem-netns-serial.lock";
+
+/// Held while a test uses raw sockets on master ends; see [`serial`].
+#[derive(Debug)]
+pub struct SerialGuard {
+    // Field order = drop order: the machine-wide lock goes before the process-wide one.
+    _machine: Option<Flock<File>>,
+    _process: MutexGuard<'static, ()>,
+}
+
+/// Serialises the tests that open raw sockets on master ends (module docs, on cross-talk):
+/// hold the guard for the whole test. One test at a time per process (a mutex) and per machine
+/// (an exclusive `flock` on `/run/lock/tandem-netns-serial.lock`, so parallel test processes
+/// such as nextest's are covered too). If the lock file cannot be opened or locked, only the
+/// process-wide part holds. A test that panicked while holding it does not poison it for the
+/// others.
+pub fn serial() -> SerialGuard {
+    let process = SERIAL.lock().unwrap_or_else(PoisonError::into_inner);
+    let machine = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(SERIAL_LOCK_FILE)
+        .ok()
+        .and_then(|f| Flock::lock(f, FlockArg::LockExclusive).ok());
+    SerialGuard {
+        _machine: machine,
+        _process: process,
+    }
 }
 
 /// For tests: the namespace, or, when this machine does not allow it (not root, no `ip`), a
@@ -302,5 +394,95 @@ pub fn veth_or_loud(tag: &str) -> Option<VethNamespace> {
             }
         }
         Err(e) => panic!("setting up a veth namespace for {tag} failed: {e}"),
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod tests {
+    use super::*;
+
+    /// Whether `ip [args] link show <iface>` finds the interface, run from the calling thread's
+    /// namespace (a child process inherits the namespace of the thread that forks it).
+    fn link_exists(ns: Option<&str>, iface: &str) -> bool {
+        let mut cmd = Command::new("ip");
+        if let Some(ns) = ns {
+            cmd.args(["-n", ns]);
+        }
+        cmd.args(["link", "show", iface])
+            .output()
+            .unwrap()
+            .status
+            .success()
+    }
+
+    fn netns_exists(name: &str) -> bool {
+        std::path::Path::new(&format!("{NETNS_DIR}/{name}")).exists()
+    }
+
+    #[test]
+    fn creates_a_namespace_with_a_veth_pair_and_drop_removes_both() {
+        let Some(ns) = veth_or_loud("unit") else {
+            return;
+        };
+        let (name, master, device) = (
+            ns.namespace().to_owned(),
+            ns.master_iface().to_owned(),
+            ns.device_iface().to_owned(),
+        );
+        assert!(name.starts_with("tandem-unit-"), "{name}");
+        assert!(master.len() < 16 && device.len() < 16, "{master} {device}");
+        assert!(netns_exists(&name));
+        // The master end is here, the device end only inside the namespace.
+        assert!(link_exists(None, &master));
+        assert!(!link_exists(None, &device));
+        assert!(link_exists(Some(&name), &device));
+
+        // A thread that entered the namespace sees the device end and not the master end.
+        let (m, d) = (master.clone(), device.clone());
+        let seen = ns
+            .spawn_inside(move || (link_exists(None, &m), link_exists(None, &d)))
+            .unwrap()
+            .join()
+            .unwrap();
+        assert_eq!(seen, (false, true));
+
+        drop(ns);
+        assert!(!netns_exists(&name));
+        assert!(!link_exists(None, &master));
+    }
+
+    #[test]
+    fn two_namespaces_get_different_names() {
+        let (Some(a), Some(b)) = (veth_or_loud("unit2"), veth_or_loud("unit2")) else {
+            return;
+        };
+        assert_ne!(a.namespace(), b.namespace());
+        assert_ne!(a.master_iface(), b.master_iface());
+        assert_ne!(a.device_iface(), b.device_iface());
+    }
+
+    #[test]
+    fn refusals_are_unavailable_and_other_failures_are_not() {
+        let forbidden = NetnsError::Forbidden {
+            command: "ip netns add x".into(),
+            stderr: "mount --make-shared /run/netns failed: Operation not permitted".into(),
+        };
+        assert!(forbidden.is_unavailable());
+        assert!(forbidden.to_string().contains("ip netns add x"));
+        let missing = NetnsError::Spawn {
+            command: "ip netns add x".into(),
+            source: io::Error::from(io::ErrorKind::NotFound),
+        };
+        assert!(missing.is_unavailable());
+        let broken = NetnsError::Command {
+            command: "ip link add".into(),
+            status: "exit status: 2".into(),
+            stderr: "RTNETLINK answers: Invalid argument".into(),
+        };
+        assert!(!broken.is_unavailable());
+        // A tool that does not exist maps to Spawn/NotFound.
+        let err = run("tandem-no-such-tool", &[]).unwrap_err();
+        assert!(err.is_unavailable(), "{err}");
     }
 }

@@ -9,13 +9,17 @@
 //! Decisions worth knowing:
 //!
 //! * `pnet_datalink` opens its `AF_PACKET` socket with `ETH_P_ALL`, not with EtherType 0x88A4 as
-//!   ethercrab does (ethercat_canopen.md 1.2), so the socket also sees **the frames it sent
-//!   itself** (outgoing packets are looped back to `ETH_P_ALL` sockets), and any other traffic on
-//!   the interface. [`RawEthernet::recv`] therefore keeps only EtherType 0x88A4 and counts the
-//!   rest, and [`serve_raw`] additionally ignores frames whose source MAC has the locally
-//!   administered bit (0x02 of the first byte) set: those are replies, its own ones included,
-//!   because an emulator sets exactly that bit when it answers (ethercat_canopen.md 0 fact 5,
-//!   2.2). A master (ethercrab sends from `10:10:10:10:10:10`) never sets it.
+//!   ethercrab does (ethercat_canopen.md 1.2), so it receives every frame on the interface, and
+//!   also the frames **other sockets on the same interface send** (outgoing frames are tapped to
+//!   every `ETH_P_ALL` socket but the sender; checked on a veth pair: a socket does not get its
+//!   own transmissions back, a second socket on the same end does). [`RawEthernet::recv`]
+//!   therefore keeps only EtherType 0x88A4 and counts the rest, and [`serve_raw`] additionally
+//!   ignores frames whose source MAC has the locally administered bit (0x02 of the first byte)
+//!   set: those are replies, because an emulator sets exactly that bit when it answers
+//!   (ethercat_canopen.md 0 fact 5, 2.2), and a master (ethercrab sends from
+//!   `10:10:10:10:10:10`) never sets it. Without that filter two emulators on one interface, or
+//!   an emulator next to any other raw sender of replies, would answer each other's replies
+//!   forever.
 //! * Timeouts are passed to `poll(2)` in whole milliseconds; a timeout below 1 ms is raised to
 //!   1 ms, since 0 would make every receive a busy poll. The receive loop wakes at least once per
 //!   timeout, which is when [`serve_raw`] looks at its stop flag: no sleeps, no clock.
@@ -186,7 +190,8 @@ impl RawEthernet {
 
     /// Waits up to the read timeout for an EtherCAT frame and copies it to the start of `buf`:
     /// `Some(length in bytes)`, or `None` on timeout (or after [`MAX_FILTERED_PER_RECV`] dropped
-    /// foreign frames). Includes this socket's own transmissions (module docs). A frame longer
+    /// foreign frames). Includes frames other sockets on the interface send, not this one's own
+    /// (module docs). A frame longer
     /// than `buf` is dropped with [`RawLinkError::FrameTooLong`]; the link stays usable.
     pub fn recv(&mut self, buf: &mut [u8]) -> Result<Option<usize>, RawLinkError> {
         for _ in 0..MAX_FILTERED_PER_RECV {
@@ -270,8 +275,8 @@ pub struct RawServeStats {
     pub declined: u64,
     /// Frames with another EtherType, or too short for an Ethernet header.
     pub ignored_non_ethercat: u64,
-    /// EtherCAT frames whose source MAC has bit 0x02 set: replies, including the ones this loop
-    /// sent itself and sees again on its `ETH_P_ALL` socket.
+    /// EtherCAT frames whose source MAC has bit 0x02 set: replies (sent by another socket on the
+    /// same interface, or by a master that should not have set the bit), never answered.
     pub ignored_replies: u64,
     /// EtherCAT frames longer than [`MAX_FRAME_LEN`], dropped.
     pub oversized: u64,
