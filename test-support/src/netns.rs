@@ -44,7 +44,7 @@
 //!   former loud rather than a silent pass.
 
 use std::fs::File;
-use std::io;
+use std::io::{self, Write as _};
 use std::process::Command;
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::{Mutex, MutexGuard, PoisonError, mpsc};
@@ -374,8 +374,9 @@ pub fn serial() -> SerialGuard {
 
 /// For tests: the namespace, or, when this machine does not allow it (not root, no `ip`), a
 /// panic with a loud message naming the reason; with `TANDEM_NETNS_OPTIONAL=1` the message goes
-/// to stderr and the result is `None` (the caller returns early). Any other failure panics
-/// regardless: it is a bug, not a missing privilege.
+/// to stderr (uncaptured, visible even when the test passes) and the result is `None` (the
+/// caller returns early). Any other failure panics regardless: it is a bug, not a missing
+/// privilege.
 #[allow(clippy::panic)]
 pub fn veth_or_loud(tag: &str) -> Option<VethNamespace> {
     match VethNamespace::create(tag) {
@@ -387,7 +388,9 @@ pub fn veth_or_loud(tag: &str) -> Option<VethNamespace> {
                  namespaces); set {OPTIONAL_ENV}=1 to skip it on a machine without them."
             );
             if optional {
-                eprintln!("!!!!!!!! {msg}");
+                // Straight to the process's stderr: the test harness captures `eprintln!` of a
+                // passing test, and this must be seen.
+                let _ = writeln!(io::stderr(), "!!!!!!!! {msg}");
                 None
             } else {
                 panic!("{msg}");
