@@ -15,12 +15,14 @@
 //! binary, running in parallel, do not disturb the count.
 //!
 //! [`netns`] (Linux) sets up a throwaway network namespace with a veth pair for tests that put an
-//! emulator behind a real interface.
+//! emulator behind a real interface. [`timing`] has the percentile and deadline helpers of the
+//! wall-clock benchmarks.
 // A global allocator is unsafe to implement; this crate is only ever a dev-dependency.
 #![allow(unsafe_code)]
 
 #[cfg(target_os = "linux")]
 pub mod netns;
+pub mod timing;
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;

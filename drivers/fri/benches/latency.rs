@@ -24,32 +24,9 @@ use tandem_fri::codec::{
 };
 use tandem_fri::{FriRemote, FriRemoteConfig};
 use tandem_hal::MonotonicClock;
+use tandem_test_support::timing::{percentile, us, wait_until};
 
 const CYCLE: Duration = Duration::from_millis(1);
-
-fn percentile(sorted: &[Duration], p: f64) -> Duration {
-    if sorted.is_empty() {
-        return Duration::ZERO;
-    }
-    let i = ((sorted.len() - 1) as f64 * p).round() as usize;
-    sorted[i.min(sorted.len() - 1)]
-}
-
-fn us(d: Duration) -> String {
-    format!("{:.1}", d.as_secs_f64() * 1e6)
-}
-
-/// Waits until `deadline`: sleeps to 300 us before it, then spins (what a KRC-side loop on a
-/// general-purpose kernel does).
-fn wait_until(deadline: Instant) {
-    let now = Instant::now();
-    if deadline > now + Duration::from_micros(300) {
-        std::thread::sleep(deadline - now - Duration::from_micros(300));
-    }
-    while Instant::now() < deadline {
-        std::hint::spin_loop();
-    }
-}
 
 fn main() {
     // `cargo test --benches` runs benchmarks with `--bench`-less arguments: keep that short.
