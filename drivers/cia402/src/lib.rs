@@ -5,9 +5,11 @@ mod drive;
 pub mod objects;
 mod pdo;
 mod sequencer;
+mod wheel;
 mod words;
 
 pub use drive::DriveStateMachine;
 pub use pdo::{CsvRxPdo, CsvTxPdo, PdoError, Scaling};
 pub use sequencer::{DriveSequencer, Goal};
+pub use wheel::WheelModel;
 pub use words::{Command, Controlword, DriveState, ModeOfOperation, Statusword};

@@ -1,8 +1,28 @@
-//! Emulated EtherCAT SubDevices (ESCs), the pure core of the EtherCAT emulator that ethercrab
-//! is tested against (ethercat_canopen.md 2.2-2.7).
+//! The EtherCAT emulator: emulated SubDevices (ESCs) and CiA 402 CSV drives that the real
+//! ethercrab MainDevice brings to OP and exchanges process data with
+//! (ethercat_canopen.md 2.2-2.8, 4).
+//!
+//! - [`frame`]: EtherCAT frames parsed in place, and a builder for tests.
+//! - [`esc`]: one ESC: registers, addressing, WKC, AL states and checks, SII reads, FMMUs, SM
+//!   mailbox handshake, DC registers.
+//! - [`sii`]: SII EEPROM images (builder and parser).
+//! - [`mailbox`]: the CoE SDO server.
+//! - [`drive`]: [`CsvDrive`], an ESC with a CiA 402 object dictionary, state machine and wheel.
+//! - [`chain`]: [`EmulatedChain`], a line of drives processing whole frames.
+//! - [`inprocess`]: [`InProcessLink`], the pump between ethercrab's PduTx/PduRx and a chain.
 
+pub mod chain;
+pub mod drive;
 pub mod esc;
 pub mod frame;
+pub mod inprocess;
+pub mod mailbox;
+pub mod sii;
 
-pub use esc::{Esc, EscConfig, chain};
+pub use chain::{ChainStats, EmulatedChain};
+pub use drive::{CsvDrive, CsvDriveConfig, DriveStats};
+pub use esc::{AlChecks, Esc, EscConfig, FmmuRegs, SyncManagerRegs, chain};
 pub use frame::{Command, EcatFrame, FrameBuilder, FrameError, PduMut, physical};
+pub use inprocess::InProcessLink;
+pub use mailbox::{MailboxStats, ObjectDictionary, SdoAbort, SdoServer};
+pub use sii::{SiiBuilder, SiiCategory, SiiMailbox, SiiSyncManager};
