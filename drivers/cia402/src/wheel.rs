@@ -61,11 +61,14 @@ mod tests {
     #[test]
     fn ramps_then_cruises() {
         let mut w = WheelModel::new();
-        // 1000 inc/s^2 toward 500 inc/s over 1 s: 0.5 s ramp (62.5 inc) + 0.5 s at 500 (250).
+        // 1000 inc/s^2 toward 500 inc/s over 1 s: 0.5 s ramp (125 inc) + 0.5 s at 500 (250).
         w.step(1.0, 500.0, 1000.0);
         assert_eq!(w.velocity, 500.0);
-        assert!((w.position - 312.5).abs() < 1e-9);
-        assert_eq!(w.position_counts(), 313);
+        assert!((w.position - 375.0).abs() < 1e-9);
+        assert_eq!(w.position_counts(), 375);
+        // 0.25 more: 125 inc.
+        w.step(0.25, 500.0, 1000.0);
+        assert!((w.position - 500.0).abs() < 1e-9);
         w.step(0.0, 0.0, 1000.0);
         assert_eq!(w.velocity, 500.0);
         w.step(f64::NAN, 0.0, 1000.0);

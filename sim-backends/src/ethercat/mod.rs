@@ -8,7 +8,7 @@
 //! - [`sii`]: SII EEPROM images (builder and parser).
 //! - [`mailbox`]: the CoE SDO server.
 //! - [`drive`]: [`CsvDrive`], an ESC with a CiA 402 object dictionary, state machine and wheel.
-//! - [`chain`]: [`EmulatedChain`], a line of drives processing whole frames.
+//! - [`chain`](mod@chain): [`EmulatedChain`], a line of drives processing whole frames.
 //! - [`inprocess`]: [`InProcessLink`], the pump between ethercrab's PduTx/PduRx and a chain.
 
 pub mod chain;
