@@ -39,7 +39,7 @@ use core::time::Duration;
 use std::collections::VecDeque;
 
 use tandem_cia402::objects as obj;
-use tandem_cia402::{DriveState, DriveStateMachine, ModeOfOperation};
+use tandem_cia402::{DriveState, DriveStateMachine, ModeOfOperation, WheelModel};
 use tandem_hal::{InvalidConfig, MonoTime};
 
 use crate::bus::CanBus;
@@ -298,10 +298,8 @@ pub struct DriveNode {
     max_speed: u32,
     error_register: u8,
     user_data: Vec<u8>,
-    /// Wheel speed, increments/s.
-    velocity: f64,
-    /// Wheel position, increments (not wrapped; 0x6064 reports it wrapped to i32).
-    position: f64,
+    /// The wheel (speed increments/s, position increments not wrapped; 0x6064 wraps it).
+    wheel: WheelModel,
     last_step: Option<MonoTime>,
     server: ServerTransfer,
     outbox: VecDeque<CanFrame>,
@@ -335,8 +333,7 @@ impl DriveNode {
             max_speed: config.max_speed,
             error_register: 0,
             user_data: Vec::new(),
-            velocity: 0.0,
-            position: 0.0,
+            wheel: WheelModel::new(),
             last_step: None,
             server: ServerTransfer::Idle,
             outbox: VecDeque::new(),
@@ -387,12 +384,12 @@ impl DriveNode {
 
     /// The wheel's speed, increments/s (unrounded).
     pub fn velocity(&self) -> f64 {
-        self.velocity
+        self.wheel.velocity
     }
 
     /// The wheel's position, increments (unrounded, not wrapped).
     pub fn position(&self) -> f64 {
-        self.position
+        self.wheel.position
     }
 
     /// The heartbeat period 0x1017, ms.
@@ -643,17 +640,7 @@ impl DriveNode {
         } else {
             (0.0, f64::from(self.quick_stop_deceleration))
         };
-        let v0 = self.velocity;
-        let dv = (target - v0).clamp(-rate * dt, rate * dt);
-        let v1 = v0 + dv;
-        // Exact for a ramp that reaches the target within the step: ramp, then constant.
-        let t_ramp = if rate > 0.0 {
-            (dv.abs() / rate).min(dt)
-        } else {
-            dt
-        };
-        self.position += (v0 + v1) / 2.0 * t_ramp + v1 * (dt - t_ramp);
-        self.velocity = v1;
+        self.wheel.step(dt, target, rate);
     }
 
     // -----------------------------------------------------------------------------------
@@ -872,11 +859,11 @@ impl DriveNode {
 
     fn position_counts(&self) -> i32 {
         // 0x6064 wraps like a 32-bit counter.
-        (self.position.round() as i64) as i32
+        self.wheel.position_counts()
     }
 
     fn velocity_counts(&self) -> i32 {
-        self.velocity.round() as i32
+        self.wheel.velocity_counts()
     }
 
     // -----------------------------------------------------------------------------------
