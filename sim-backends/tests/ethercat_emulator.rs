@@ -23,8 +23,12 @@ use proptest::prelude::*;
 use tandem_cia402::{CsvRxPdo, CsvTxPdo, DriveState};
 use tandem_hal::{Clock, ManualClock, MonoTime};
 use tandem_sim::ethercat::{
-    Command, CsvDriveConfig, EmulatedChain, FrameBuilder, InProcessLink, physical,
+    Command, CsvDriveConfig, EcatFrame, EmulatedChain, FrameBuilder, InProcessLink, physical,
 };
+use tandem_test_support::{CountingAllocator, counted};
+
+#[global_allocator]
+static GLOBAL: CountingAllocator = CountingAllocator;
 
 type Storage = PduStorage<16, { PduStorage::element_size(1100) }>;
 type Md = &'static MainDevice<'static>;
@@ -517,6 +521,115 @@ fn a_different_mapping_sizes_the_process_data() {
     let io = sd.io_raw();
     let v = i32::from_le_bytes(io.inputs()[2..6].try_into().unwrap());
     assert_eq!(v, 1000);
+}
+
+#[test]
+fn dc_sync0_configuration_and_tx_rx_dc() {
+    use ethercrab::DcSync;
+    use ethercrab::subdevice_group::DcConfiguration;
+    let rig = rig(2);
+    let md = rig.md;
+    let mut group = block_on(md.init_single_group::<2, 64>(rig.now())).expect("init");
+    for mut sd in group.iter_mut(md) {
+        sd.set_dc_sync(DcSync::Sync0);
+    }
+    let group = block_on(async {
+        group
+            .into_pre_op_pdi(md)
+            .await?
+            .configure_dc_sync(
+                md,
+                DcConfiguration {
+                    start_delay: Duration::from_millis(100),
+                    sync0_period: Duration::from_millis(1),
+                    sync0_shift: Duration::from_micros(500),
+                },
+            )
+            .await?
+            .request_into_op(md)
+            .await
+    })
+    .expect("dc to op");
+    let mut all_op = false;
+    for _ in 0..50 {
+        rig.clock.advance(Duration::from_millis(1));
+        let r = block_on(group.tx_rx_dc(md)).expect("tx_rx_dc");
+        // The LRW's working counter: 3 per drive (the FRMW's is not summed in).
+        assert_eq!(r.working_counter, 6);
+        assert!(r.extra.dc_system_time > 0);
+        if r.all_op() {
+            all_op = true;
+            break;
+        }
+    }
+    assert!(all_op);
+    let chain = rig.chain.lock();
+    for i in 0..2 {
+        let esc = chain.drive(i).unwrap().esc();
+        assert_eq!(esc.memory()[0x0981], 0x03, "cyclic + SYNC0");
+        assert_eq!(esc.u32_at(0x09A0), 1_000_000);
+        assert_eq!(esc.u64_at(0x0990) % 1_000_000, 0, "start on a whole cycle");
+        assert!(esc.u64_at(0x0990) > 0);
+    }
+}
+
+#[test]
+fn the_cyclic_and_mailbox_paths_do_not_allocate() {
+    let rig = rig(1);
+    let group = to_op(&rig);
+    enable_all(&rig, &group, 1);
+    // One drive: inputs at logical 0 (10 bytes), outputs at 10 (6 bytes), as ethercrab maps.
+    let mut pdi = [0u8; 16];
+    CsvRxPdo {
+        controlword: 0x000F,
+        target_velocity: 1000,
+    }
+    .encode(&mut pdi[10..])
+    .unwrap();
+    let mut template = vec![0u8; 1514];
+    let mut b = FrameBuilder::new(&mut template, [0xFF; 6], [0x10; 6]).unwrap();
+    b.push(Command::Lrw, 0x40, 0, &pdi).unwrap();
+    b.push(Command::Fprd, 0x41, physical(0x1000, 0x0130), &[0; 2])
+        .unwrap();
+    let n = b.finish();
+    template.truncate(n);
+    // An SDO upload of 0x6041 through the mailbox, then the read of the response.
+    let mut request = [0u8; 128];
+    request[..12].copy_from_slice(&[10, 0, 0, 0, 0, 0x13, 0x00, 0x20, 0x40, 0x41, 0x60, 0]);
+    let mut sdo = vec![0u8; 1514];
+    let mut b = FrameBuilder::new(&mut sdo, [0xFF; 6], [0x10; 6]).unwrap();
+    b.push(Command::Fpwr, 0x42, physical(0x1000, 0x1000), &request)
+        .unwrap();
+    b.push(Command::Fprd, 0x43, physical(0x1000, 0x1080), &[0; 128])
+        .unwrap();
+    let n = b.finish();
+    sdo.truncate(n);
+    let mut chain = rig.chain.lock();
+    let mut t = rig.clock.now();
+    let mut frame = template.clone();
+    let mut mailbox = sdo.clone();
+    let (wkcs, allocations) = counted(|| {
+        let mut wkcs = 0u32;
+        for _ in 0..200 {
+            t += CYCLE;
+            frame.copy_from_slice(&template);
+            assert!(chain.process(&mut frame, t));
+            mailbox.copy_from_slice(&sdo);
+            assert!(chain.process(&mut mailbox, t));
+            let mut f = EcatFrame::parse(&mut frame).unwrap();
+            wkcs += u32::from(f.pdus().next().unwrap().wkc());
+        }
+        wkcs
+    });
+    assert_eq!(allocations, 0);
+    assert_eq!(wkcs, 3 * 200);
+    let d = chain.drive(0).unwrap();
+    assert_eq!(d.velocity(), 1000.0);
+    // The last response: expedited 2 bytes (0x4B) of 0x6041, operation enabled.
+    let mut f = EcatFrame::parse(&mut mailbox).unwrap();
+    let resp = f.pdus().nth(1).unwrap().data().to_vec();
+    assert_eq!(resp[8], 0x4B);
+    assert_eq!(u16::from_le_bytes([resp[12], resp[13]]) & 0x6F, 0x27);
 }
 
 // ---------------------------------------------------------------------------------------
