@@ -404,11 +404,23 @@ fn leaving_op_disables_the_drive() {
     let sd = group.subdevice(rig.md, 0).unwrap();
     // Straight to SAFE-OP through the AL control register.
     block_on(sd.register_write(0x0120u16, 0x0004u16)).unwrap();
+    {
+        let chain = rig.chain.lock();
+        let d = chain.drive(0).unwrap();
+        assert_eq!(d.al_state(), 4);
+        assert_eq!(d.state(), DriveState::SwitchOnDisabled);
+        assert_eq!(d.controlword(), 0);
+    }
+    // In SAFE-OP the outputs are ignored, the inputs still report.
+    for _ in 0..5 {
+        cycle(&rig, &group, |_, tx| enable_step(tx.statusword, 500));
+    }
+    assert_eq!(inputs(&rig, &group, 0).statusword & 0x4F, 0x40);
     let chain = rig.chain.lock();
     let d = chain.drive(0).unwrap();
-    assert_eq!(d.al_state(), 4);
     assert_eq!(d.state(), DriveState::SwitchOnDisabled);
-    assert_eq!(d.controlword(), 0);
+    assert_eq!(d.velocity(), 0.0);
+    assert!(d.stats().outputs_ignored >= 5);
 }
 
 fn pre_op_pdi_then_poke(register: u16, value: u16, expected: AlStatusCode, code: u16) {
