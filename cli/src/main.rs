@@ -12,6 +12,7 @@ use tandem_controller::clik::Pseudoinverse;
 mod base;
 mod canopen;
 mod drone;
+mod ecat;
 mod fri;
 mod sim;
 
@@ -42,6 +43,9 @@ enum Command {
     /// Find the nodes on a CANopen bus, or emulate CiA 402 drives.
     #[command(subcommand)]
     Canopen(canopen::CanOpenCommand),
+    /// EtherCAT: list the SubDevices of a line, or emulate CiA 402 CSV drives on an interface.
+    #[command(subcommand)]
+    Ecat(ecat::EcatCommand),
     /// Bring up the omni base: jog it by hand.
     #[command(subcommand)]
     Base(base::BaseCommand),
@@ -190,6 +194,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Drone(command) => drone::run(command),
         Command::Fri(command) => fri::run(command),
         Command::Canopen(command) => canopen::run(command),
+        Command::Ecat(command) => ecat::run(command),
         Command::Base(command) => base::run(command),
         Command::Config(ConfigCommand::PrintDefault) => {
             print!("{DEFAULT_RIG}");

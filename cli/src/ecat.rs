@@ -1,0 +1,172 @@
+//! `tandem ecat`: list the SubDevices of an EtherCAT line, or emulate CiA 402 CSV drives on a
+//! network interface.
+// The emulator runs on the wall clock here; the libraries never read it.
+#![allow(clippy::disallowed_methods)]
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use tandem_ethercat::{EthercatBaseConfig, SubDeviceInfo, Transport, scan};
+use tandem_hal::{Clock, MonotonicClock};
+use tandem_sim::ethercat::{CsvDriveConfig, EmulatedChain, RawEthernet, serve_raw};
+
+use crate::drone::interrupt_flag;
+
+/// How long the emulator blocks in one receive, so that it sees Ctrl-C promptly.
+const RECEIVE_TIMEOUT: Duration = Duration::from_millis(50);
+
+/// `tandem ecat` subcommands.
+#[derive(Debug, clap::Subcommand)]
+pub enum EcatCommand {
+    /// Discover the line: each SubDevice's position, address, identity, name and state (the
+    /// scan leaves them in PRE-OP). Needs root or CAP_NET_RAW.
+    Scan {
+        /// The network interface of the EtherCAT line.
+        #[arg(long, value_name = "IFACE")]
+        iface: String,
+        /// How long each frame may take to come back, ms (ethercrab's default 30; more for a
+        /// slow or emulated line).
+        #[arg(long, default_value_t = 30, value_name = "MS")]
+        timeout_ms: u64,
+        /// Static DC drift-compensation frames during discovery.
+        #[arg(long, default_value_t = 100, value_name = "N")]
+        dc_iterations: u32,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Answer as a chain of emulated CiA 402 CSV drives on a network interface (one end of a
+    /// veth pair, the master on the other), until Ctrl-C. Needs root or CAP_NET_RAW.
+    Emulate {
+        /// The network interface to answer on.
+        #[arg(long, value_name = "IFACE")]
+        iface: String,
+        /// How many drives.
+        #[arg(long, default_value_t = 3, value_name = "N")]
+        drives: usize,
+        /// Vendor id of every drive (default Elmo).
+        #[arg(long, default_value = "0x9a", value_parser = parse_u32, value_name = "ID")]
+        vendor_id: u32,
+        /// Product code of every drive (default Elmo Gold).
+        #[arg(long, default_value = "0x30924", value_parser = parse_u32, value_name = "CODE")]
+        product_code: u32,
+        /// Stop after this many seconds.
+        #[arg(long = "for", value_name = "SECONDS")]
+        run_for: Option<f64>,
+    },
+}
+
+/// A u32 in decimal or 0x-hexadecimal.
+fn parse_u32(text: &str) -> Result<u32, String> {
+    let parsed = match text.strip_prefix("0x").or_else(|| text.strip_prefix("0X")) {
+        Some(hex) => u32::from_str_radix(hex, 16),
+        None => text.parse(),
+    };
+    parsed.map_err(|e| format!("`{text}` is not a u32: {e}"))
+}
+
+/// Runs a `tandem ecat` subcommand.
+pub fn run(command: EcatCommand) -> anyhow::Result<()> {
+    match command {
+        EcatCommand::Scan {
+            iface,
+            timeout_ms,
+            dc_iterations,
+            json,
+        } => {
+            let mut config = EthercatBaseConfig::default();
+            config.interface.clone_from(&iface);
+            config.dc_sync_iterations = dc_iterations;
+            config.pdu_timeout = Duration::from_millis(timeout_ms.max(1)).as_secs_f64();
+            let clock = MonotonicClock::new();
+            let found = scan(Transport::Interface(iface.clone()), &clock, &config)
+                .with_context(|| format!("scanning {iface}"))?;
+            print_subdevices(&found, json)
+        }
+        EcatCommand::Emulate {
+            iface,
+            drives,
+            vendor_id,
+            product_code,
+            run_for,
+        } => emulate(&iface, drives, vendor_id, product_code, run_for),
+    }
+}
+
+fn print_subdevices(found: &[SubDeviceInfo], json: bool) -> anyhow::Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(found)?);
+        return Ok(());
+    }
+    if found.is_empty() {
+        println!("no SubDevice answered");
+    }
+    for d in found {
+        println!(
+            "{:2}  address {:#06x}  alias {:#06x}  vendor {:#010x}  product {:#010x}  revision {:#010x}  serial {:#010x}  {:7}  {}{}",
+            d.index,
+            d.address,
+            d.alias,
+            d.vendor_id,
+            d.product_code,
+            d.revision,
+            d.serial,
+            d.state,
+            d.name,
+            if d.dc { "  [DC]" } else { "" }
+        );
+    }
+    Ok(())
+}
+
+fn emulate(
+    iface: &str,
+    drives: usize,
+    vendor_id: u32,
+    product_code: u32,
+    run_for: Option<f64>,
+) -> anyhow::Result<()> {
+    if drives == 0 || drives > 64 {
+        bail!("--drives: {drives} is outside 1 to 64");
+    }
+    let limit = match run_for {
+        Some(s) if s.is_finite() && s >= 0.0 => Some(Duration::from_secs_f64(s)),
+        Some(s) => bail!("--for: `{s}` is not a number of seconds"),
+        None => None,
+    };
+    let configs = (1..=drives)
+        .map(|serial| CsvDriveConfig {
+            vendor_id,
+            product_code,
+            serial: u32::try_from(serial).unwrap_or(u32::MAX),
+            ..CsvDriveConfig::default()
+        })
+        .collect();
+    let mut chain = EmulatedChain::new(configs);
+    let mut link = RawEthernet::open(iface, RECEIVE_TIMEOUT)
+        .with_context(|| format!("opening {iface} for the emulated drives"))?;
+    eprintln!(
+        "{drives} emulated CiA 402 CSV drives on {iface} (vendor {vendor_id:#x}, product {product_code:#x}); \
+         tandem ecat scan --iface <the other end>"
+    );
+    let stop = Arc::new(AtomicBool::new(false));
+    let interrupted = interrupt_flag();
+    let watchdog = {
+        let stop = Arc::clone(&stop);
+        std::thread::spawn(move || {
+            let began = Instant::now();
+            while !interrupted.load(Ordering::Acquire) && limit.is_none_or(|l| began.elapsed() < l)
+            {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            stop.store(true, Ordering::Release);
+        })
+    };
+    let clock = MonotonicClock::new();
+    let stats = serve_raw(&mut link, &stop, |frame| chain.process(frame, clock.now()))?;
+    let _ = watchdog.join();
+    eprintln!("{stats:?}; chain {:?}", chain.stats());
+    Ok(())
+}

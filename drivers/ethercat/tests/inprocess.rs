@@ -1,0 +1,403 @@
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::panic,
+    clippy::indexing_slicing
+)]
+//! The driver against the in-process EtherCAT emulator: real ethercrab frames through
+//! emulated ESCs (registers, SII, mailbox, FMMUs) of CiA 402 CSV drives, on one manual clock.
+
+use core::time::Duration;
+use std::cell::RefCell;
+use std::rc::Rc;
+use std::sync::Arc;
+
+use parking_lot::Mutex;
+use tandem_cia402::DriveState;
+use tandem_ethercat::{EthercatBase, EthercatBaseConfig, EthercatError, ExpectedDrive, Transport};
+use tandem_hal::contract::{self, BaseOptions};
+use tandem_hal::{
+    BaseLimits, BaseState, Error as _, ErrorKind, ErrorType, ManualClock, OmniBase, Twist2,
+};
+use tandem_sim::ethercat::{CsvDriveConfig, EmulatedChain, InProcessLink};
+
+const PERIOD: Duration = Duration::from_millis(1);
+
+fn config() -> EthercatBaseConfig {
+    let mut config = EthercatBaseConfig::default();
+    config.interface = "in-process".to_string();
+    // Generous: the machines stall; the emulator answers within the same thread hop.
+    config.pdu_timeout = 1.0;
+    config.state_timeout = 10.0;
+    config.mailbox_timeout = 2.0;
+    config.dc_sync_iterations = 50;
+    config
+}
+
+struct Rig {
+    clock: ManualClock,
+    chain: Arc<Mutex<EmulatedChain>>,
+    base: EthercatBase<ManualClock>,
+}
+
+fn connect(chain: EmulatedChain, config: &EthercatBaseConfig) -> Result<Rig, EthercatError> {
+    let clock = ManualClock::new();
+    let chain = Arc::new(Mutex::new(chain));
+    let transport = {
+        let chain = Arc::clone(&chain);
+        let clock = clock.clone();
+        Transport::custom(move |tx, rx| {
+            InProcessLink::spawn(tx, rx, chain, clock).map(|link| Box::new(link) as _)
+        })
+    };
+    let base = EthercatBase::connect(transport, clock.clone(), config)?;
+    Ok(Rig { clock, chain, base })
+}
+
+impl Rig {
+    fn new() -> Self {
+        connect(EmulatedChain::csv_drives(3), &config()).unwrap()
+    }
+
+    fn step(&mut self) -> Result<(), EthercatError> {
+        self.clock.advance(PERIOD);
+        self.base.cycle()
+    }
+
+    fn run(&mut self, cycles: usize) {
+        for _ in 0..cycles {
+            self.step().unwrap();
+        }
+    }
+
+    fn enabled(mut self) -> Self {
+        self.run(5);
+        self.base.enable().unwrap();
+        self.run(20);
+        let state = self.base.state().unwrap();
+        assert!(state.drive.enabled, "{:?}", state.drive);
+        self
+    }
+
+    fn drive_state(&self, i: usize) -> DriveState {
+        self.chain.lock().drive(i).unwrap().state()
+    }
+}
+
+#[test]
+fn the_chain_reaches_op_with_the_csv_mapping_and_the_expected_identities() {
+    let rig = Rig::new();
+    let drives = rig.base.drives();
+    assert_eq!(drives.len(), 3);
+    for (i, d) in drives.iter().enumerate() {
+        assert_eq!(d.address, 0x1000 + u16::try_from(i).unwrap());
+        assert_eq!(d.vendor_id, 0x9A);
+        assert_eq!(d.serial, u32::try_from(i + 1).unwrap());
+        assert_eq!(d.state, "OP");
+        assert!(!d.name.is_empty());
+    }
+    let chain = rig.chain.lock();
+    for i in 0..3 {
+        let drive = chain.drive(i).unwrap();
+        assert_eq!(drive.al_state(), 8, "drive {i} in OP");
+        assert_eq!(
+            drive.mode(),
+            tandem_cia402::ModeOfOperation::CyclicSynchronousVelocity
+        );
+    }
+}
+
+#[test]
+fn ten_thousand_csv_cycles_with_the_wheels_following_the_commands() {
+    let mut rig = Rig::new().enabled();
+    let twists = [
+        Twist2::new(0.2, 0.0, 0.0),
+        Twist2::new(0.0, -0.15, 0.0),
+        Twist2::new(0.1, 0.1, 0.3),
+        Twist2::new(0.0, 0.0, -0.5),
+        Twist2::ZERO,
+    ];
+    let mut cycles = 0;
+    for twist in twists {
+        rig.base.set_twist(twist).unwrap();
+        rig.run(2000);
+        cycles += 2000;
+        let state = rig.base.state().unwrap();
+        // The ramp (1 m/s^2, 2 rad/s^2) and the drives' acceleration are done in 2 s.
+        assert!(
+            (state.twist.vx - twist.vx).abs() < 2e-3,
+            "{twist:?} -> {:?}",
+            state.twist
+        );
+        assert!(
+            (state.twist.vy - twist.vy).abs() < 2e-3,
+            "{twist:?} -> {:?}",
+            state.twist
+        );
+        assert!(
+            (state.twist.wz - twist.wz).abs() < 5e-3,
+            "{twist:?} -> {:?}",
+            state.twist
+        );
+        // Every drive turns at what it was told.
+        let chain = rig.chain.lock();
+        for i in 0..3 {
+            let d = chain.drive(i).unwrap();
+            assert!(
+                (d.velocity() - f64::from(d.target_velocity())).abs() < 1.0,
+                "drive {i}: {} vs {}",
+                d.velocity(),
+                d.target_velocity()
+            );
+        }
+    }
+    assert!(cycles >= 10_000);
+    let stats = rig.base.stats();
+    assert_eq!(stats.working_counter_errors, 0, "{stats:?}");
+    assert!(stats.cycles >= 10_000);
+    let state = rig.base.state().unwrap();
+    assert!(state.odometry.x > 0.2, "{:?}", state.odometry);
+    assert_eq!(state.wheels.len(), 3);
+}
+
+#[test]
+fn a_subdevice_removed_mid_run_gives_a_working_counter_fault_and_a_quick_stop_within_one_cycle() {
+    let mut rig = Rig::new().enabled();
+    rig.base.set_twist(Twist2::new(0.2, 0.0, 0.0)).unwrap();
+    rig.run(500);
+    rig.chain.lock().disconnect_from(2);
+    let err = rig.step().unwrap_err();
+    assert!(
+        matches!(
+            err,
+            EthercatError::WorkingCounter {
+                got: 6,
+                expected: 9
+            }
+        ),
+        "{err}"
+    );
+    assert_eq!(err.kind(), ErrorKind::Disconnected);
+    // The next frame carries the quick stop to the drives still there.
+    let _ = rig.step();
+    assert_eq!(rig.drive_state(0), DriveState::QuickStopActive);
+    assert_eq!(rig.drive_state(1), DriveState::QuickStopActive);
+    assert!(matches!(
+        rig.base.state(),
+        Err(EthercatError::WorkingCounter { .. })
+    ));
+    assert!(rig.base.set_twist(Twist2::new(0.1, 0.0, 0.0)).is_err());
+    // The wheels brake on the quick-stop ramp.
+    for _ in 0..500 {
+        let _ = rig.step();
+    }
+    assert!(rig.chain.lock().drive(0).unwrap().velocity().abs() < 1.0);
+    // Plugged back in, enable brings the base back.
+    rig.chain.lock().reconnect();
+    rig.run(2);
+    rig.base.enable().unwrap();
+    rig.run(20);
+    assert!(rig.base.state().unwrap().drive.enabled);
+}
+
+#[test]
+fn a_drive_fault_is_reported_with_its_error_code_and_goes_through_the_fault_reset_path() {
+    let mut rig = Rig::new().enabled();
+    rig.base.set_twist(Twist2::new(0.1, 0.0, 0.0)).unwrap();
+    rig.run(300);
+    rig.chain.lock().drive_mut(1).unwrap().inject_fault(0x2310);
+    rig.run(5);
+    let state = rig.base.state().unwrap();
+    let fault = state.drive.fault.expect("a fault");
+    assert_eq!((fault.wheel, fault.code), (1, 0x2310), "read from 0x603F");
+    assert_eq!(state.wheels.as_slice()[1].fault_code, Some(0x2310));
+    assert!(!state.drive.enabled);
+    assert_eq!(state.commanded, Twist2::ZERO);
+    assert_eq!(rig.drive_state(1), DriveState::Fault);
+    // The others hold at zero speed.
+    assert_eq!(rig.drive_state(0), DriveState::OperationEnabled);
+    rig.base.enable().unwrap();
+    rig.run(20);
+    assert_eq!(rig.drive_state(1), DriveState::OperationEnabled);
+    let state = rig.base.state().unwrap();
+    assert!(
+        state.drive.enabled && state.drive.fault.is_none(),
+        "{:?}",
+        state.drive
+    );
+}
+
+#[test]
+fn a_fault_that_does_not_reset_is_reported_by_enable() {
+    let mut rig = Rig::new().enabled();
+    {
+        let mut chain = rig.chain.lock();
+        let drive = chain.drive_mut(0).unwrap();
+        drive.set_fault_persistent(true);
+        drive.inject_fault(0x4310);
+    }
+    rig.run(5);
+    rig.base.enable().unwrap();
+    rig.run(50);
+    let err = rig.base.enable().unwrap_err();
+    assert!(
+        matches!(
+            err,
+            EthercatError::FaultNotReset {
+                wheel: 0,
+                code: 0x4310,
+                ..
+            }
+        ),
+        "{err}"
+    );
+    assert_eq!(err.kind(), ErrorKind::Fault);
+}
+
+#[test]
+fn a_chain_with_the_wrong_drive_is_refused_before_anything_is_written() {
+    let mut drives: Vec<CsvDriveConfig> = (1..=3)
+        .map(|serial| CsvDriveConfig {
+            serial,
+            ..CsvDriveConfig::default()
+        })
+        .collect();
+    drives[2].product_code = 0x0BAD;
+    let err = connect(EmulatedChain::new(drives), &config())
+        .err()
+        .expect("refused");
+    match &err {
+        EthercatError::Identity {
+            index,
+            product_code,
+            ..
+        } => assert_eq!((*index, *product_code), (2, 0x0BAD)),
+        other => panic!("{other}"),
+    }
+    assert_eq!(err.kind(), ErrorKind::Protocol);
+
+    let err = connect(EmulatedChain::csv_drives(4), &config())
+        .err()
+        .expect("refused");
+    assert!(
+        matches!(
+            err,
+            EthercatError::DriveCount {
+                found: 4,
+                expected: 3
+            }
+        ),
+        "{err}"
+    );
+
+    let mut pinned = config();
+    pinned.drives[1] = ExpectedDrive {
+        serial: Some(7),
+        ..ExpectedDrive::default()
+    };
+    let err = connect(EmulatedChain::csv_drives(3), &pinned)
+        .err()
+        .expect("refused");
+    assert!(
+        matches!(
+            err,
+            EthercatError::Identity {
+                index: 1,
+                serial: 2,
+                ..
+            }
+        ),
+        "{err}"
+    );
+}
+
+#[test]
+fn scan_lists_identity_name_and_state() {
+    let clock = ManualClock::new();
+    let chain = Arc::new(Mutex::new(EmulatedChain::csv_drives(2)));
+    let transport = {
+        let chain = Arc::clone(&chain);
+        let clock = clock.clone();
+        Transport::custom(move |tx, rx| {
+            InProcessLink::spawn(tx, rx, chain, clock).map(|link| Box::new(link) as _)
+        })
+    };
+    let found = tandem_ethercat::scan(transport, &clock, &config()).unwrap();
+    assert_eq!(found.len(), 2);
+    assert_eq!(found[1].address, 0x1001);
+    assert_eq!(found[1].serial, 2);
+    assert_eq!(found[0].state, "PRE-OP");
+    assert_eq!(found[0].name, CsvDriveConfig::default().name);
+}
+
+/// The base shared between the contract (which commands it) and the harness (which runs
+/// its cycles on the manual clock).
+struct SharedBase(Rc<RefCell<Rig>>);
+
+impl ErrorType for SharedBase {
+    type Error = EthercatError;
+}
+
+impl OmniBase for SharedBase {
+    fn set_twist(&mut self, twist: Twist2) -> Result<(), EthercatError> {
+        self.0.borrow_mut().base.set_twist(twist)
+    }
+    fn state(&mut self) -> Result<BaseState, EthercatError> {
+        self.0.borrow_mut().base.state()
+    }
+    fn enable(&mut self) -> Result<(), EthercatError> {
+        self.0.borrow_mut().base.enable()
+    }
+    fn disable(&mut self) -> Result<(), EthercatError> {
+        self.0.borrow_mut().base.disable()
+    }
+    fn quick_stop(&mut self) -> Result<(), EthercatError> {
+        self.0.borrow_mut().base.quick_stop()
+    }
+    fn limits(&self) -> BaseLimits {
+        self.0.borrow().base.limits()
+    }
+}
+
+#[test]
+fn the_base_passes_the_hal_contract_against_emulated_drives() {
+    let shared = Rc::new(RefCell::new(Rig::new()));
+    let mut base = SharedBase(Rc::clone(&shared));
+    let mut harness = |d: Duration| {
+        for _ in 0..d.as_millis().max(1) {
+            shared.borrow_mut().step().unwrap();
+        }
+    };
+    let report = contract::omni_base(&mut base, &mut harness, &BaseOptions::default())
+        .unwrap_or_else(|failure| panic!("{failure}"));
+    assert!(report.checks >= 7, "{report:?}");
+}
+
+#[test]
+#[allow(clippy::disallowed_methods)] // A bound on the wait, not a timing assertion.
+fn the_spawned_base_runs_its_own_cycles() {
+    // Wall-clock pacing: only behaviour is asserted (it cycles, it enables), never timing.
+    let clock = tandem_hal::MonotonicClock::new();
+    let chain = Arc::new(Mutex::new(EmulatedChain::csv_drives(3)));
+    let transport = {
+        let chain = Arc::clone(&chain);
+        Transport::custom(move |tx, rx| {
+            InProcessLink::spawn(tx, rx, chain, clock).map(|link| Box::new(link) as _)
+        })
+    };
+    let base = EthercatBase::connect(transport, clock, &config()).unwrap();
+    let mut handle = base.spawn().unwrap();
+    handle.enable().unwrap();
+    let mut enabled = false;
+    let began = std::time::Instant::now();
+    while began.elapsed() < Duration::from_secs(30) {
+        if handle.state().is_ok_and(|s| s.drive.enabled) {
+            enabled = true;
+            break;
+        }
+        std::thread::yield_now();
+    }
+    assert!(enabled, "{:?}", handle.state());
+    assert!(handle.stats().cycles > 0);
+    handle.stop();
+}
