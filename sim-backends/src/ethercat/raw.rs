@@ -3,7 +3,7 @@
 //!
 //! [`RawEthernet`] is a raw layer-2 socket bound to one interface, built on `pnet_datalink` so
 //! that this crate stays free of `unsafe`. [`serve_raw`] loops on it and hands every EtherCAT
-//! frame from a master to a frame processor (for example [`chain`](super::chain) over a few
+//! frame from a master to a frame processor (for example [`chain`](super::chain()) over a few
 //! [`Esc`](super::Esc)s), sending the modified frame back.
 //!
 //! Decisions worth knowing:
