@@ -6,7 +6,9 @@
 //! - 6: the commanded twist, ramped within the acceleration limits, becomes wheel speeds by
 //!   [`WheelLayout::wheel_speeds`](tandem_hal::WheelLayout::wheel_speeds) and increments/s by
 //!   [`Scaling`](tandem_cia402::Scaling); the measured wheel speeds (0x606C) become the
-//!   measured twist by the pseudo-inverse, integrated into odometry on the injected clock.
+//!   measured twist by the pseudo-inverse; odometry integrates the encoders' travel between
+//!   frames (0x6064 deltas, unwrapped across the 32-bit counter) the same way, on the
+//!   injected clock.
 //! - 2.7: the working counter must be 3 per drive (the LRW reads +1 and writes +2). Any other
 //!   value means a SubDevice is gone or out of OP: the base quick-stops at once (the next
 //!   frame carries the quick-stop controlword to every drive still there) and refuses motion
@@ -165,15 +167,17 @@ impl Cyclic {
 
         let expected = self.expected_working_counter();
         let got = working_counter.unwrap_or(0);
+        let mut travel = [0i64; MAX_WHEELS];
         if got == expected {
             self.working_counter = None;
-            for (d, input) in self.drives.iter_mut().zip(inputs) {
+            for ((d, input), turned) in self.drives.iter_mut().zip(inputs).zip(&mut travel) {
                 if let Some(pdo) = input {
                     d.statusword = Some(pdo.statusword);
                     let delta = d
                         .last_raw_position
                         .map_or(0, |last| i64::from(pdo.position_actual.wrapping_sub(last)));
                     d.position += delta;
+                    *turned = delta;
                     d.last_raw_position = Some(pdo.position_actual);
                     d.velocity = pdo.velocity_actual;
                 }
@@ -210,7 +214,21 @@ impl Cyclic {
         }
 
         self.measure();
-        self.odometry = integrate_odometry(self.odometry, self.measured, dt);
+        if dt > 0.0 {
+            // Odometry from the encoders' travel (0x6064 deltas), not the sampled speeds: what
+            // the wheels turned between two frames, whatever their speed did in between
+            // (ethercat_canopen.md 6, implementation notes).
+            let mut speeds = [0.0; MAX_WHEELS];
+            for ((speed, counts), sign) in speeds.iter_mut().zip(travel).zip(&self.s.signs) {
+                *speed = self.s.scaling.counts_to_rad(counts) * sign / dt;
+            }
+            let n = self.drives.len();
+            let mean = self
+                .s
+                .layout
+                .twist_from_wheel_speeds(speeds.get(..n).unwrap_or(&[]));
+            self.odometry = integrate_odometry(self.odometry, mean, dt);
+        }
         self.plan(dt);
         new_faults
     }

@@ -18,6 +18,7 @@ struct Rig {
     core: Cyclic,
     drives: Vec<DriveStateMachine>,
     velocity: Vec<i32>,
+    position: Vec<f64>,
     now: MonoTime,
     /// Drives from this index on are unplugged.
     present: usize,
@@ -30,6 +31,7 @@ impl Rig {
             core,
             drives: vec![DriveStateMachine::new(); 3],
             velocity: vec![0; 3],
+            position: vec![0.0; 3],
             now: MonoTime::ZERO,
             present: 3,
         }
@@ -47,9 +49,11 @@ impl Rig {
             } else {
                 0
             };
+            self.position[i] += f64::from(self.velocity[i]) * PERIOD.as_secs_f64();
             *input = Some(CsvTxPdo {
                 statusword: self.drives[i].statusword(),
-                position_actual: 0,
+                // Wrapping like a drive's 32-bit counter.
+                position_actual: self.position[i].round() as i64 as i32,
                 velocity_actual: self.velocity[i],
             });
         }
@@ -92,7 +96,31 @@ fn a_twist_becomes_wheel_speeds_after_the_ramp() {
     let state = rig.core.state().unwrap();
     assert!((state.twist.vx - 0.2).abs() < 1e-3, "{:?}", state.twist);
     assert!(state.twist.vy.abs() < 1e-3 && state.twist.wz.abs() < 1e-3);
-    assert!(state.odometry.x > 0.05, "{:?}", state.odometry);
+    // 1 s at 0.2 m/s, less the ramp's 0.02 m: the encoders' travel, integrated.
+    assert!(
+        (state.odometry.x - 0.18).abs() < 5e-3,
+        "{:?}",
+        state.odometry
+    );
+    assert!(state.odometry.y.abs() < 1e-6 && state.odometry.theta.abs() < 1e-6);
+}
+
+#[test]
+fn odometry_counts_through_the_position_counter_wrapping() {
+    let mut rig = Rig::new();
+    for p in &mut rig.position {
+        *p = f64::from(i32::MAX) - 1000.0;
+    }
+    let mut rig = rig.enabled();
+    let before = rig.core.state().unwrap();
+    rig.core.set_twist(Twist2::new(0.0, 0.0, 0.5)).unwrap();
+    rig.run(2000);
+    let after = rig.core.state().unwrap();
+    // Every counter has wrapped; the wheel angles and the heading went on smoothly.
+    for (b, a) in before.wheels.as_slice().iter().zip(after.wheels.as_slice()) {
+        assert!(a.position > b.position, "{b:?} -> {a:?}");
+    }
+    assert!(after.odometry.theta > 0.5, "{:?}", after.odometry);
 }
 
 #[test]
