@@ -201,6 +201,7 @@ fn the_parser_refuses_what_udev_refuses() {
 }
 
 #[test]
+#[allow(clippy::print_stderr)] // Says which checks ran.
 fn udevadm_verify_accepts_the_rules_where_it_exists() {
     // `udevadm verify` arrived in systemd 254; older udev (Debian 12's 252) has no verifier,
     // and the checks above stand alone.
