@@ -35,7 +35,7 @@ fn a_cycle_and_the_control_calls_do_not_allocate() {
     config.pdu_timeout = 1.0;
     config.dc_sync_iterations = 10;
     let mut base = EthercatBase::connect(transport, clock.clone(), &config).unwrap();
-    let mut step = |base: &mut EthercatBase<ManualClock>| {
+    let step = |base: &mut EthercatBase<ManualClock>| {
         clock.advance(Duration::from_millis(1));
         base.cycle().unwrap();
     };
