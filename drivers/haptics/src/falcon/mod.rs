@@ -1,1 +1,15 @@
-//! (in progress, issue 8)
+//! The Novint Falcon over its FTDI USB-serial port (haptics.md 1.2), as a
+//! [`tandem_hal::HapticDevice`] in `mo`. Work in progress (issue 8).
+
+pub mod codec;
+mod config;
+mod driver;
+mod error;
+pub mod kinematics;
+mod session;
+
+pub use codec::{CodecError, FalconCommand, FalconStatus, GripButtons, Leds, PacketReader};
+pub use config::{DEFAULT_FIRMWARE, DEFAULT_PORT, FalconConfig};
+pub use driver::{BringUpReport, Falcon, FalconHandle};
+pub use error::{BringUpStep, FalconError};
+pub use session::{FalconSession, FalconStats, RATE_HZ, WORKSPACE_HALF_EXTENT};
