@@ -1,0 +1,338 @@
+//! The driver: a WebSocket to rosbridge on its own thread, as a [`HapticDevice`].
+
+use core::time::Duration;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::thread::JoinHandle;
+
+use futures_util::{SinkExt, StreamExt};
+use nalgebra::Vector3;
+use parking_lot::{Condvar, Mutex};
+use tandem_hal::{
+    Buttons, Clock, ErrorType, HapticDevice, HapticInfo, HapticSample, MonoTime, MonotonicClock,
+};
+use tokio::sync::Notify;
+use tokio_tungstenite::tungstenite::Message;
+
+use super::config::RosbridgeOmniConfig;
+use super::error::{CloseCause, RosbridgeError};
+use super::protocol;
+use super::session::{RosbridgeStats, Session};
+
+/// The model name [`HapticInfo::model`] reports.
+pub const MODEL: &str = "Phantom Omni / Geomagic Touch (rosbridge)";
+
+/// How long the I/O thread spends at most on the goodbye (zero force, unsubscribe) when the
+/// driver is dropped, so that a server that stopped reading cannot hold the drop up.
+const CLOSING_TIMEOUT: Duration = Duration::from_secs(1);
+
+/// The newest force not yet sent, in the ROS frame, and when the last one went out.
+#[derive(Debug, Default)]
+struct ForceSlot {
+    pending: Option<Vector3<f64>>,
+    last_sent: Option<MonoTime>,
+}
+
+impl ForceSlot {
+    fn due(&self, now: MonoTime, period: Duration) -> bool {
+        self.pending.is_some()
+            && self
+                .last_sent
+                .is_none_or(|t| now.saturating_duration_since(t) >= period)
+    }
+}
+
+struct Shared<C> {
+    clock: C,
+    session: Mutex<Session>,
+    /// Signalled whenever the session changes (a frame, the link opening or closing).
+    changed: Condvar,
+    force: Mutex<ForceSlot>,
+    force_period: Duration,
+    /// Wakes the I/O task: a force is due, or the driver is stopping.
+    wake: Notify,
+    stop: AtomicBool,
+}
+
+/// The Phantom Omni / Geomagic Touch through its ROS driver over rosbridge v2, as a
+/// [`HapticDevice`] in `mo` (see the [module docs](super) for the link's limits).
+///
+/// [`connect`](RosbridgeOmni::connect) starts a thread with a current-thread tokio runtime
+/// that owns the WebSocket: it advertises the force topic, subscribes to the pose and button
+/// topics, stamps every frame with the injected clock on receipt and publishes the newest
+/// force at most `force_rate_hz` times a second. [`sample`](HapticDevice::sample) and
+/// [`set_force`](HapticDevice::set_force) only take a lock and copy: they never wait for the
+/// network. Dropping the driver sends a zero force, unsubscribes, unadvertises and closes.
+pub struct RosbridgeOmni<C: Clock + 'static = MonotonicClock> {
+    shared: Arc<Shared<C>>,
+    thread: Option<JoinHandle<()>>,
+    info: HapticInfo,
+    url: String,
+}
+
+impl<C: Clock + 'static> core::fmt::Debug for RosbridgeOmni<C> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("RosbridgeOmni")
+            .field("url", &self.url)
+            .field("stats", &self.stats())
+            .finish_non_exhaustive()
+    }
+}
+
+impl<C: Clock + 'static> RosbridgeOmni<C> {
+    /// Connects to the rosbridge server at `config.url`, advertises and subscribes; returns
+    /// once the opening messages are sent (not once the first pose arrives: `sample()` says
+    /// `Timeout` until then). Blocks for at most `connect_timeout`.
+    ///
+    /// # Errors
+    /// [`RosbridgeError::Config`], [`Io`](RosbridgeError::Io) (thread or runtime),
+    /// [`Connect`](RosbridgeError::Connect), [`ConnectTimeout`](RosbridgeError::ConnectTimeout),
+    /// [`Closed`](RosbridgeError::Closed) when the server hung up during the opening.
+    pub fn connect(config: &RosbridgeOmniConfig, clock: C) -> Result<Self, RosbridgeError> {
+        let session = Session::new(config)?;
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .map_err(|source| RosbridgeError::Io {
+                operation: "build the rosbridge I/O runtime",
+                source,
+            })?;
+        let shared = Arc::new(Shared {
+            clock,
+            session: Mutex::new(session),
+            changed: Condvar::new(),
+            force: Mutex::new(ForceSlot::default()),
+            force_period: config.force_period(),
+            wake: Notify::new(),
+            stop: AtomicBool::new(false),
+        });
+        let (ready_tx, ready_rx) = mpsc::channel();
+        let thread = {
+            let shared = Arc::clone(&shared);
+            let url = config.url.clone();
+            let timeout = config.connect_timeout();
+            std::thread::Builder::new()
+                .name("rosbridge-omni".to_string())
+                .spawn(move || {
+                    runtime.block_on(io_task(&shared, url, timeout, ready_tx));
+                })
+                .map_err(|source| RosbridgeError::Io {
+                    operation: "start the rosbridge I/O thread",
+                    source,
+                })?
+        };
+        let ready = ready_rx.recv().unwrap_or(Err(RosbridgeError::Closed {
+            cause: CloseCause::EndOfStream,
+        }));
+        if let Err(e) = ready {
+            let _ = thread.join();
+            return Err(e);
+        }
+        let [hx, hy, hz] = config.workspace_half_extents;
+        Ok(RosbridgeOmni {
+            shared,
+            thread: Some(thread),
+            info: HapticInfo {
+                model: MODEL,
+                workspace_half_extents: Vector3::new(hx, hy, hz),
+                max_force: config.max_force,
+                renders_torque: false,
+                rate_hz: config.rate_hz,
+            },
+            url: config.url.clone(),
+        })
+    }
+
+    /// The counters (frames used, malformed, forces sent, link state).
+    pub fn stats(&self) -> RosbridgeStats {
+        self.shared.session.lock().stats()
+    }
+
+    /// The newest buttons, whatever the pose's freshness.
+    pub fn buttons(&self) -> Buttons {
+        self.shared.session.lock().buttons()
+    }
+
+    /// The server's URL.
+    pub fn url(&self) -> &str {
+        &self.url
+    }
+
+    /// Blocks until `done` holds for the counters, or until nothing has changed for `idle`
+    /// (real time: this is for tests and bring-up tools waiting on the network, never for a
+    /// control cycle). Returns whether `done` held.
+    pub fn wait_until(
+        &self,
+        idle: Duration,
+        mut done: impl FnMut(&RosbridgeStats) -> bool,
+    ) -> bool {
+        let mut session = self.shared.session.lock();
+        loop {
+            if done(&session.stats()) {
+                return true;
+            }
+            if self.shared.changed.wait_for(&mut session, idle).timed_out() {
+                return done(&session.stats());
+            }
+        }
+    }
+
+    /// Wakes the I/O task if a queued force may go out now.
+    fn flush_if_due(&self, now: MonoTime) {
+        if self.shared.force.lock().due(now, self.shared.force_period) {
+            self.shared.wake.notify_one();
+        }
+    }
+}
+
+impl<C: Clock + 'static> Drop for RosbridgeOmni<C> {
+    fn drop(&mut self) {
+        self.shared.stop.store(true, Ordering::Release);
+        self.shared.wake.notify_one();
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+impl<C: Clock + 'static> ErrorType for RosbridgeOmni<C> {
+    type Error = RosbridgeError;
+}
+
+impl<C: Clock + 'static> HapticDevice for RosbridgeOmni<C> {
+    /// The newest pose in `mo`, stamped with its receipt time on the injected clock.
+    /// Allocation-free; also lets a queued force out once its turn has come.
+    fn sample(&mut self) -> Result<HapticSample, RosbridgeError> {
+        let now = self.shared.clock.now();
+        self.flush_if_due(now);
+        self.shared.session.lock().sample(now)
+    }
+
+    /// Queues `force` (in `mo`, N), replacing a force not yet sent; it goes out as an
+    /// `OmniFeedback` in the ROS frame.
+    fn set_force(&mut self, force: Vector3<f64>) -> Result<(), RosbridgeError> {
+        let ros = self.shared.session.lock().force_to_ros(force)?;
+        let now = self.shared.clock.now();
+        self.shared.force.lock().pending = Some(ros);
+        self.flush_if_due(now);
+        Ok(())
+    }
+
+    fn info(&self) -> HapticInfo {
+        self.info
+    }
+}
+
+fn changed<C>(shared: &Shared<C>, f: impl FnOnce(&mut Session)) {
+    f(&mut shared.session.lock());
+    shared.changed.notify_all();
+}
+
+/// Takes the queued force if it is due now, in the ROS frame.
+fn take_due_force<C: Clock>(shared: &Shared<C>) -> Option<Vector3<f64>> {
+    let now = shared.clock.now();
+    let mut slot = shared.force.lock();
+    if slot.due(now, shared.force_period) {
+        slot.last_sent = Some(now);
+        slot.pending.take()
+    } else {
+        None
+    }
+}
+
+async fn io_task<C: Clock>(
+    shared: &Shared<C>,
+    url: String,
+    timeout: Duration,
+    ready: mpsc::Sender<Result<(), RosbridgeError>>,
+) {
+    let ws =
+        match tokio::time::timeout(timeout, tokio_tungstenite::connect_async(url.as_str())).await {
+            Ok(Ok((ws, _response))) => ws,
+            Ok(Err(source)) => {
+                let _ = ready.send(Err(RosbridgeError::Connect {
+                    url,
+                    source: Box::new(source),
+                }));
+                return;
+            }
+            Err(_) => {
+                let _ = ready.send(Err(RosbridgeError::ConnectTimeout {
+                    url,
+                    waited: timeout,
+                }));
+                return;
+            }
+        };
+    let (mut sink, mut stream) = ws.split();
+    let opening = {
+        let mut session = shared.session.lock();
+        session.on_open(shared.clock.now());
+        session.opening()
+    };
+    for op in opening {
+        if sink.send(Message::text(op.to_json())).await.is_err() {
+            changed(shared, |s| s.on_close(CloseCause::WriteFailed));
+            let _ = ready.send(Err(RosbridgeError::Closed {
+                cause: CloseCause::WriteFailed,
+            }));
+            return;
+        }
+    }
+    shared.changed.notify_all();
+    let _ = ready.send(Ok(()));
+
+    loop {
+        tokio::select! {
+            frame = stream.next() => {
+                let cause = match frame {
+                    Some(Ok(Message::Text(text))) => {
+                        // Parse outside the lock: sample() must not wait for JSON.
+                        let decoded = protocol::decode(text.as_str());
+                        let now = shared.clock.now();
+                        changed(shared, |s| s.on_decoded(decoded, now));
+                        continue;
+                    }
+                    Some(Ok(Message::Binary(_))) => {
+                        changed(shared, Session::on_binary);
+                        continue;
+                    }
+                    // Pings are answered by tungstenite itself.
+                    Some(Ok(Message::Ping(_) | Message::Pong(_) | Message::Frame(_))) => continue,
+                    Some(Ok(Message::Close(frame))) => CloseCause::ClosedByServer {
+                        code: frame.map(|f| u16::from(f.code)),
+                    },
+                    Some(Err(_)) => CloseCause::ReadFailed,
+                    None => CloseCause::EndOfStream,
+                };
+                changed(shared, |s| s.on_close(cause));
+                return;
+            }
+            () = shared.wake.notified() => {
+                if shared.stop.load(Ordering::Acquire) {
+                    break;
+                }
+                if let Some(force) = take_due_force(shared) {
+                    let op = shared.session.lock().force_op_ros(force);
+                    if sink.send(Message::text(op.to_json())).await.is_err() {
+                        changed(shared, |s| s.on_close(CloseCause::WriteFailed));
+                        return;
+                    }
+                    changed(shared, Session::count_force_sent);
+                }
+            }
+        }
+    }
+
+    // Stopping: leave the ROS node with no force applied (it holds the last one forever).
+    let closing = shared.session.lock().closing();
+    let goodbye = async {
+        for op in closing {
+            sink.send(Message::text(op.to_json())).await?;
+        }
+        sink.close().await
+    };
+    let _ = tokio::time::timeout(CLOSING_TIMEOUT, goodbye).await;
+    changed(shared, |s| s.on_close(CloseCause::Shutdown));
+}
