@@ -162,6 +162,46 @@ impl<C: Clock + 'static> RosbridgeOmni<C> {
     /// Blocks until `done` holds for the counters, or until nothing has changed for `idle`
     /// (real time: this is for tests and bring-up tools waiting on the network, never for a
     /// control cycle). Returns whether `done` held.
+    pub fn wait_until(&self, idle: Duration, done: impl FnMut(&RosbridgeStats) -> bool) -> bool {
+        self.watch().wait_until(idle, done)
+    }
+
+    /// A handle that reads the counters and waits on them while the driver itself is
+    /// borrowed elsewhere (a test harness next to the contract suite).
+    pub fn watch(&self) -> RosbridgeWatch<C> {
+        RosbridgeWatch {
+            shared: Arc::clone(&self.shared),
+        }
+    }
+
+    /// Wakes the I/O task if a queued force may go out now.
+    fn flush_if_due(&self, now: MonoTime) {
+        if self.shared.force.lock().due(now, self.shared.force_period) {
+            self.shared.wake.notify_one();
+        }
+    }
+}
+
+/// Reads a [`RosbridgeOmni`]'s counters from elsewhere (see [`RosbridgeOmni::watch`]).
+pub struct RosbridgeWatch<C: Clock + 'static = MonotonicClock> {
+    shared: Arc<Shared<C>>,
+}
+
+impl<C: Clock + 'static> core::fmt::Debug for RosbridgeWatch<C> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("RosbridgeWatch")
+            .field("stats", &self.stats())
+            .finish_non_exhaustive()
+    }
+}
+
+impl<C: Clock + 'static> RosbridgeWatch<C> {
+    /// The counters.
+    pub fn stats(&self) -> RosbridgeStats {
+        self.shared.session.lock().stats()
+    }
+
+    /// As [`RosbridgeOmni::wait_until`].
     pub fn wait_until(
         &self,
         idle: Duration,
@@ -175,13 +215,6 @@ impl<C: Clock + 'static> RosbridgeOmni<C> {
             if self.shared.changed.wait_for(&mut session, idle).timed_out() {
                 return done(&session.stats());
             }
-        }
-    }
-
-    /// Wakes the I/O task if a queued force may go out now.
-    fn flush_if_due(&self, now: MonoTime) {
-        if self.shared.force.lock().due(now, self.shared.force_period) {
-            self.shared.wake.notify_one();
         }
     }
 }
@@ -325,13 +358,19 @@ async fn io_task<C: Clock>(
         }
     }
 
-    // Stopping: leave the ROS node with no force applied (it holds the last one forever).
+    // Stopping: leave the ROS node with no force applied (it holds the last one forever),
+    // then close with the handshake: keep reading until the server's close, so that no unread
+    // byte makes the kernel reset the connection and drop the goodbye before the server reads
+    // it.
     let closing = shared.session.lock().closing();
     let goodbye = async {
         for op in closing {
-            sink.send(Message::text(op.to_json())).await?;
+            if sink.send(Message::text(op.to_json())).await.is_err() {
+                return;
+            }
         }
-        sink.close().await
+        let _ = sink.close().await;
+        while let Some(Ok(_)) = stream.next().await {}
     };
     let _ = tokio::time::timeout(CLOSING_TIMEOUT, goodbye).await;
     changed(shared, |s| s.on_close(CloseCause::Shutdown));

@@ -35,7 +35,6 @@ use super::protocol::{
 
 /// Configuration of [`MockRosbridge`].
 #[derive(Clone, Debug, PartialEq)]
-#[non_exhaustive]
 pub struct MockRosbridgeConfig {
     /// The pose topic it serves (default `/phantom/pose`).
     pub pose_topic: String,

@@ -100,7 +100,7 @@ pub use config::{
     DEFAULT_POSE_TOPIC, DEFAULT_POSE_TYPE, DEFAULT_TWIST_TYPE, DEFAULT_URL, FrameTransform,
     OMNI_MAX_FORCE, RosbridgeOmniConfig,
 };
-pub use driver::{MODEL, RosbridgeOmni};
+pub use driver::{MODEL, RosbridgeOmni, RosbridgeWatch};
 pub use error::{CloseCause, RosbridgeError};
 pub use mock::{
     MockError, MockRecord, MockRosbridge, MockRosbridgeConfig, MockSubscription, RecordedForce,
