@@ -64,6 +64,41 @@ impl Shared {
     }
 }
 
+/// A cloneable view of a [`Haply`] link's counters (see [`Haply::monitor`]).
+#[derive(Clone, Debug)]
+pub struct HaplyMonitor {
+    shared: Arc<Shared>,
+}
+
+impl HaplyMonitor {
+    /// The link's counters.
+    pub fn stats(&self) -> HaplyStats {
+        self.shared.state.lock().stats
+    }
+
+    /// Blocks until `done(stats)` holds; returns `false` if nothing changed for `idle`
+    /// (wall time). For tests and tools, never for the control cycle.
+    pub fn wait_until(&self, idle: Duration, mut done: impl FnMut(&HaplyStats) -> bool) -> bool {
+        let mut guard = self.shared.state.lock();
+        loop {
+            if done(&guard.stats) {
+                return true;
+            }
+            if self.shared.changed.wait_for(&mut guard, idle).timed_out() {
+                return done(&guard.stats);
+            }
+        }
+    }
+
+    /// Blocks until a state stamped at or after `t` (injected clock) arrived, or the link
+    /// ended; see [`wait_until`](HaplyMonitor::wait_until).
+    pub fn wait_for_state_at(&self, t: MonoTime, idle: Duration) -> bool {
+        self.wait_until(idle, |s| {
+            s.latest_stamp.is_some_and(|l| l >= t) || !s.link_up
+        })
+    }
+}
+
 /// What `connect` learnt from the inventory frame.
 #[derive(Clone, Debug, PartialEq, Eq)]
 struct Inventory {
@@ -223,29 +258,25 @@ impl<C: Clock + 'static> Haply<C> {
 
     /// The link's counters.
     pub fn stats(&self) -> HaplyStats {
-        self.shared.state.lock().stats
+        self.monitor().stats()
     }
 
-    /// Blocks until `done(stats)` holds; returns `false` if nothing changed for `idle`
-    /// (wall time). For tests and tools, never for the control cycle.
-    pub fn wait_until(&self, idle: Duration, mut done: impl FnMut(&HaplyStats) -> bool) -> bool {
-        let mut guard = self.shared.state.lock();
-        loop {
-            if done(&guard.stats) {
-                return true;
-            }
-            if self.shared.changed.wait_for(&mut guard, idle).timed_out() {
-                return done(&guard.stats);
-            }
+    /// A handle that watches the link from another place (a test harness, a status page)
+    /// while the device itself is borrowed by the controller.
+    pub fn monitor(&self) -> HaplyMonitor {
+        HaplyMonitor {
+            shared: Arc::clone(&self.shared),
         }
     }
 
-    /// Blocks until a state stamped at or after `t` arrived (or the link ended); see
-    /// [`wait_until`](Haply::wait_until).
+    /// See [`HaplyMonitor::wait_until`].
+    pub fn wait_until(&self, idle: Duration, done: impl FnMut(&HaplyStats) -> bool) -> bool {
+        self.monitor().wait_until(idle, done)
+    }
+
+    /// See [`HaplyMonitor::wait_for_state_at`].
     pub fn wait_for_state_at(&self, t: MonoTime, idle: Duration) -> bool {
-        self.wait_until(idle, |s| {
-            s.latest_stamp.is_some_and(|l| l >= t) || !s.link_up
-        })
+        self.monitor().wait_for_state_at(t, idle)
     }
 
     fn stop(&mut self) {
