@@ -117,6 +117,15 @@ pub enum HapticBackend {
     /// [`SimHaptic`], configured by `[haptic.sim]`.
     #[default]
     Sim,
+    /// A Novint Falcon on its serial port ([`tandem_haptics::falcon::Falcon`]), configured by
+    /// `[haptic.falcon]`.
+    Falcon,
+    /// A Haply Inverse3 through its local service ([`tandem_haptics::haply::Haply`]),
+    /// configured by `[haptic.haply]`.
+    Haply,
+    /// A Phantom Omni / Geomagic Touch through its ROS driver and rosbridge
+    /// ([`tandem_haptics::rosbridge::RosbridgeOmni`]), configured by `[haptic.rosbridge]`.
+    Rosbridge,
 }
 
 /// The backends a base can use.
@@ -169,6 +178,12 @@ pub struct HapticSection {
     pub backend: HapticBackend,
     /// `[haptic.sim]`.
     pub sim: SimHapticConfig,
+    /// `[haptic.falcon]`: the port, the firmware file, the mounting in `mo`, the timeouts.
+    pub falcon: tandem_haptics::falcon::FalconConfig,
+    /// `[haptic.haply]`: the service's URL, the device, the axes into `mo`, the timeouts.
+    pub haply: tandem_haptics::haply::HaplyConfig,
+    /// `[haptic.rosbridge]`: the server's URL, the topics, the transform into `mo`, the rates.
+    pub rosbridge: tandem_haptics::rosbridge::RosbridgeOmniConfig,
 }
 
 /// `[base]`.
@@ -349,6 +364,18 @@ impl RigConfig {
             .sim
             .validate()
             .map_err(|e| e.within("haptic.sim"))?;
+        self.haptic
+            .falcon
+            .validate()
+            .map_err(|e| e.within("haptic.falcon"))?;
+        self.haptic
+            .haply
+            .validate()
+            .map_err(|e| e.within("haptic.haply"))?;
+        self.haptic
+            .rosbridge
+            .validate()
+            .map_err(|e| e.within("haptic.rosbridge"))?;
         self.base.sim.validate().map_err(|e| e.within("base.sim"))?;
         self.base
             .canopen

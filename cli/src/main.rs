@@ -14,6 +14,7 @@ mod canopen;
 mod drone;
 mod ecat;
 mod fri;
+mod haptic;
 mod sim;
 
 /// Teleoperate a mobile manipulator and a free-flying camera from one haptic device.
@@ -46,6 +47,9 @@ enum Command {
     /// EtherCAT: list the SubDevices of a line, or emulate CiA 402 CSV drives on an interface.
     #[command(subcommand)]
     Ecat(ecat::EcatCommand),
+    /// Haptic devices: list them, check one live, or emulate one.
+    #[command(subcommand)]
+    Haptic(haptic::HapticCommand),
     /// Bring up the omni base: jog it by hand.
     #[command(subcommand)]
     Base(base::BaseCommand),
@@ -195,6 +199,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Fri(command) => fri::run(command),
         Command::Canopen(command) => canopen::run(command),
         Command::Ecat(command) => ecat::run(command),
+        Command::Haptic(command) => haptic::run(command),
         Command::Base(command) => base::run(command),
         Command::Config(ConfigCommand::PrintDefault) => {
             print!("{DEFAULT_RIG}");

@@ -1,0 +1,137 @@
+//! `tandem haptic`, run as a user runs it: `emulate` in one process, `check` in another.
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::panic,
+    clippy::indexing_slicing
+)]
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+
+fn tandem() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_tandem"))
+}
+
+/// Starts `tandem haptic emulate KIND` and returns it with the line it printed once ready.
+fn emulator(kind: &str) -> (Child, String) {
+    let mut child = tandem()
+        .args(["haptic", "emulate", kind, "--for", "60"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stderr.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    (child, line)
+}
+
+/// The JSON samples `tandem haptic check` printed.
+fn check(args: &[&str]) -> Vec<serde_json::Value> {
+    let out = tandem()
+        .args(["haptic", "check", "--for", "0.5", "--rate", "20", "--json"])
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+fn word_after<'a>(line: &'a str, marker: &str) -> &'a str {
+    let at = line
+        .find(marker)
+        .unwrap_or_else(|| panic!("{marker} in {line}"));
+    line[at..].split_whitespace().next().unwrap()
+}
+
+#[test]
+fn check_reads_the_emulated_falcon_over_its_pseudo_terminal() {
+    let (mut emu, line) = emulator("falcon");
+    let port = word_after(&line, "/dev/");
+    let firmware = line[line.find("--firmware ").unwrap() + 11..]
+        .trim_end_matches([')', '\n'])
+        .to_string();
+    let samples = check(&[
+        "--device",
+        &format!("falcon:{port}"),
+        "--firmware",
+        &firmware,
+    ]);
+    let _ = emu.kill();
+    let _ = emu.wait();
+    assert!(!samples.is_empty());
+    let p = &samples.last().unwrap()["position"];
+    assert_eq!(p.as_array().unwrap().len(), 3);
+}
+
+#[test]
+fn a_gentle_test_force_lifts_the_emulated_inverse3() {
+    let (mut emu, line) = emulator("haply");
+    let url = word_after(&line, "ws://");
+    let samples = check(&["--device", &format!("haply:{url}"), "--test-force", "0.5"]);
+    let _ = emu.kill();
+    let _ = emu.wait();
+    let first = samples.first().unwrap()["position"][2].as_f64().unwrap();
+    let last = samples.last().unwrap()["position"][2].as_f64().unwrap();
+    assert!(last > first, "+Z of mo: {first} -> {last}");
+}
+
+#[test]
+fn check_reads_the_omni_through_a_rosbridge_emulator() {
+    let (mut emu, line) = emulator("rosbridge");
+    let url = word_after(&line, "ws://");
+    let samples = check(&["--device", &format!("rosbridge:{url}")]);
+    let _ = emu.kill();
+    let _ = emu.wait();
+    assert!(!samples.is_empty());
+}
+
+#[test]
+fn the_errors_name_what_is_wrong() {
+    let out = tandem()
+        .args(["haptic", "check", "--device", "phantom:/dev/x"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("phantom"));
+    let out = tandem()
+        .args([
+            "haptic",
+            "check",
+            "--device",
+            "haply:ws://127.0.0.1:1",
+            "--test-force",
+            "5",
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--test-force"));
+    let out = tandem()
+        .args(["haptic", "check", "--device", "falcon:/dev/no-such-tty"])
+        .args(["--firmware", "/no/such/firmware.bin"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/no/such/firmware.bin"));
+    let out = tandem()
+        .args(["haptic", "list", "--json"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let listed: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(listed["ports"].is_array() && listed["udev_names"].is_array());
+}
