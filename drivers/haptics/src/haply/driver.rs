@@ -79,15 +79,9 @@ impl HaplyMonitor {
     /// Blocks until `done(stats)` holds; returns `false` if nothing changed for `idle`
     /// (wall time). For tests and tools, never for the control cycle.
     pub fn wait_until(&self, idle: Duration, mut done: impl FnMut(&HaplyStats) -> bool) -> bool {
-        let mut guard = self.shared.state.lock();
-        loop {
-            if done(&guard.stats) {
-                return true;
-            }
-            if self.shared.changed.wait_for(&mut guard, idle).timed_out() {
-                return done(&guard.stats);
-            }
-        }
+        crate::wait::wait_until(&self.shared.state, &self.shared.changed, idle, |state| {
+            done(&state.stats)
+        })
     }
 
     /// Blocks until a state stamped at or after `t` (injected clock) arrived, or the link

@@ -266,15 +266,9 @@ impl HaplyServiceEmulator {
 
     /// Blocks until `done(stats)` holds; `false` if nothing changed for `idle` (wall time).
     pub fn wait_until(&self, idle: Duration, mut done: impl FnMut(&EmulatorStats) -> bool) -> bool {
-        let mut guard = self.shared.state.lock();
-        loop {
-            if done(&guard.stats) {
-                return true;
-            }
-            if self.shared.changed.wait_for(&mut guard, idle).timed_out() {
-                return done(&guard.stats);
-            }
-        }
+        crate::wait::wait_until(&self.shared.state, &self.shared.changed, idle, |state| {
+            done(&state.stats)
+        })
     }
 }
 

@@ -207,15 +207,12 @@ impl<C: Clock + 'static> RosbridgeWatch<C> {
         idle: Duration,
         mut done: impl FnMut(&RosbridgeStats) -> bool,
     ) -> bool {
-        let mut session = self.shared.session.lock();
-        loop {
-            if done(&session.stats()) {
-                return true;
-            }
-            if self.shared.changed.wait_for(&mut session, idle).timed_out() {
-                return done(&session.stats());
-            }
-        }
+        crate::wait::wait_until(
+            &self.shared.session,
+            &self.shared.changed,
+            idle,
+            |session| done(&session.stats()),
+        )
     }
 }
 

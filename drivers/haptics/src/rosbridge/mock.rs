@@ -317,15 +317,9 @@ impl<C: Clock + 'static> MockRosbridge<C> {
     /// Blocks until `done` holds for the record, or until nothing has changed for `idle`
     /// (real time). Returns whether `done` held.
     pub fn wait_until(&self, idle: Duration, mut done: impl FnMut(&MockRecord) -> bool) -> bool {
-        let mut record = self.shared.record.lock();
-        loop {
-            if done(&record) {
-                return true;
-            }
-            if self.shared.changed.wait_for(&mut record, idle).timed_out() {
-                return done(&record);
-            }
-        }
+        crate::wait::wait_until(&self.shared.record, &self.shared.changed, idle, |record| {
+            done(record)
+        })
     }
 }
 
