@@ -3,7 +3,7 @@
 //! and each drive's quick-stop deceleration (ethercat_canopen.md 6, 4.6). The CANopen and the
 //! EtherCAT configurations share these keys and their checks.
 
-use tandem_hal::BaseLimits;
+pub use tandem_hal::BaseLimits;
 use tandem_hal::base::MAX_WHEELS;
 use tandem_hal::config::{InvalidConfig, positive};
 use tandem_hal::wheels::{Wheel, WheelLayout};
@@ -33,6 +33,35 @@ pub struct DriveTrainSpec<'a> {
     pub limits: BaseLimits,
     /// Deceleration of the wheel rims in a quick stop, m/s^2.
     pub quick_stop_deceleration: f64,
+}
+
+/// The [`DriveTrainSpec`] of a configuration struct that names its drive-train keys the
+/// standard way (`wheel_distance`, `wheel_radius`, `wheels`, `invert`,
+/// `encoder_counts_per_rev`, `gear_ratio`, `max_linear_speed`, `max_angular_speed`,
+/// `max_linear_acceleration`, `max_angular_acceleration`, `quick_stop_deceleration`), with
+/// `$count` drives listed under the key `$key`. The CANopen and the EtherCAT configurations
+/// both do, so that their rig-file tables stay flat and alike.
+#[macro_export]
+macro_rules! drive_train_spec {
+    ($config:expr, $key:expr, $count:expr) => {
+        $crate::drivetrain::DriveTrainSpec {
+            drives_key: $key,
+            drives: $count,
+            wheel_distance: $config.wheel_distance,
+            wheel_radius: $config.wheel_radius,
+            wheels: &$config.wheels,
+            invert: &$config.invert,
+            encoder_counts_per_rev: $config.encoder_counts_per_rev,
+            gear_ratio: $config.gear_ratio,
+            limits: $crate::drivetrain::BaseLimits {
+                max_linear_speed: $config.max_linear_speed,
+                max_angular_speed: $config.max_angular_speed,
+                max_linear_acceleration: $config.max_linear_acceleration,
+                max_angular_acceleration: $config.max_angular_acceleration,
+            },
+            quick_stop_deceleration: $config.quick_stop_deceleration,
+        }
+    };
 }
 
 /// A checked drive train, in the units the masters work in.

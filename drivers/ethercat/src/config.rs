@@ -181,23 +181,7 @@ impl EthercatBaseConfig {
     }
 
     fn drive_train_spec(&self) -> DriveTrainSpec<'_> {
-        DriveTrainSpec {
-            drives_key: "drives",
-            drives: self.drives.len(),
-            wheel_distance: self.wheel_distance,
-            wheel_radius: self.wheel_radius,
-            wheels: &self.wheels,
-            invert: &self.invert,
-            encoder_counts_per_rev: self.encoder_counts_per_rev,
-            gear_ratio: self.gear_ratio,
-            limits: BaseLimits {
-                max_linear_speed: self.max_linear_speed,
-                max_angular_speed: self.max_angular_speed,
-                max_linear_acceleration: self.max_linear_acceleration,
-                max_angular_acceleration: self.max_angular_acceleration,
-            },
-            quick_stop_deceleration: self.quick_stop_deceleration,
-        }
+        tandem_cia402::drive_train_spec!(self, "drives", self.drives.len())
     }
 
     pub(crate) fn settings(&self) -> Result<Settings, InvalidConfig> {

@@ -21,17 +21,14 @@ use tandem_hal::{
 };
 use tandem_sim::ethercat::{CsvDriveConfig, EmulatedChain, InProcessLink};
 
+mod common;
+use common::{assert_twist_reached, assert_wheels_follow, test_config};
+
 const PERIOD: Duration = Duration::from_millis(1);
 
 fn config() -> EthercatBaseConfig {
-    let mut config = EthercatBaseConfig::default();
-    config.interface = "in-process".to_string();
-    // Generous: the machines stall; the emulator answers within the same thread hop.
-    config.pdu_timeout = 1.0;
-    config.state_timeout = 10.0;
-    config.mailbox_timeout = 2.0;
-    config.dc_sync_iterations = 50;
-    config
+    // The emulator answers within one thread hop.
+    test_config("in-process", 1.0)
 }
 
 struct Rig {
@@ -122,34 +119,9 @@ fn ten_thousand_csv_cycles_with_the_wheels_following_the_commands() {
         rig.base.set_twist(twist).unwrap();
         rig.run(2000);
         cycles += 2000;
-        let state = rig.base.state().unwrap();
         // The ramp (1 m/s^2, 2 rad/s^2) and the drives' acceleration are done in 2 s.
-        assert!(
-            (state.twist.vx - twist.vx).abs() < 2e-3,
-            "{twist:?} -> {:?}",
-            state.twist
-        );
-        assert!(
-            (state.twist.vy - twist.vy).abs() < 2e-3,
-            "{twist:?} -> {:?}",
-            state.twist
-        );
-        assert!(
-            (state.twist.wz - twist.wz).abs() < 5e-3,
-            "{twist:?} -> {:?}",
-            state.twist
-        );
-        // Every drive turns at what it was told.
-        let chain = rig.chain.lock();
-        for i in 0..3 {
-            let d = chain.drive(i).unwrap();
-            assert!(
-                (d.velocity() - f64::from(d.target_velocity())).abs() < 1.0,
-                "drive {i}: {} vs {}",
-                d.velocity(),
-                d.target_velocity()
-            );
-        }
+        assert_twist_reached(&rig.base.state().unwrap(), twist);
+        assert_wheels_follow(&rig.chain.lock());
     }
     assert!(cycles >= 10_000);
     let stats = rig.base.stats();

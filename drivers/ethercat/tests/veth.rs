@@ -16,10 +16,13 @@ use std::sync::mpsc;
 
 use parking_lot::Mutex;
 use tandem_cia402::DriveState;
-use tandem_ethercat::{EthercatBase, EthercatBaseConfig, EthercatError, Transport};
+use tandem_ethercat::{EthercatBase, EthercatError, Transport};
 use tandem_hal::{Clock, ManualClock, OmniBase, Twist2};
 use tandem_sim::ethercat::{EmulatedChain, RawEthernet, RawServeStats, serve_raw};
 use tandem_test_support::netns::{VethNamespace, serial, veth_or_loud};
+
+mod common;
+use common::{assert_twist_reached, assert_wheels_follow, test_config};
 
 const PERIOD: Duration = Duration::from_millis(1);
 
@@ -58,13 +61,8 @@ fn over_veth_the_driver_reaches_op_runs_ten_thousand_cycles_and_stops_on_a_lost_
     let stop = Arc::new(AtomicBool::new(false));
     let emulator = serve_chain(&ns, Arc::clone(&chain), clock.clone(), Arc::clone(&stop));
 
-    let mut config = EthercatBaseConfig::default();
-    config.interface = ns.master_iface().to_string();
     // Generous: a reply later than the PDU timeout is fatal to ethercrab's TX/RX task.
-    config.pdu_timeout = 2.0;
-    config.state_timeout = 10.0;
-    config.mailbox_timeout = 2.0;
-    config.dc_sync_iterations = 50;
+    let config = test_config(ns.master_iface(), 2.0);
     let mut base = EthercatBase::connect(
         Transport::Interface(ns.master_iface().to_string()),
         clock.clone(),
@@ -88,30 +86,9 @@ fn over_veth_the_driver_reaches_op_runs_ten_thousand_cycles_and_stops_on_a_lost_
     for _ in 0..10_000 {
         step(&mut base).unwrap();
     }
-    let state = base.state().unwrap();
-    assert!(
-        (state.twist.vx - twist.vx).abs() < 2e-3,
-        "{:?}",
-        state.twist
-    );
-    assert!(
-        (state.twist.vy - twist.vy).abs() < 2e-3,
-        "{:?}",
-        state.twist
-    );
-    assert!(
-        (state.twist.wz - twist.wz).abs() < 5e-3,
-        "{:?}",
-        state.twist
-    );
+    assert_twist_reached(&base.state().unwrap(), twist);
     assert_eq!(base.stats().working_counter_errors, 0);
-    {
-        let chain = chain.lock();
-        for i in 0..3 {
-            let d = chain.drive(i).unwrap();
-            assert!((d.velocity() - f64::from(d.target_velocity())).abs() < 1.0);
-        }
-    }
+    assert_wheels_follow(&chain.lock());
 
     chain.lock().disconnect_from(1);
     let err = step(&mut base).unwrap_err();
