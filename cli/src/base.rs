@@ -159,6 +159,14 @@ fn jog(args: &JogArgs) -> anyhow::Result<()> {
                 d.index, d.address, d.name, d.serial
             );
         }
+        eprintln!(
+            "in OP, {} at {} s",
+            match base.sync_mode() {
+                tandem_ethercat::SyncMode::DcSync0 => "DC SYNC0",
+                _ => "free run",
+            },
+            config.cycle_period
+        );
         let mut base = base.spawn()?;
         return drive(&mut base, args, hold, first_hold, limit, |_| Ok(()));
     }

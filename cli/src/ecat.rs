@@ -52,10 +52,26 @@ pub enum EcatCommand {
         /// Product code of every drive (default Elmo Gold).
         #[arg(long, default_value = "0x30924", value_parser = parse_u32, value_name = "CODE")]
         product_code: u32,
+        /// The drives advertise no distributed clock (the master runs them free).
+        #[arg(long, conflicts_with = "sync0_required")]
+        no_dc: bool,
+        /// The drives refuse OP unless DC SYNC0 is configured (AL status code 0x0030), as many
+        /// real servo drives do in the cyclic synchronous modes.
+        #[arg(long)]
+        sync0_required: bool,
         /// Stop after this many seconds.
         #[arg(long = "for", value_name = "SECONDS")]
         run_for: Option<f64>,
     },
+}
+
+/// What the emulated drives are.
+struct EmulatedDrives {
+    count: usize,
+    vendor_id: u32,
+    product_code: u32,
+    dc: bool,
+    sync0_required: bool,
 }
 
 /// A u32 in decimal or 0x-hexadecimal.
@@ -90,8 +106,20 @@ pub fn run(command: EcatCommand) -> anyhow::Result<()> {
             drives,
             vendor_id,
             product_code,
+            no_dc,
+            sync0_required,
             run_for,
-        } => emulate(&iface, drives, vendor_id, product_code, run_for),
+        } => emulate(
+            &iface,
+            &EmulatedDrives {
+                count: drives,
+                vendor_id,
+                product_code,
+                dc: !no_dc,
+                sync0_required,
+            },
+            run_for,
+        ),
     }
 }
 
@@ -115,19 +143,24 @@ fn print_subdevices(found: &[SubDeviceInfo], json: bool) -> anyhow::Result<()> {
             d.serial,
             d.state,
             d.name,
-            if d.dc { "  [DC]" } else { "" }
+            match (d.dc, d.dc_sync0) {
+                (_, true) => "  [DC, SYNC0]",
+                (true, false) => "  [DC reference only]",
+                (false, false) => "",
+            }
         );
     }
     Ok(())
 }
 
-fn emulate(
-    iface: &str,
-    drives: usize,
-    vendor_id: u32,
-    product_code: u32,
-    run_for: Option<f64>,
-) -> anyhow::Result<()> {
+fn emulate(iface: &str, emulated: &EmulatedDrives, run_for: Option<f64>) -> anyhow::Result<()> {
+    let &EmulatedDrives {
+        count: drives,
+        vendor_id,
+        product_code,
+        dc,
+        sync0_required,
+    } = emulated;
     if drives == 0 || drives > 64 {
         bail!("--drives: {drives} is outside 1 to 64");
     }
@@ -141,6 +174,8 @@ fn emulate(
             vendor_id,
             product_code,
             serial: u32::try_from(serial).unwrap_or(u32::MAX),
+            dc,
+            sync0_required,
             ..CsvDriveConfig::default()
         })
         .collect();
@@ -148,8 +183,13 @@ fn emulate(
     let mut link = RawEthernet::open(iface, RECEIVE_TIMEOUT)
         .with_context(|| format!("opening {iface} for the emulated drives"))?;
     eprintln!(
-        "{drives} emulated CiA 402 CSV drives on {iface} (vendor {vendor_id:#x}, product {product_code:#x}); \
-         tandem ecat scan --iface <the other end>"
+        "{drives} emulated CiA 402 CSV drives on {iface} (vendor {vendor_id:#x}, product {product_code:#x}, {}); \
+         tandem ecat scan --iface <the other end>",
+        match (dc, sync0_required) {
+            (false, _) => "no DC",
+            (true, false) => "DC SYNC0 optional",
+            (true, true) => "DC SYNC0 required for OP",
+        }
     );
     let stop = Arc::new(AtomicBool::new(false));
     let interrupted = interrupt_flag();

@@ -17,12 +17,11 @@ fn tandem() -> Command {
     Command::new(env!("CARGO_BIN_EXE_tandem"))
 }
 
-#[test]
-fn scan_lists_the_drives_emulated_across_a_veth_pair() {
+/// `tandem ecat emulate ARGS` in a namespace, `tandem ecat scan --json` across the veth pair;
+/// `None` where the kernel forbids namespaces and `TANDEM_NETNS_OPTIONAL=1` allows skipping.
+fn emulate_and_scan(name: &str, args: &[&str]) -> Option<Vec<serde_json::Value>> {
     let _one_at_a_time = serial();
-    let Some(ns) = veth_or_loud("ecat-cli") else {
-        return;
-    };
+    let ns = veth_or_loud(name)?;
     let mut emulator = Command::new("ip")
         .args([
             "netns",
@@ -30,8 +29,15 @@ fn scan_lists_the_drives_emulated_across_a_veth_pair() {
             ns.namespace(),
             env!("CARGO_BIN_EXE_tandem"),
         ])
-        .args(["ecat", "emulate", "--iface", ns.device_iface()])
-        .args(["--drives", "3", "--product-code", "0x1234", "--for", "60"])
+        .args([
+            "ecat",
+            "emulate",
+            "--iface",
+            ns.device_iface(),
+            "--for",
+            "60",
+        ])
+        .args(args)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -55,7 +61,23 @@ fn scan_lists_the_drives_emulated_across_a_veth_pair() {
         String::from_utf8_lossy(&out.stderr)
     );
     let found: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    let found = found.as_array().unwrap();
+    Some(found.as_array().unwrap().clone())
+}
+
+#[test]
+fn scan_lists_the_drives_emulated_across_a_veth_pair() {
+    let Some(found) = emulate_and_scan(
+        "ecat-cli",
+        &[
+            "--drives",
+            "3",
+            "--product-code",
+            "0x1234",
+            "--sync0-required",
+        ],
+    ) else {
+        return;
+    };
     assert_eq!(found.len(), 3);
     for (i, d) in found.iter().enumerate() {
         assert_eq!(d["index"], i);
@@ -64,7 +86,21 @@ fn scan_lists_the_drives_emulated_across_a_veth_pair() {
         assert_eq!(d["product_code"], 0x1234);
         assert_eq!(d["serial"], i + 1);
         assert_eq!(d["state"], "PRE-OP");
+        assert_eq!(d["dc"], true);
+        assert_eq!(d["dc_sync0"], true);
         assert!(!d["name"].as_str().unwrap().is_empty());
+    }
+}
+
+#[test]
+fn scan_shows_drives_without_a_distributed_clock() {
+    let Some(found) = emulate_and_scan("ecat-nodc", &["--drives", "2", "--no-dc"]) else {
+        return;
+    };
+    assert_eq!(found.len(), 2);
+    for d in &found {
+        assert_eq!(d["dc"], false);
+        assert_eq!(d["dc_sync0"], false);
     }
 }
 

@@ -129,7 +129,8 @@ fn main() {
     let served = emulator.join().unwrap();
 
     println!(
-        "1 kHz deadline loop, {bare_seconds} s bare then {seconds} s with the EtherCAT base (3 CSV drives over veth):"
+        "1 kHz deadline loop, {bare_seconds} s bare then {seconds} s with the EtherCAT base (3 CSV drives over veth, {}):",
+        base.sync_mode()
     );
     report("bare", &mut bare_periods, &mut bare_busy);
     report("ethercat", &mut periods, &mut busy);

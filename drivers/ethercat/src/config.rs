@@ -63,6 +63,40 @@ impl ExpectedDrive {
     }
 }
 
+/// How the drives' cycles are tied to the master's (ethercat_canopen.md 1.4).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SyncMode {
+    /// DC SYNC0 when every drive supports it (enhanced DC sync in its 0x0008), free run
+    /// otherwise. The default.
+    #[default]
+    Auto,
+    /// Distributed-clock SYNC0 at the cycle period: every drive samples and applies its
+    /// process data on the same pulse, and the master sends `sync0_shift` after it. Start-up
+    /// fails when a drive cannot.
+    DcSync0,
+    /// Free run (SM-synchronous): each drive cycles when its outputs arrive. Some drives refuse
+    /// OP in the cyclic synchronous modes without SYNC0 (AL status code 0x0030).
+    FreeRun,
+}
+
+impl SyncMode {
+    /// The name the rig file uses (`auto`, `dc-sync0`, `free-run`).
+    pub fn name(self) -> &'static str {
+        match self {
+            SyncMode::Auto => "auto",
+            SyncMode::DcSync0 => "dc-sync0",
+            SyncMode::FreeRun => "free-run",
+        }
+    }
+}
+
+impl core::fmt::Display for SyncMode {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// One wheel given explicitly, in the base frame (`wheels`).
 pub use tandem_hal::Wheel as WheelConfig;
 
@@ -101,6 +135,14 @@ pub struct EthercatBaseConfig {
     /// Static drift-compensation frames sent to the DC reference at start-up (default 10 000,
     /// ethercrab's default; 0 skips them).
     pub dc_sync_iterations: u32,
+    /// How the drives' cycles are synchronised (default `auto`).
+    pub sync: SyncMode,
+    /// With SYNC0: when the master sends its frame, s after the pulse (default 0.0005, half the
+    /// default cycle, the largest margin both ways); 0 <= shift < `cycle_period`.
+    pub sync0_shift: f64,
+    /// With SYNC0: how far ahead of the system time the first pulse is set, s (default 0.1);
+    /// 0 < delay <= 4.
+    pub dc_start_delay: f64,
     /// Largest planar speed, m/s (default 1.0).
     pub max_linear_speed: f64,
     /// Largest yaw rate, rad/s (default 1.0).
@@ -130,6 +172,9 @@ impl Default for EthercatBaseConfig {
             state_timeout: 5.0,
             mailbox_timeout: 1.0,
             dc_sync_iterations: 10_000,
+            sync: SyncMode::Auto,
+            sync0_shift: 0.0005,
+            dc_start_delay: 0.1,
             max_linear_speed: 1.0,
             max_angular_speed: 1.0,
             max_linear_acceleration: 1.0,
@@ -151,6 +196,9 @@ pub(crate) struct Settings {
     pub state_timeout: Duration,
     pub mailbox_timeout: Duration,
     pub dc_sync_iterations: u32,
+    pub sync: SyncMode,
+    pub sync0_shift: Duration,
+    pub dc_start_delay: Duration,
     pub limits: BaseLimits,
     /// 0x6085 per wheel, increments/s^2.
     pub quick_stop_counts: Vec<u32>,
@@ -196,6 +244,26 @@ impl EthercatBaseConfig {
                 format!("must be 0.000125..=0.1 s, got {}", self.cycle_period),
             ));
         }
+        let sync0_shift = Duration::try_from_secs_f64(self.sync0_shift)
+            .ok()
+            .filter(|shift| *shift < cycle_period)
+            .ok_or_else(|| {
+                InvalidConfig::new(
+                    "sync0_shift",
+                    format!(
+                        "must be 0 <= shift < cycle_period ({} s), got {}",
+                        self.cycle_period, self.sync0_shift
+                    ),
+                )
+            })?;
+        let dc_start_delay = seconds("dc_start_delay", self.dc_start_delay)?;
+        if dc_start_delay > Duration::from_secs(4) {
+            // ethercrab writes it as u32 nanoseconds.
+            return Err(InvalidConfig::new(
+                "dc_start_delay",
+                format!("must be at most 4 s, got {}", self.dc_start_delay),
+            ));
+        }
         Ok(Settings {
             drives: self.drives.clone(),
             layout: train.layout,
@@ -206,6 +274,9 @@ impl EthercatBaseConfig {
             state_timeout: seconds("state_timeout", self.state_timeout)?,
             mailbox_timeout: seconds("mailbox_timeout", self.mailbox_timeout)?,
             dc_sync_iterations: self.dc_sync_iterations,
+            sync: self.sync,
+            sync0_shift,
+            dc_start_delay,
             limits: train.limits,
             quick_stop_counts: train.quick_stop_counts,
         })

@@ -6,10 +6,10 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 
-use ethercrab::subdevice_group::Op;
+use ethercrab::subdevice_group::{DcConfiguration, HasDc, NoDc, Op, SafeOp};
 use ethercrab::{
-    DefaultLock, MainDevice, MainDeviceConfig, PduRx, PduStorage, PduTx, RetryBehaviour,
-    SubDeviceGroup, Timeouts,
+    AlStatusCode, DcSupport, DcSync, DefaultLock, MainDevice, MainDeviceConfig, PduRx, PduStorage,
+    PduTx, RegisterAddress, RetryBehaviour, SubDeviceGroup, SubDeviceState, Timeouts,
 };
 use futures_lite::future::block_on;
 use parking_lot::{Condvar, Mutex};
@@ -18,7 +18,7 @@ use tandem_cia402::{CsvRxPdo, CsvTxPdo, ModeOfOperation};
 use tandem_hal::base::MAX_WHEELS;
 use tandem_hal::{BaseLimits, BaseState, Clock, ErrorType, MonotonicClock, OmniBase, Twist2};
 
-use crate::config::{EthercatBaseConfig, Settings};
+use crate::config::{EthercatBaseConfig, Settings, SyncMode};
 use crate::cyclic::{CycleStats, Cyclic};
 use crate::error::{EthercatError, bus};
 
@@ -35,7 +35,13 @@ pub type Storage = PduStorage<FRAMES, FRAME_DATA>;
 /// How often ethercrab polls a SubDevice while it waits for a state or the EEPROM.
 const WAIT_LOOP_DELAY: Duration = Duration::from_millis(1);
 
-type OpGroup = SubDeviceGroup<MAX_SUBDEVICES, MAX_PDI, DefaultLock, Op>;
+type Group<S, DC = NoDc> = SubDeviceGroup<MAX_SUBDEVICES, MAX_PDI, DefaultLock, S, DC>;
+
+/// The group in OP, in the synchronisation it was brought up with.
+enum Running {
+    FreeRun(Group<Op>),
+    Sync0(Group<Op, HasDc>),
+}
 
 /// Something that keeps moving frames between ethercrab's PDU loop and the wire for as long
 /// as it lives (a thread handle, an emulator link).
@@ -93,8 +99,33 @@ pub struct SubDeviceInfo {
     pub name: String,
     /// AL state after discovery ("PRE-OP" normally).
     pub state: String,
-    /// Whether it supports distributed clocks.
+    /// Whether it supports distributed clocks (at least as a reference clock).
     pub dc: bool,
+    /// Whether it can generate SYNC0 (enhanced DC sync in 0x0008), which `sync = "dc-sync0"`
+    /// needs.
+    pub dc_sync0: bool,
+}
+
+impl SubDeviceInfo {
+    fn of<S>(index: usize, sd: &ethercrab::SubDeviceRef<'_, S>, state: String) -> Self
+    where
+        S: core::ops::Deref<Target = ethercrab::SubDevice>,
+    {
+        let identity = sd.identity();
+        SubDeviceInfo {
+            index,
+            address: sd.configured_address(),
+            alias: sd.alias_address(),
+            vendor_id: identity.vendor_id,
+            product_code: identity.product_id,
+            revision: identity.revision,
+            serial: identity.serial,
+            name: sd.name().to_string(),
+            state,
+            dc: sd.dc_support().any(),
+            dc_sync0: matches!(sd.dc_support(), DcSupport::Bits32 | DcSupport::Bits64),
+        }
+    }
 }
 
 /// The ethercrab master and its PDU loop, the part discovery and the base share.
@@ -196,23 +227,11 @@ pub fn scan<C: Clock>(
             .map_err(bus("discovering the chain"))?;
         let mut found = Vec::with_capacity(group.len());
         for (index, sd) in group.iter(md).enumerate() {
-            let identity = sd.identity();
             let state = sd
                 .status()
                 .await
                 .map_or_else(|e| format!("unknown ({e})"), |(st, _)| state_name(st));
-            found.push(SubDeviceInfo {
-                index,
-                address: sd.configured_address(),
-                alias: sd.alias_address(),
-                vendor_id: identity.vendor_id,
-                product_code: identity.product_id,
-                revision: identity.revision,
-                serial: identity.serial,
-                name: sd.name().to_string(),
-                state,
-                dc: !matches!(sd.dc_support(), ethercrab::DcSupport::None),
-            });
+            found.push(SubDeviceInfo::of(index, &sd, state));
         }
         Ok(found)
     })
@@ -225,16 +244,21 @@ pub fn scan<C: Clock>(
 /// identity against the configuration before writing anything, maps the CSV PDOs by SDO in
 /// PRE-OP (0x1C12/0x1C13 cleared, 0x1600 = {0x6040, 0x60FF}, 0x1A00 = {0x6041, 0x6064,
 /// 0x606C}, assigned again), sets 0x6060 = 9 (checked through 0x6061) and 0x6085, and
-/// brings the group to OP with process data running. Each [`cycle`](EthercatBase::cycle)
-/// then exchanges the process image once and runs the [`Cyclic`] logic on it. Call it every
-/// `cycle_period` yourself, or hand the base to [`spawn`](EthercatBase::spawn).
+/// brings the group to OP with process data running. With DC SYNC0 (`sync`, the default
+/// when every drive can) each drive's SYNC0 runs at the cycle period, and every cycle also
+/// carries the reference clock's system time to the others (drift compensation) and tells
+/// when the next cycle should start, [`next_cycle_wait`](EthercatBase::next_cycle_wait).
+/// Each [`cycle`](EthercatBase::cycle) exchanges the process image once and runs the
+/// [`Cyclic`] logic on it. Call it every `cycle_period` yourself, or hand the base to
+/// [`spawn`](EthercatBase::spawn).
 pub struct EthercatBase<C: Clock = MonotonicClock> {
     master: Master,
-    group: OpGroup,
+    group: Running,
     core: Arc<Mutex<Cyclic>>,
     clock: C,
     drives: Vec<SubDeviceInfo>,
     cycle_period: Duration,
+    next_cycle_wait: Option<Duration>,
 }
 
 impl<C: Clock> core::fmt::Debug for EthercatBase<C> {
@@ -271,7 +295,25 @@ impl<C: Clock> EthercatBase<C> {
             clock,
             drives,
             cycle_period,
+            next_cycle_wait: None,
         })
+    }
+
+    /// How the drives are synchronised: [`SyncMode::DcSync0`] or [`SyncMode::FreeRun`] (what
+    /// `auto` chose).
+    pub fn sync_mode(&self) -> SyncMode {
+        match self.group {
+            Running::FreeRun(_) => SyncMode::FreeRun,
+            Running::Sync0(_) => SyncMode::DcSync0,
+        }
+    }
+
+    /// With DC SYNC0: how long after the start of the last [`cycle`](EthercatBase::cycle) the
+    /// next should start, so that frames keep `sync0_shift` after the pulse (ethercrab's
+    /// `CycleInfo::next_cycle_wait`, from the reference clock's system time). `None` in free
+    /// run or before the first cycle.
+    pub fn next_cycle_wait(&self) -> Option<Duration> {
+        self.next_cycle_wait
     }
 
     /// The SubDevices driving the wheels, in wheel order.
@@ -290,16 +332,24 @@ impl<C: Clock> EthercatBase<C> {
     /// same way).
     pub fn cycle(&mut self) -> Result<(), EthercatError> {
         let md = &*self.master.md;
-        let result = block_on(self.group.tx_rx(md));
+        let result = match &self.group {
+            Running::FreeRun(group) => block_on(group.tx_rx(md)).map(|r| (r.working_counter, None)),
+            Running::Sync0(group) => block_on(group.tx_rx_dc(md))
+                .map(|r| (r.working_counter, Some(r.extra.next_cycle_wait))),
+        };
         let now = self.clock.now();
         let (working_counter, failure) = match result {
-            Ok(response) => (Some(response.working_counter), None),
+            Ok((working_counter, next_cycle_wait)) => {
+                self.next_cycle_wait = next_cycle_wait;
+                (Some(working_counter), None)
+            }
             Err(e) => (None, Some(bus("the cyclic exchange")(e))),
         };
         let mut inputs = [None; MAX_WHEELS];
         if working_counter.is_some() {
-            for (slot, sd) in inputs.iter_mut().zip(self.group.iter(md)) {
-                *slot = CsvTxPdo::decode(&sd.inputs_raw()).ok();
+            match &self.group {
+                Running::FreeRun(group) => read_inputs(group, md, &mut inputs),
+                Running::Sync0(group) => read_inputs(group, md, &mut inputs),
             }
         }
         let count = self.drives.len().min(MAX_WHEELS);
@@ -309,14 +359,16 @@ impl<C: Clock> EthercatBase<C> {
             (new, core.expected_working_counter())
         };
         if new_faults != 0 {
-            self.read_fault_codes(new_faults);
+            match &self.group {
+                Running::FreeRun(group) => read_fault_codes(group, md, &self.core, new_faults),
+                Running::Sync0(group) => read_fault_codes(group, md, &self.core, new_faults),
+            }
         }
         {
             let core = self.core.lock();
-            for (i, sd) in self.group.iter(md).enumerate() {
-                if let Some(pdo) = core.outputs(i) {
-                    let _ = pdo.encode(&mut sd.outputs_raw_mut());
-                }
+            match &self.group {
+                Running::FreeRun(group) => write_outputs(group, md, &core),
+                Running::Sync0(group) => write_outputs(group, md, &core),
             }
         }
         if let Some(failure) = failure {
@@ -325,18 +377,6 @@ impl<C: Clock> EthercatBase<C> {
         match working_counter {
             Some(got) if got != expected => Err(EthercatError::WorkingCounter { got, expected }),
             _ => Ok(()),
-        }
-    }
-
-    fn read_fault_codes(&self, wheels: u32) {
-        let md = &*self.master.md;
-        for (i, sd) in self.group.iter(md).enumerate() {
-            if wheels & (1 << i) == 0 {
-                continue;
-            }
-            if let Ok(code) = block_on(sd.sdo_read::<u16>(obj::ERROR_CODE, 0)) {
-                self.core.lock().set_fault_code(i, code);
-            }
         }
     }
 
@@ -397,6 +437,41 @@ impl<C: Clock + 'static> EthercatBase<C> {
     }
 }
 
+fn read_inputs<DC>(
+    group: &Group<Op, DC>,
+    md: &MainDevice<'static>,
+    inputs: &mut [Option<CsvTxPdo>; MAX_WHEELS],
+) {
+    for (slot, sd) in inputs.iter_mut().zip(group.iter(md)) {
+        *slot = CsvTxPdo::decode(&sd.inputs_raw()).ok();
+    }
+}
+
+fn write_outputs<DC>(group: &Group<Op, DC>, md: &MainDevice<'static>, core: &Cyclic) {
+    for (i, sd) in group.iter(md).enumerate() {
+        if let Some(pdo) = core.outputs(i) {
+            let _ = pdo.encode(&mut sd.outputs_raw_mut());
+        }
+    }
+}
+
+/// 0x603F of the newly faulted `wheels` (a bit per wheel), by SDO.
+fn read_fault_codes<DC>(
+    group: &Group<Op, DC>,
+    md: &MainDevice<'static>,
+    core: &Mutex<Cyclic>,
+    wheels: u32,
+) {
+    for (i, sd) in group.iter(md).enumerate() {
+        if wheels & (1 << i) == 0 {
+            continue;
+        }
+        if let Ok(code) = block_on(sd.sdo_read::<u16>(obj::ERROR_CODE, 0)) {
+            core.lock().set_fault_code(i, code);
+        }
+    }
+}
+
 fn run_cycles<C: Clock>(
     mut base: EthercatBase<C>,
     stop: &(Mutex<bool>, Condvar),
@@ -405,9 +480,14 @@ fn run_cycles<C: Clock>(
     let period = base.cycle_period;
     let mut next = base.clock.now();
     loop {
+        let started = base.clock.now();
         // Errors are in the state: the cyclic logic has already reacted to them.
         let _ = base.cycle();
-        next = next.saturating_add(period);
+        next = match base.next_cycle_wait {
+            // Keep the phase to SYNC0 that the reference clock reports (ethercat_canopen.md 1.4).
+            Some(wait) => started.saturating_add(wait),
+            None => next.saturating_add(period),
+        };
         let now = base.clock.now();
         if now.saturating_duration_since(next) >= period {
             // A stall: skip the missed cycles rather than burst them.
@@ -434,9 +514,9 @@ async fn bring_up<C: Clock>(
     md: &MainDevice<'static>,
     clock: &C,
     s: &Settings,
-) -> Result<(OpGroup, Vec<SubDeviceInfo>), EthercatError> {
+) -> Result<(Running, Vec<SubDeviceInfo>), EthercatError> {
     let now = || clock.now().as_nanos();
-    let group = md
+    let mut group = md
         .init_single_group::<MAX_SUBDEVICES, MAX_PDI>(now)
         .await
         .map_err(bus("discovering the chain"))?;
@@ -461,26 +541,67 @@ async fn bring_up<C: Clock>(
                 expected: expected.clone(),
             });
         }
-        drives.push(SubDeviceInfo {
-            index,
-            address: sd.configured_address(),
-            alias: sd.alias_address(),
-            vendor_id: id.vendor_id,
-            product_code: id.product_id,
-            revision: id.revision,
-            serial: id.serial,
-            name: sd.name().to_string(),
-            state: "PRE-OP".to_string(),
-            dc: !matches!(sd.dc_support(), ethercrab::DcSupport::None),
-        });
+        drives.push(SubDeviceInfo::of(index, &sd, "PRE-OP".to_string()));
     }
     for ((wheel, sd), quick_stop) in group.iter(md).enumerate().zip(&s.quick_stop_counts) {
         map_csv(&sd, wheel, *quick_stop).await?;
     }
-    let group = group
-        .into_safe_op(md)
-        .await
-        .map_err(bus("PRE-OP to SAFE-OP"))?;
+    let running = if use_sync0(s.sync, &drives)? {
+        for mut sd in group.iter_mut(md) {
+            sd.set_dc_sync(DcSync::Sync0);
+        }
+        let dc = DcConfiguration {
+            start_delay: s.dc_start_delay,
+            sync0_period: s.cycle_period,
+            sync0_shift: s.sync0_shift,
+        };
+        let group = group
+            .into_pre_op_pdi(md)
+            .await
+            .map_err(bus("mapping the process data"))?
+            .configure_dc_sync(md, dc)
+            .await
+            .map_err(bus("configuring DC SYNC0"))?
+            .into_safe_op(md)
+            .await
+            .map_err(bus("PRE-OP to SAFE-OP"))?;
+        Running::Sync0(into_op(group, md, s).await?)
+    } else {
+        let group = group
+            .into_safe_op(md)
+            .await
+            .map_err(bus("PRE-OP to SAFE-OP"))?;
+        Running::FreeRun(into_op(group, md, s).await?)
+    };
+    for d in &mut drives {
+        d.state = "OP".to_string();
+    }
+    Ok((running, drives))
+}
+
+/// Whether to run DC SYNC0, for the configured mode and the drives found.
+fn use_sync0(mode: SyncMode, drives: &[SubDeviceInfo]) -> Result<bool, EthercatError> {
+    let unable = drives.iter().find(|d| !d.dc_sync0);
+    match (mode, unable) {
+        (SyncMode::FreeRun, _) => Ok(false),
+        (SyncMode::Auto, unable) => Ok(unable.is_none()),
+        (SyncMode::DcSync0, None) => Ok(true),
+        (SyncMode::DcSync0, Some(d)) => Err(EthercatError::NoSync0 {
+            wheel: d.index,
+            address: d.address,
+            name: d.name.clone(),
+        }),
+    }
+}
+
+/// SAFE-OP to OP with process data running: the mapping checked, OP requested, then zeros
+/// exchanged (controlword 0: no motion) until the whole group is there, since drives may want
+/// valid process data, or SYNC0 running, before they enter OP (ethercat_canopen.md 1.3).
+async fn into_op<DC>(
+    group: Group<SafeOp, DC>,
+    md: &MainDevice<'static>,
+    s: &Settings,
+) -> Result<Group<Op, DC>, EthercatError> {
     for (wheel, sd) in group.iter(md).enumerate() {
         let (inputs, outputs) = (sd.inputs_raw().len(), sd.outputs_raw().len());
         if inputs != CsvTxPdo::LEN || outputs != CsvRxPdo::LEN {
@@ -497,16 +618,19 @@ async fn bring_up<C: Clock>(
         .request_into_op(md)
         .await
         .map_err(bus("requesting OP"))?;
-    // Drives may want valid process data before they enter OP (ethercat_canopen.md 1.3):
-    // exchange zeros (controlword 0: no motion) until the whole group is there.
     let mut attempts = 0u32;
     let limit = (s.state_timeout.as_secs_f64() / WAIT_LOOP_DELAY.as_secs_f64()).ceil() as u32;
     loop {
         let response = group.tx_rx(md).await.map_err(bus("SAFE-OP to OP"))?;
         if response.all_op() {
-            break;
+            return Ok(group);
         }
+        // ethercrab's state checks drop the error indicator (0x0130 bit 4), so read it: once a
+        // drive has refused, waiting is in vain.
         attempts += 1;
+        if let Some(refused) = not_in_op(&group, md, attempts > limit).await {
+            return Err(refused);
+        }
         if attempts > limit {
             return Err(EthercatError::Bus {
                 step: "SAFE-OP to OP",
@@ -515,10 +639,62 @@ async fn bring_up<C: Clock>(
         }
         async_io::Timer::after(WAIT_LOOP_DELAY).await;
     }
-    for d in &mut drives {
-        d.state = "OP".to_string();
+}
+
+/// The state in an AL status word (0x0130), with the error indicator.
+fn al_state_name(status: u16) -> String {
+    let state = match status & 0x0F {
+        0x01 => SubDeviceState::Init,
+        0x02 => SubDeviceState::PreOp,
+        0x03 => SubDeviceState::Bootstrap,
+        0x04 => SubDeviceState::SafeOp,
+        0x08 => SubDeviceState::Op,
+        other => SubDeviceState::Other(other as u8),
+    };
+    let name = state_name(state);
+    if status & u16::from(AL_ERROR_INDICATOR) != 0 {
+        format!("{name} with the error indicator")
+    } else {
+        name
     }
-    Ok((group, drives))
+}
+
+/// The AL status error indicator bit of 0x0130.
+const AL_ERROR_INDICATOR: u8 = 0x10;
+
+/// The first drive that refused OP (the AL status error indicator), with its AL status code
+/// (0x0134); with `any`, the first drive that is not in OP for whatever reason.
+async fn not_in_op<DC>(
+    group: &Group<Op, DC>,
+    md: &MainDevice<'static>,
+    any: bool,
+) -> Option<EthercatError> {
+    for (wheel, sd) in group.iter(md).enumerate() {
+        let Ok(status) = sd.register_read::<u16>(RegisterAddress::AlStatus).await else {
+            continue;
+        };
+        let refused = status & u16::from(AL_ERROR_INDICATOR) != 0;
+        if !refused && (!any || status & 0x0F == 0x08) {
+            continue;
+        }
+        let code = sd
+            .register_read::<u16>(RegisterAddress::AlStatusCode)
+            .await
+            .unwrap_or(0);
+        let meaning = sd
+            .register_read::<AlStatusCode>(RegisterAddress::AlStatusCode)
+            .await
+            .map_or_else(|_| "unreadable".to_string(), |c| c.to_string());
+        return Some(EthercatError::OpRefused {
+            wheel,
+            address: sd.configured_address(),
+            name: sd.name().to_string(),
+            state: al_state_name(status),
+            code,
+            meaning,
+        });
+    }
+    None
 }
 
 /// The CSV mapping by SDO in PRE-OP (ethercat_canopen.md 1.3 and 4.5).

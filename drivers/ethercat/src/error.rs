@@ -81,6 +81,38 @@ pub enum EthercatError {
         /// 0x6061 as read.
         mode: i8,
     },
+    /// `sync = "dc-sync0"` but a drive cannot generate SYNC0 (no enhanced DC sync in 0x0008).
+    #[error(
+        "EtherCAT: drive {wheel} (address {address:#06x}, `{name}`) cannot run DC SYNC0; set `sync = \"free-run\"` or `\"auto\"`"
+    )]
+    NoSync0 {
+        /// The wheel.
+        wheel: usize,
+        /// Configured station address.
+        address: u16,
+        /// Its SII name.
+        name: String,
+    },
+    /// A drive did not enter OP: it refused (the AL status error indicator) or the state
+    /// timeout ran out. The AL status code says why, e.g. 0x0030 (invalid DC SYNC
+    /// configuration: the drive wants `sync = "dc-sync0"`), 0x001D/0x001E (process data).
+    #[error(
+        "EtherCAT: drive {wheel} (address {address:#06x}, `{name}`) did not enter OP: it is in {state}, AL status code {code:#06x} ({meaning})"
+    )]
+    OpRefused {
+        /// The wheel.
+        wheel: usize,
+        /// Configured station address.
+        address: u16,
+        /// Its SII name.
+        name: String,
+        /// Its AL state.
+        state: String,
+        /// 0x0134.
+        code: u16,
+        /// ETG.1000.6's name for the code.
+        meaning: String,
+    },
     /// The working counter of the cyclic exchange was wrong: a SubDevice is gone or not in OP.
     /// The base quick-stops and refuses motion until `enable`.
     #[error("EtherCAT: working counter {got}, expected {expected}: a SubDevice is lost or left OP")]
@@ -134,7 +166,9 @@ impl tandem_hal::Error for EthercatError {
             EthercatError::DriveCount { .. }
             | EthercatError::Identity { .. }
             | EthercatError::Mapping { .. }
-            | EthercatError::ModeNotAccepted { .. } => ErrorKind::Protocol,
+            | EthercatError::ModeNotAccepted { .. }
+            | EthercatError::NoSync0 { .. }
+            | EthercatError::OpRefused { .. } => ErrorKind::Protocol,
             EthercatError::WorkingCounter { .. } => ErrorKind::Disconnected,
             EthercatError::Command(source) => tandem_hal::Error::kind(source),
             EthercatError::FaultNotReset { .. } => ErrorKind::Fault,

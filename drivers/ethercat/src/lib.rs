@@ -6,7 +6,7 @@ pub mod cyclic;
 mod driver;
 mod error;
 
-pub use config::{EthercatBaseConfig, ExpectedDrive, WheelConfig};
+pub use config::{EthercatBaseConfig, ExpectedDrive, SyncMode, WheelConfig};
 pub use cyclic::{CycleStats, Cyclic};
 pub use driver::{
     EthercatBase, EthercatBaseHandle, MAX_PDI, MAX_SUBDEVICES, PduPump, PumpStarter, Storage,

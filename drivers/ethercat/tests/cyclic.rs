@@ -9,6 +9,7 @@
 use core::time::Duration;
 
 use tandem_cia402::{CsvTxPdo, DriveState, DriveStateMachine};
+use tandem_ethercat::SyncMode;
 use tandem_ethercat::{Cyclic, EthercatBaseConfig, EthercatError};
 use tandem_hal::{Error as _, ErrorKind, MonoTime, Twist2};
 
@@ -220,4 +221,35 @@ fn bad_configuration_names_the_key() {
     config.validate().unwrap();
     assert_eq!(config.drives[0].vendor_id, 0x9A);
     assert_eq!(config.drives[2].product_code, 0x1234);
+}
+
+#[test]
+fn the_sync_keys_parse_and_are_checked() {
+    let names = |text: &str| {
+        toml::from_str::<EthercatBaseConfig>(text)
+            .unwrap()
+            .validate()
+            .map_err(|e| e.to_string())
+    };
+    for (text, mode) in [
+        ("", SyncMode::Auto),
+        ("sync = \"auto\"", SyncMode::Auto),
+        ("sync = \"dc-sync0\"", SyncMode::DcSync0),
+        ("sync = \"free-run\"", SyncMode::FreeRun),
+    ] {
+        let config: EthercatBaseConfig = toml::from_str(text).unwrap();
+        assert_eq!(config.sync, mode, "{text}");
+        assert_eq!(mode.to_string(), mode.name());
+    }
+    let err = toml::from_str::<EthercatBaseConfig>("sync = \"sync0\"").unwrap_err();
+    assert!(err.to_string().contains("dc-sync0"), "{err}");
+    names("sync0_shift = 0.0").unwrap();
+    names("sync0_shift = 0.0009").unwrap();
+    for bad in ["sync0_shift = 0.001", "sync0_shift = -0.0001"] {
+        assert!(names(bad).unwrap_err().contains("sync0_shift"), "{bad}");
+    }
+    names("cycle_period = 0.002\nsync0_shift = 0.0015").unwrap();
+    for bad in ["dc_start_delay = 0.0", "dc_start_delay = 5.0"] {
+        assert!(names(bad).unwrap_err().contains("dc_start_delay"), "{bad}");
+    }
 }

@@ -14,11 +14,14 @@ use std::sync::Arc;
 
 use parking_lot::Mutex;
 use tandem_cia402::DriveState;
-use tandem_ethercat::{EthercatBase, EthercatBaseConfig, EthercatError, ExpectedDrive, Transport};
+use tandem_ethercat::{
+    EthercatBase, EthercatBaseConfig, EthercatError, ExpectedDrive, SyncMode, Transport,
+};
 use tandem_hal::contract::{self, BaseOptions};
 use tandem_hal::{
     BaseLimits, BaseState, Error as _, ErrorKind, ErrorType, ManualClock, OmniBase, Twist2,
 };
+use tandem_sim::ethercat::esc::{REG_DC_START_TIME, REG_DC_SYNC0_CYCLE};
 use tandem_sim::ethercat::{CsvDriveConfig, EmulatedChain, InProcessLink};
 
 mod common;
@@ -372,4 +375,129 @@ fn the_spawned_base_runs_its_own_cycles() {
     assert!(enabled, "{:?}", handle.state());
     assert!(handle.stats().cycles > 0);
     handle.stop();
+}
+
+fn drives(tweak: impl Fn(&mut CsvDriveConfig)) -> EmulatedChain {
+    EmulatedChain::new(
+        (1..=3)
+            .map(|serial| {
+                let mut drive = CsvDriveConfig {
+                    serial,
+                    ..CsvDriveConfig::default()
+                };
+                tweak(&mut drive);
+                drive
+            })
+            .collect(),
+    )
+}
+
+fn with_sync(sync: SyncMode) -> EthercatBaseConfig {
+    let mut config = config();
+    config.sync = sync;
+    config
+}
+
+#[test]
+fn auto_runs_dc_sync0_at_the_cycle_period_and_the_cycles_lock_onto_its_phase() {
+    let mut rig = Rig::new();
+    assert_eq!(rig.base.sync_mode(), SyncMode::DcSync0);
+    assert!(rig.base.drives().iter().all(|d| d.dc && d.dc_sync0));
+    {
+        let chain = rig.chain.lock();
+        let first_pulse = chain.drive(0).unwrap().esc().u32_at(REG_DC_START_TIME);
+        for i in 0..3 {
+            let esc = chain.drive(i).unwrap().esc();
+            assert!(esc.sync0_active(), "drive {i}");
+            assert_eq!(esc.u32_at(REG_DC_SYNC0_CYCLE), 1_000_000, "drive {i}");
+            // One start time for all: the pulses of every drive coincide.
+            assert_eq!(esc.u32_at(REG_DC_START_TIME), first_pulse, "drive {i}");
+        }
+    }
+    assert_eq!(rig.base.next_cycle_wait(), None);
+
+    // Off phase: the next cycle is due sync0_shift after the next pulse.
+    rig.clock.advance(Duration::from_micros(300));
+    rig.base.cycle().unwrap();
+    let shift = Duration::from_micros(500);
+    let wait = rig.base.next_cycle_wait().expect("DC cycle info");
+    assert!(wait > shift && wait <= PERIOD + shift, "{wait:?}");
+    // Starting cycles when it says puts every frame sync0_shift after a pulse: from then on
+    // the wait is one whole period.
+    for _ in 0..50 {
+        let wait = rig.base.next_cycle_wait().unwrap();
+        rig.clock.advance(wait);
+        rig.base.cycle().unwrap();
+        assert_eq!(rig.base.next_cycle_wait(), Some(PERIOD));
+    }
+    let mut rig = rig.enabled();
+    let twist = Twist2 {
+        vx: 0.2,
+        vy: -0.1,
+        wz: 0.3,
+    };
+    rig.base.set_twist(twist).unwrap();
+    rig.run(1500);
+    assert_twist_reached(&rig.base.state().unwrap(), twist);
+    assert_wheels_follow(&rig.chain.lock());
+}
+
+#[test]
+fn a_drive_that_needs_sync0_refuses_op_in_free_run_and_the_error_names_the_al_code() {
+    let needs_sync0 = || drives(|d| d.sync0_required = true);
+    let err = connect(needs_sync0(), &with_sync(SyncMode::FreeRun))
+        .err()
+        .expect("refused");
+    match &err {
+        EthercatError::OpRefused {
+            wheel, code, state, ..
+        } => {
+            assert_eq!((*wheel, *code), (0, 0x0030), "{err}");
+            assert!(state.starts_with("SAFE-OP"), "{err}");
+        }
+        other => panic!("{other}"),
+    }
+    assert!(err.to_string().contains("Invalid DC SYNC"), "{err}");
+    assert_eq!(err.kind(), ErrorKind::Protocol);
+
+    let rig = connect(needs_sync0(), &with_sync(SyncMode::DcSync0)).unwrap();
+    assert_eq!(rig.base.sync_mode(), SyncMode::DcSync0);
+    let rig = rig.enabled();
+    assert_eq!(rig.base.stats().working_counter_errors, 0);
+}
+
+#[test]
+fn drives_without_sync0_run_free_under_auto_and_are_refused_under_dc_sync0() {
+    let reference_only = || drives(|d| d.dc = false);
+    let mut rig = connect(reference_only(), &config()).unwrap();
+    assert_eq!(rig.base.sync_mode(), SyncMode::FreeRun);
+    assert!(rig.base.drives().iter().all(|d| !d.dc_sync0));
+    rig.run(10);
+    assert_eq!(rig.base.next_cycle_wait(), None);
+    let mut rig = rig.enabled();
+    rig.base
+        .set_twist(Twist2 {
+            vx: 0.1,
+            vy: 0.0,
+            wz: 0.0,
+        })
+        .unwrap();
+    rig.run(500);
+    assert_wheels_follow(&rig.chain.lock());
+
+    let err = connect(reference_only(), &with_sync(SyncMode::DcSync0))
+        .err()
+        .expect("refused");
+    assert!(
+        matches!(
+            err,
+            EthercatError::NoSync0 {
+                wheel: 0,
+                address: 0x1000,
+                ..
+            }
+        ),
+        "{err}"
+    );
+    assert!(err.to_string().contains("free-run"), "{err}");
 }

@@ -16,7 +16,9 @@
 //!   (outputs), 0x6041/16, 0x6064/32, 0x606C/32, 0x603F/16, 0x6061/8, 0x6077/16 (inputs) and
 //!   index-0 padding of whole bytes; at most 128 bytes per direction.
 //! - **AL**: the [`Esc`] refuses SAFE-OP unless SM2/SM3 and their FMMUs match the mapping
-//!   (0x001D / 0x001E), see [`crate::ethercat::esc::AlChecks`].
+//!   (0x001D / 0x001E), and with [`CsvDriveConfig::sync0_required`] OP unless DC SYNC0 is
+//!   configured (0x0030), see [`crate::ethercat::esc::AlChecks`]. SYNC0 pulses themselves are
+//!   not modelled: the drive cycles on each process-data write either way.
 //! - **Process data**: outputs are taken only in OP, after each datagram that wrote SM2
 //!   (controlword, target velocity, optionally the mode), and each such write runs one cycle of
 //!   the state machine. Inputs (statusword, position, velocity ...) are written into SM3 before
@@ -88,6 +90,10 @@ pub struct CsvDriveConfig {
     pub max_speed: u32,
     /// Whether 0x0008 advertises 64-bit DC with SYNC support (0x010C; default true).
     pub dc: bool,
+    /// Whether the drive refuses OP unless DC SYNC0 is configured (AL status code 0x0030), as
+    /// drives that run their cyclic synchronous modes on the SYNC0 interrupt do; default
+    /// false. Needs `dc`.
+    pub sync0_required: bool,
 }
 
 impl Default for CsvDriveConfig {
@@ -102,6 +108,7 @@ impl Default for CsvDriveConfig {
             quick_stop_deceleration: 4_000_000,
             max_speed: 10_000_000,
             dc: true,
+            sync0_required: false,
         }
     }
 }
@@ -900,6 +907,7 @@ impl CsvDrive {
             mailbox_in: (0x1080, 128),
             outputs: (SM2_START, u16::try_from(outputs).unwrap_or(0)),
             inputs: (SM3_START, u16::try_from(inputs).unwrap_or(0)),
+            sync0_required: self.config.sync0_required && self.config.dc,
         }));
     }
 }

@@ -79,6 +79,8 @@ pub const AL_CODE_INVALID_MAILBOX: u16 = 0x0016;
 pub const AL_CODE_INVALID_OUTPUTS: u16 = 0x001D;
 /// AL status code: invalid input configuration (SM3 / input FMMU, ethercat_canopen.md 2.7).
 pub const AL_CODE_INVALID_INPUTS: u16 = 0x001E;
+/// AL status code: invalid DC SYNC configuration (ETG.1000.6 table 11).
+pub const AL_CODE_INVALID_DC_SYNC: u16 = 0x0030;
 /// Support flag: DC supported (bit 2).
 pub const SUPPORT_DC: u16 = 1 << 2;
 /// Support flags of a 64-bit DC device with enhanced SYNC (ethercat_canopen.md 2.4).
@@ -190,6 +192,10 @@ pub struct AlChecks {
     pub outputs: (u16, u16),
     /// SM3 (inputs) start and the length the current TxPDO mapping needs, bytes (0: none).
     pub inputs: (u16, u16),
+    /// Whether OP needs DC SYNC0 running (0x0981 = cyclic + SYNC0 and a SYNC0 cycle time in
+    /// 0x09A0), as drives whose cyclic synchronous modes run on the SYNC0 interrupt do; refused
+    /// with code 0x0030.
+    pub sync0_required: bool,
 }
 
 /// One emulated EtherCAT SubDevice.
@@ -301,6 +307,13 @@ impl Esc {
     /// Whether the support flags (0x0008) advertise distributed clocks.
     pub fn has_dc(&self) -> bool {
         self.u16_at(REG_SUPPORT) & SUPPORT_DC != 0
+    }
+
+    /// Whether SYNC0 is configured to run: 0x0981 has cyclic operation and SYNC0 on and 0x09A0
+    /// holds a cycle time.
+    pub fn sync0_active(&self) -> bool {
+        let activation = self.byte(usize::from(REG_DC_ACTIVATION));
+        activation & 0x03 == 0x03 && self.u32_at(REG_DC_SYNC0_CYCLE) != 0
     }
 
     /// Sets the local time, ns on the caller's clock: DC registers read and latch it.
@@ -673,8 +686,9 @@ impl Esc {
     /// AL control -> AL status (ethercat_canopen.md 2.4, 2.7). Valid transitions: INIT <->
     /// PRE-OP <-> SAFE-OP <-> OP and any state back down; others set the error bit and code
     /// 0x0011. With [`AlChecks`], PRE-OP needs the mailbox SMs and SAFE-OP the process-data SMs
-    /// and FMMUs of the current mapping (codes 0x0016, 0x001D, 0x001E). While the error bit is
-    /// set, only a request carrying the error ack (bit 4) changes state.
+    /// and FMMUs of the current mapping (codes 0x0016, 0x001D, 0x001E), and OP running SYNC0
+    /// where the checks ask for it (0x0030). While the error bit is set, only a request
+    /// carrying the error ack (bit 4) changes state.
     fn al_request(&mut self) {
         let control = self.u16_at(REG_AL_CONTROL);
         let requested = control & 0x000F;
@@ -738,6 +752,9 @@ impl Esc {
             if !self.pd_ok(3, checks.inputs, false) {
                 return Err(AL_CODE_INVALID_INPUTS);
             }
+        }
+        if requested == 8 && current < 8 && checks.sync0_required && !self.sync0_active() {
+            return Err(AL_CODE_INVALID_DC_SYNC);
         }
         Ok(())
     }
