@@ -619,6 +619,66 @@ fn a_dropped_connection_is_disconnected_within_a_bounded_clock_time() {
 }
 
 #[test]
+fn reconnect_opens_a_new_link_and_forgets_the_old_one() {
+    let rig = rig();
+    rig.mock.set_stylus(StylusState {
+        grey: true,
+        ..StylusState::default()
+    });
+    rig.step(Duration::ZERO);
+    assert!(rig.omni.wait_until(IDLE, |s| s.buttons >= 1));
+    let Rig {
+        clock,
+        mock,
+        mut omni,
+        config,
+    } = rig;
+    let before = omni.sample().unwrap();
+    assert!(before.buttons.primary);
+    omni.set_force(Vector3::new(0.0, 0.0, 0.5)).unwrap();
+    mock.drop_connections();
+    assert!(omni.wait_until(IDLE, |s| s.closed.is_some()));
+    assert_eq!(omni.sample().unwrap_err().kind(), ErrorKind::Disconnected);
+    // The old link is gone: every force recorded from here on came over the new one.
+    let forces_before = mock.record().forces.len();
+    // A force queued while the link is down must never go out on the new link.
+    omni.set_force(Vector3::new(0.0, 0.0, 0.7)).unwrap();
+
+    omni.reconnect().unwrap();
+    let (pose, button) = (config.pose_topic.clone(), config.button_topic.clone());
+    assert!(mock.wait_until(IDLE, |r| r.connections == 2
+        && r.subscriptions.iter().filter(|s| s.topic == pose).count() == 2
+        && r.subscriptions.iter().filter(|s| s.topic == button).count() == 2));
+    let stats = omni.stats();
+    assert!(stats.connected && stats.closed.is_none(), "{stats:?}");
+    assert_eq!(stats.reconnects, 1);
+    // Nothing from the old link: no pose yet, so a timeout, not the old sample; and, the
+    // force period long past, this sample() would let a queued force out: there must be none.
+    clock.advance(Duration::from_secs(1));
+    let e = omni.sample().unwrap_err();
+    assert!(matches!(e, RosbridgeError::NoPose { .. }), "{e}");
+    assert_eq!(omni.buttons(), tandem_hal::Buttons::NONE);
+
+    mock.set_stylus(StylusState::default());
+    let published = mock.publish_due();
+    assert!(omni.wait_until(IDLE, |s| s.poses >= published));
+    let after = omni.sample().unwrap();
+    assert!(after.stamp > before.stamp);
+    omni.set_force(Vector3::new(0.0, 0.0, 0.2)).unwrap();
+    assert!(mock.wait_until(IDLE, |r| r.forces.len() > forces_before));
+    // Sent in order on one socket: a stale 0.7 N would come before the 0.2 N.
+    for recorded in &mock.record().forces[forces_before..] {
+        assert!((recorded.force.norm() - 0.2).abs() < 1e-9, "{recorded:?}");
+    }
+
+    // Reconnecting to a server that is gone fails, and leaves the driver disconnected.
+    drop(mock);
+    let e = omni.reconnect().unwrap_err();
+    assert_eq!(e.kind(), ErrorKind::Disconnected, "{e}");
+    assert_eq!(omni.sample().unwrap_err().kind(), ErrorKind::Disconnected);
+}
+
+#[test]
 fn connect_to_nothing_is_disconnected() {
     let port = {
         let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();

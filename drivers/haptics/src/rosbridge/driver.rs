@@ -64,17 +64,20 @@ struct Shared<C> {
 /// force at most `force_rate_hz` times a second. [`sample`](HapticDevice::sample) and
 /// [`set_force`](HapticDevice::set_force) only take a lock and copy: they never wait for the
 /// network. Dropping the driver sends a zero force, unsubscribes, unadvertises and closes.
+///
+/// The driver does not reconnect by itself: a lost link is `Disconnected` (the supervisor
+/// holds the system on it) until [`reconnect`](RosbridgeOmni::reconnect) opens a new one.
 pub struct RosbridgeOmni<C: Clock + 'static = MonotonicClock> {
     shared: Arc<Shared<C>>,
     thread: Option<JoinHandle<()>>,
     info: HapticInfo,
-    url: String,
+    config: RosbridgeOmniConfig,
 }
 
 impl<C: Clock + 'static> core::fmt::Debug for RosbridgeOmni<C> {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.debug_struct("RosbridgeOmni")
-            .field("url", &self.url)
+            .field("url", &self.config.url)
             .field("stats", &self.stats())
             .finish_non_exhaustive()
     }
@@ -91,13 +94,6 @@ impl<C: Clock + 'static> RosbridgeOmni<C> {
     /// [`Closed`](RosbridgeError::Closed) when the server hung up during the opening.
     pub fn connect(config: &RosbridgeOmniConfig, clock: C) -> Result<Self, RosbridgeError> {
         let session = Session::new(config)?;
-        let runtime = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()
-            .map_err(|source| RosbridgeError::Io {
-                operation: "build the rosbridge I/O runtime",
-                source,
-            })?;
         let shared = Arc::new(Shared {
             clock,
             session: Mutex::new(session),
@@ -107,28 +103,7 @@ impl<C: Clock + 'static> RosbridgeOmni<C> {
             wake: Notify::new(),
             stop: AtomicBool::new(false),
         });
-        let (ready_tx, ready_rx) = mpsc::channel();
-        let thread = {
-            let shared = Arc::clone(&shared);
-            let url = config.url.clone();
-            let timeout = config.connect_timeout();
-            std::thread::Builder::new()
-                .name("rosbridge-omni".to_string())
-                .spawn(move || {
-                    runtime.block_on(io_task(&shared, url, timeout, ready_tx));
-                })
-                .map_err(|source| RosbridgeError::Io {
-                    operation: "start the rosbridge I/O thread",
-                    source,
-                })?
-        };
-        let ready = ready_rx.recv().unwrap_or(Err(RosbridgeError::Closed {
-            cause: CloseCause::EndOfStream,
-        }));
-        if let Err(e) = ready {
-            let _ = thread.join();
-            return Err(e);
-        }
+        let thread = spawn_io(&shared, config)?;
         let [hx, hy, hz] = config.workspace_half_extents;
         Ok(RosbridgeOmni {
             shared,
@@ -140,8 +115,42 @@ impl<C: Clock + 'static> RosbridgeOmni<C> {
                 renders_torque: false,
                 rate_hz: config.rate_hz,
             },
-            url: config.url.clone(),
+            config: config.clone(),
         })
+    }
+
+    /// Closes the current link, if it is still open (with the goodbye of a drop: zero force,
+    /// unsubscribe), and opens a new one as [`connect`](RosbridgeOmni::connect) does. The old
+    /// link's pose, buttons and queued force are forgotten, so nothing from before the gap
+    /// comes back as fresh; the counters carry on (`reconnects` counts this).
+    ///
+    /// # Errors
+    /// As [`connect`](RosbridgeOmni::connect); the driver then stays disconnected and
+    /// `reconnect` may be called again.
+    pub fn reconnect(&mut self) -> Result<(), RosbridgeError> {
+        self.halt();
+        self.shared.stop.store(false, Ordering::Release);
+        *self.shared.force.lock() = ForceSlot::default();
+        changed(&self.shared, Session::on_reconnecting);
+        match spawn_io(&self.shared, &self.config) {
+            Ok(thread) => {
+                self.thread = Some(thread);
+                Ok(())
+            }
+            Err(e) => {
+                changed(&self.shared, |s| s.on_close(CloseCause::EndOfStream));
+                Err(e)
+            }
+        }
+    }
+
+    /// Stops the I/O thread and waits for it.
+    fn halt(&mut self) {
+        self.shared.stop.store(true, Ordering::Release);
+        self.shared.wake.notify_one();
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
     }
 
     /// The counters (frames used, malformed, forces sent, link state).
@@ -156,7 +165,7 @@ impl<C: Clock + 'static> RosbridgeOmni<C> {
 
     /// The server's URL.
     pub fn url(&self) -> &str {
-        &self.url
+        &self.config.url
     }
 
     /// Blocks until `done` holds for the counters, or until nothing has changed for `idle`
@@ -218,10 +227,46 @@ impl<C: Clock + 'static> RosbridgeWatch<C> {
 
 impl<C: Clock + 'static> Drop for RosbridgeOmni<C> {
     fn drop(&mut self) {
-        self.shared.stop.store(true, Ordering::Release);
-        self.shared.wake.notify_one();
-        if let Some(thread) = self.thread.take() {
+        self.halt();
+    }
+}
+
+/// Starts the I/O thread on its own current-thread runtime and waits until the link is open
+/// and the opening ops are sent (or it failed, at most `connect_timeout`).
+fn spawn_io<C: Clock + 'static>(
+    shared: &Arc<Shared<C>>,
+    config: &RosbridgeOmniConfig,
+) -> Result<JoinHandle<()>, RosbridgeError> {
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|source| RosbridgeError::Io {
+            operation: "build the rosbridge I/O runtime",
+            source,
+        })?;
+    let (ready_tx, ready_rx) = mpsc::channel();
+    let thread = {
+        let shared = Arc::clone(shared);
+        let url = config.url.clone();
+        let timeout = config.connect_timeout();
+        std::thread::Builder::new()
+            .name("rosbridge-omni".to_string())
+            .spawn(move || {
+                runtime.block_on(io_task(&shared, url, timeout, ready_tx));
+            })
+            .map_err(|source| RosbridgeError::Io {
+                operation: "start the rosbridge I/O thread",
+                source,
+            })?
+    };
+    let ready = ready_rx.recv().unwrap_or(Err(RosbridgeError::Closed {
+        cause: CloseCause::EndOfStream,
+    }));
+    match ready {
+        Ok(()) => Ok(thread),
+        Err(e) => {
             let _ = thread.join();
+            Err(e)
         }
     }
 }

@@ -64,7 +64,9 @@
 //!   `disconnect_after` (default 1 s) on the injected clock, which bounds the detection of a
 //!   half-open TCP connection. Poses that resume on an open socket make samples good again.
 //!
-//! The driver does not reconnect: after `Closed`, drop it and connect anew.
+//! Reconnection is explicit, as for the Haply: the driver does not retry by itself (the
+//! supervisor holds the system on `Disconnected`); [`RosbridgeOmni::reconnect`] closes what is
+//! left of the link and opens a new one, forgetting the old pose, buttons and queued force.
 //!
 //! # Layers
 //! - [`protocol`]: rosbridge v2 ops and the ROS messages, serde, pure; malformed frames are

@@ -48,6 +48,8 @@ pub struct RosbridgeStats {
     pub fragments: u64,
     /// Force messages sent.
     pub forces_sent: u64,
+    /// Links opened again by [`RosbridgeOmni::reconnect`](super::RosbridgeOmni::reconnect).
+    pub reconnects: u64,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -208,6 +210,22 @@ impl Session {
             topic: self.force_topic.clone(),
         });
         ops
+    }
+
+    /// A new link is about to be opened: what the old one said about the stylus is forgotten
+    /// (a pose from before the gap must not come back as fresh, nor a button held), the
+    /// counters stay.
+    pub fn on_reconnecting(&mut self) {
+        self.link = Link::Connecting;
+        self.newest = None;
+        self.velocity = Vector3::zeros();
+        self.angular_velocity = Vector3::zeros();
+        self.twist_seen = false;
+        self.buttons = Buttons::NONE;
+        self.fragments = FragmentAssembler::new();
+        self.stats.connected = false;
+        self.stats.closed = None;
+        self.stats.reconnects += 1;
     }
 
     /// The WebSocket opened at `now`.
