@@ -1,7 +1,11 @@
 //! The driver: the [`Master`] on a [`CanBus`] with an injected clock, as an [`OmniBase`].
 
+use core::time::Duration;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::thread::JoinHandle;
 
+use parking_lot::{Condvar, Mutex};
 use tandem_hal::{
     BaseLimits, BaseState, Clock, ErrorType, MonoTime, MonotonicClock, OmniBase, Twist2,
 };
@@ -23,7 +27,8 @@ pub const MAX_FRAMES_PER_POLL: usize = 1024;
 /// frame, then runs the [`Master`] at the clock's time (configuration, timeouts, and every
 /// `sync_period` the RPDOs and the SYNC). Call it at least every `sync_period` (10 ms by
 /// default) from the control loop. The [`OmniBase`] calls only record what to send; they
-/// never block and do no I/O.
+/// never block and do no I/O. Or hand the base to [`spawn`](CanOpenBase::spawn), which polls
+/// it on its own thread.
 #[derive(Debug)]
 pub struct CanOpenBase<B: CanBus, C: Clock = MonotonicClock> {
     master: Master,
@@ -154,6 +159,167 @@ impl<B: CanBus, C: Clock> CanOpenBase<B, C> {
     /// The driver's clock.
     pub fn clock(&self) -> &C {
         &self.clock
+    }
+}
+
+impl<B, C> CanOpenBase<B, C>
+where
+    B: CanBus + Send + 'static,
+    C: Clock + Send + 'static,
+{
+    /// Hands the base to its own thread, which runs [`poll`](CanOpenBase::poll) every
+    /// `poll_period` on the injected clock (a late poll runs at once; polls missed by a stall
+    /// are skipped, not made up). Keep `poll_period` well under `sync_period` (1 ms is a good
+    /// choice): received frames wait up to one period. The handle is the [`OmniBase`].
+    ///
+    /// # Errors
+    /// [`CanOpenError::Stopped`] when the thread cannot start or `poll_period` is zero.
+    pub fn spawn(self, poll_period: Duration) -> Result<CanOpenBaseHandle<B, C>, CanOpenError> {
+        if poll_period.is_zero() {
+            return Err(CanOpenError::Stopped {
+                reason: "the poll period is zero".to_string(),
+            });
+        }
+        let limits = self.master.limits();
+        let base = Arc::new(Mutex::new(self));
+        let stop = Arc::new((Mutex::new(false), Condvar::new()));
+        let overruns = Arc::new(AtomicU64::new(0));
+        let thread = {
+            let base = Arc::clone(&base);
+            let stop = Arc::clone(&stop);
+            let overruns = Arc::clone(&overruns);
+            std::thread::Builder::new()
+                .name("canopen-poll".to_string())
+                .spawn(move || run_polls(&base, poll_period, &stop, &overruns))
+                .map_err(|e| CanOpenError::Stopped {
+                    reason: format!("cannot start the poll thread: {e}"),
+                })?
+        };
+        Ok(CanOpenBaseHandle {
+            base,
+            limits,
+            stop,
+            overruns,
+            thread: Some(thread),
+        })
+    }
+}
+
+fn run_polls<B: CanBus, C: Clock>(
+    base: &Mutex<CanOpenBase<B, C>>,
+    period: Duration,
+    stop: &(Mutex<bool>, Condvar),
+    overruns: &AtomicU64,
+) {
+    let mut next = base.lock().clock.now();
+    loop {
+        let now = {
+            let mut base = base.lock();
+            // Errors are in the state: state() reports a failed bus until a poll succeeds.
+            let _ = base.poll();
+            base.clock.now()
+        };
+        next = next.saturating_add(period);
+        if now.saturating_duration_since(next) >= period {
+            // A stall: skip the missed polls rather than burst them.
+            overruns.fetch_add(1, Ordering::Relaxed);
+            next = now;
+        }
+        let (lock, wake) = stop;
+        let mut stopped = lock.lock();
+        if *stopped {
+            return;
+        }
+        let remaining = next.saturating_duration_since(now);
+        if !remaining.is_zero() {
+            // Waiting on the stop signal doubles as the poll timer.
+            let _ = wake.wait_for(&mut stopped, remaining);
+        }
+        if *stopped {
+            return;
+        }
+    }
+}
+
+/// The base polled on its own thread (from [`CanOpenBase::spawn`]): the [`OmniBase`] calls
+/// take the base's lock for as long as a [`CanOpenBase`] call takes (they do no I/O).
+/// Dropping it stops the thread.
+#[derive(Debug)]
+pub struct CanOpenBaseHandle<B: CanBus, C: Clock> {
+    base: Arc<Mutex<CanOpenBase<B, C>>>,
+    limits: BaseLimits,
+    stop: Arc<(Mutex<bool>, Condvar)>,
+    overruns: Arc<AtomicU64>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl<B: CanBus, C: Clock> CanOpenBaseHandle<B, C> {
+    /// Runs `f` on the base between two polls (SDO access, the master's view, the bus).
+    pub fn with<R>(&self, f: impl FnOnce(&mut CanOpenBase<B, C>) -> R) -> R {
+        f(&mut self.base.lock())
+    }
+
+    /// The master's counters.
+    pub fn stats(&self) -> MasterStats {
+        self.base.lock().stats()
+    }
+
+    /// Polls the thread skipped because it woke a whole period late (VM or scheduler stalls).
+    pub fn overruns(&self) -> u64 {
+        self.overruns.load(Ordering::Relaxed)
+    }
+
+    /// Stops the poll thread, waits for it, and gives the base back.
+    pub fn stop(mut self) -> Option<CanOpenBase<B, C>> {
+        self.halt();
+        let base = Arc::clone(&self.base);
+        drop(self);
+        Arc::into_inner(base).map(Mutex::into_inner)
+    }
+
+    fn halt(&mut self) {
+        let (lock, wake) = &*self.stop;
+        *lock.lock() = true;
+        wake.notify_all();
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+impl<B: CanBus, C: Clock> Drop for CanOpenBaseHandle<B, C> {
+    fn drop(&mut self) {
+        self.halt();
+    }
+}
+
+impl<B: CanBus, C: Clock> ErrorType for CanOpenBaseHandle<B, C> {
+    type Error = CanOpenError;
+}
+
+impl<B: CanBus, C: Clock> OmniBase for CanOpenBaseHandle<B, C> {
+    fn set_twist(&mut self, twist: Twist2) -> Result<(), CanOpenError> {
+        self.base.lock().set_twist(twist)
+    }
+
+    fn state(&mut self) -> Result<BaseState, CanOpenError> {
+        self.base.lock().state()
+    }
+
+    fn enable(&mut self) -> Result<(), CanOpenError> {
+        self.base.lock().enable()
+    }
+
+    fn disable(&mut self) -> Result<(), CanOpenError> {
+        self.base.lock().disable()
+    }
+
+    fn quick_stop(&mut self) -> Result<(), CanOpenError> {
+        self.base.lock().quick_stop()
+    }
+
+    fn limits(&self) -> BaseLimits {
+        self.limits
     }
 }
 

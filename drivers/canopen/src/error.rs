@@ -15,6 +15,12 @@ pub enum CanOpenError {
     /// The configuration is unusable.
     #[error("CANopen base configuration: {0}")]
     Config(#[from] InvalidConfig),
+    /// The poll thread of a spawned base could not start.
+    #[error("CANopen base: the poll thread: {reason}")]
+    Stopped {
+        /// Why.
+        reason: String,
+    },
     /// The transport failed.
     #[error("CANopen base: the CAN bus failed while {operation}")]
     Bus {
@@ -103,7 +109,7 @@ impl tandem_hal::Error for CanOpenError {
             CanOpenError::Config(_) | CanOpenError::NotReady { .. } => ErrorKind::Rejected,
             CanOpenError::Bus { kind, .. } => *kind,
             CanOpenError::Command(source) => tandem_hal::Error::kind(source),
-            CanOpenError::NodeLost { .. } => ErrorKind::Disconnected,
+            CanOpenError::NodeLost { .. } | CanOpenError::Stopped { .. } => ErrorKind::Disconnected,
             CanOpenError::Configuration { source, .. } => match source {
                 SdoError::Timeout { .. } => ErrorKind::Disconnected,
                 _ => ErrorKind::Protocol,

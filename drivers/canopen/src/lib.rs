@@ -17,7 +17,7 @@ pub mod sdo;
 
 pub use bus::{BusError, BusStats, CanBus, MemBus, MemEndpoint, SocketCanBus, UdpBus};
 pub use config::{CanOpenBaseConfig, WheelConfig};
-pub use driver::{CanOpenBase, MAX_FRAMES_PER_POLL};
+pub use driver::{CanOpenBase, CanOpenBaseHandle, MAX_FRAMES_PER_POLL};
 pub use emcy::Emcy;
 pub use emulator::{CanOpenDriveEmulator, DriveEmulatorConfig, DriveNode};
 pub use error::CanOpenError;

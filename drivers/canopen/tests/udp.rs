@@ -136,3 +136,69 @@ fn a_learning_bus_answers_whoever_talks_to_it() {
     }
     assert!(deaf.peers().is_empty());
 }
+
+#[test]
+#[allow(clippy::disallowed_methods)] // A bound on the wait, not a timing assertion.
+fn the_spawned_base_polls_itself() {
+    // Wall-clock pacing: only behaviour is asserted (it configures, enables, drives, stops),
+    // never timing.
+    let clock = tandem_hal::MonotonicClock::new();
+    let config = CanOpenBaseConfig::default();
+    let mut master_bus = UdpBus::bind(loopback()).unwrap();
+    let master_addr = master_bus.local_addr().unwrap();
+    let mut drives: Vec<_> = config
+        .nodes
+        .iter()
+        .map(|&n| {
+            let bus = UdpBus::with_peers(loopback(), &[master_addr]).unwrap();
+            master_bus.add_peer(bus.local_addr().unwrap());
+            CanOpenDriveEmulator::new(bus, DriveEmulatorConfig::new(n)).unwrap()
+        })
+        .collect();
+    let mut handle = CanOpenBase::new(master_bus, clock, &config)
+        .unwrap()
+        .spawn(Duration::from_millis(1))
+        .unwrap();
+    let began = std::time::Instant::now();
+    // The drives are stepped here; the base polls on its own thread.
+    let mut until = |what: &str, done: &mut dyn FnMut() -> bool| {
+        while !done() {
+            assert!(began.elapsed() < Duration::from_secs(60), "{what}");
+            for d in &mut drives {
+                d.step(clock.now()).unwrap();
+            }
+            std::thread::yield_now();
+        }
+    };
+    until("operational", &mut || {
+        handle.with(|b| b.master().all_operational())
+    });
+    handle.enable().unwrap();
+    until("enabled", &mut || {
+        handle.state().is_ok_and(|s| s.drive.enabled)
+    });
+    let twist = Twist2::new(0.2, 0.0, 0.1);
+    handle.set_twist(twist).unwrap();
+    until("at speed", &mut || {
+        handle.state().is_ok_and(|s| {
+            (s.twist.vx - twist.vx).abs() < 1e-3 && (s.twist.wz - twist.wz).abs() < 1e-3
+        })
+    });
+    handle.quick_stop().unwrap();
+    until("stopped", &mut || {
+        handle
+            .state()
+            .is_ok_and(|s| s.twist.linear_speed() < 1e-6 && s.drive.quick_stop)
+    });
+    assert!(handle.stats().tpdos > 0);
+    let mut base = handle.stop().expect("the base back");
+    assert!(base.state().is_ok());
+}
+
+#[test]
+fn spawning_with_no_poll_period_is_refused() {
+    let bus = tandem_canopen::MemBus::new().endpoint();
+    let base = CanOpenBase::new(bus, ManualClock::new(), &CanOpenBaseConfig::default()).unwrap();
+    let err = base.spawn(Duration::ZERO).unwrap_err();
+    assert!(err.to_string().contains("poll period"), "{err}");
+}
