@@ -8,7 +8,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use tandem_ethercat::{EthercatBaseConfig, SubDeviceInfo, Transport, scan};
+use tandem_cli::sdo_value::{ObjectAddress, SdoType, hex};
+use tandem_ethercat::{
+    EthercatBaseConfig, SubDeviceInfo, Transport, scan, sdo_download, sdo_upload,
+};
 use tandem_hal::{Clock, MonotonicClock};
 use tandem_sim::ethercat::{CsvDriveConfig, EmulatedChain, RawEthernet, serve_raw};
 
@@ -37,6 +40,10 @@ pub enum EcatCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Read or write one object of one SubDevice by CoE SDO, after discovering the line (it is
+    /// left in PRE-OP, where drives take their configuration). Needs root or CAP_NET_RAW.
+    #[command(subcommand)]
+    Sdo(SdoCommand),
     /// Answer as a chain of emulated CiA 402 CSV drives on a network interface (one end of a
     /// veth pair, the master on the other), until Ctrl-C. Needs root or CAP_NET_RAW.
     Emulate {
@@ -63,6 +70,131 @@ pub enum EcatCommand {
         #[arg(long = "for", value_name = "SECONDS")]
         run_for: Option<f64>,
     },
+}
+
+/// `tandem ecat sdo` subcommands.
+#[derive(Debug, clap::Subcommand)]
+pub enum SdoCommand {
+    /// Upload (read) an object: `tandem ecat sdo read --iface IF 0x6061 --type i8`.
+    Read {
+        #[command(flatten)]
+        target: SdoTarget,
+        /// How to show the bytes.
+        #[arg(long = "type", value_enum, default_value = "hex")]
+        value_type: SdoType,
+        /// Print JSON: position, object, type, value and the raw bytes.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Download (write) an object, 1, 2 or 4 bytes (ethercrab writes expedited transfers
+    /// only): `tandem ecat sdo write --iface IF 0x6085 --type u32 4000000`.
+    Write {
+        #[command(flatten)]
+        target: SdoTarget,
+        /// How to read VALUE.
+        #[arg(long = "type", value_enum)]
+        value_type: SdoType,
+        /// The value, in the given type (integers decimal or 0x-hexadecimal).
+        #[arg(allow_hyphen_values = true)]
+        value: String,
+    },
+}
+
+/// Which object of which SubDevice.
+#[derive(Debug, clap::Args)]
+pub struct SdoTarget {
+    /// The network interface of the EtherCAT line.
+    #[arg(long, value_name = "IFACE")]
+    iface: String,
+    /// The SubDevice's position in the chain, from 0 (as `tandem ecat scan` lists them).
+    #[arg(long, default_value_t = 0, value_name = "N")]
+    position: usize,
+    /// The object: `INDEX[:SUB]`, decimal or 0x-hexadecimal (`0x1018:2`; SUB defaults to 0).
+    object: ObjectAddress,
+    /// How long each frame may take to come back, ms.
+    #[arg(long, default_value_t = 30, value_name = "MS")]
+    timeout_ms: u64,
+}
+
+impl SdoTarget {
+    fn config(&self) -> EthercatBaseConfig {
+        let mut config = EthercatBaseConfig::default();
+        config.interface.clone_from(&self.iface);
+        config.dc_sync_iterations = 0;
+        config.pdu_timeout = Duration::from_millis(self.timeout_ms.max(1)).as_secs_f64();
+        config
+    }
+}
+
+fn sdo(command: SdoCommand) -> anyhow::Result<()> {
+    let clock = MonotonicClock::new();
+    match command {
+        SdoCommand::Read {
+            target,
+            value_type,
+            json,
+        } => {
+            let object = target.object;
+            let bytes = sdo_upload(
+                Transport::Interface(target.iface.clone()),
+                &clock,
+                &target.config(),
+                target.position,
+                object.index,
+                object.sub,
+            )
+            .with_context(|| {
+                format!(
+                    "reading {object} of SubDevice {} on {}",
+                    target.position, target.iface
+                )
+            })?;
+            let value = value_type
+                .decode(&bytes)
+                .map_err(|e| anyhow::anyhow!("{object}: {e}"))?;
+            if json {
+                let report = serde_json::json!({
+                    "position": target.position,
+                    "index": object.index,
+                    "sub": object.sub,
+                    "type": format!("{value_type:?}").to_lowercase(),
+                    "value": value,
+                    "raw": hex(&bytes),
+                });
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                println!("{object} = {value}");
+            }
+            Ok(())
+        }
+        SdoCommand::Write {
+            target,
+            value_type,
+            value,
+        } => {
+            let object = target.object;
+            let bytes = value_type
+                .encode(&value)
+                .map_err(|e| anyhow::anyhow!("VALUE: {e}"))?;
+            sdo_download(
+                Transport::Interface(target.iface.clone()),
+                &clock,
+                &target.config(),
+                target.position,
+                object.index,
+                object.sub,
+                &bytes,
+            )
+            .with_context(|| {
+                format!(
+                    "writing {object} of SubDevice {} on {}",
+                    target.position, target.iface
+                )
+            })?;
+            eprintln!("{object} <- {} ({})", value.trim(), hex(&bytes));
+            Ok(())
+        }
+    }
 }
 
 /// What the emulated drives are.
@@ -101,6 +233,7 @@ pub fn run(command: EcatCommand) -> anyhow::Result<()> {
                 .with_context(|| format!("scanning {iface}"))?;
             print_subdevices(&found, json)
         }
+        EcatCommand::Sdo(command) => sdo(command),
         EcatCommand::Emulate {
             iface,
             drives,

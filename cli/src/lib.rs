@@ -4,4 +4,5 @@
 pub mod config;
 pub mod kin;
 pub mod report;
+pub mod sdo_value;
 pub mod study;

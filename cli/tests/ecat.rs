@@ -17,9 +17,10 @@ fn tandem() -> Command {
     Command::new(env!("CARGO_BIN_EXE_tandem"))
 }
 
-/// `tandem ecat emulate ARGS` in a namespace, `tandem ecat scan --json` across the veth pair;
-/// `None` where the kernel forbids namespaces and `TANDEM_NETNS_OPTIONAL=1` allows skipping.
-fn emulate_and_scan(name: &str, args: &[&str]) -> Option<Vec<serde_json::Value>> {
+/// Runs `work` on the master end of a veth pair whose other end, in a namespace, has
+/// `tandem ecat emulate ARGS` answering; `None` where the kernel forbids namespaces and
+/// `TANDEM_NETNS_OPTIONAL=1` allows skipping.
+fn with_emulator<T>(name: &str, args: &[&str], work: impl FnOnce(&str) -> T) -> Option<T> {
     let _one_at_a_time = serial();
     let ns = veth_or_loud(name)?;
     let mut emulator = Command::new("ip")
@@ -48,20 +49,84 @@ fn emulate_and_scan(name: &str, args: &[&str]) -> Option<Vec<serde_json::Value>>
         .read_line(&mut line)
         .unwrap();
     assert!(line.contains("emulated CiA 402 CSV drives"), "{line}");
-    let out = tandem()
-        .args(["ecat", "scan", "--iface", ns.master_iface(), "--json"])
-        .args(["--timeout-ms", "2000"])
-        .output()
-        .unwrap();
+    let result = work(ns.master_iface());
     let _ = emulator.kill();
     let _ = emulator.wait();
+    Some(result)
+}
+
+/// `tandem ARGS`, which must succeed; its standard output.
+fn tandem_ok(args: &[&str]) -> String {
+    let out = tandem().args(args).output().unwrap();
     assert!(
         out.status.success(),
-        "{}",
+        "tandem {args:?}: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let found: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    Some(found.as_array().unwrap().clone())
+    String::from_utf8(out.stdout).unwrap()
+}
+
+/// `tandem ecat emulate ARGS` in a namespace, `tandem ecat scan --json` across the veth pair.
+fn emulate_and_scan(name: &str, args: &[&str]) -> Option<Vec<serde_json::Value>> {
+    with_emulator(name, args, |master| {
+        let out = tandem_ok(&[
+            "ecat",
+            "scan",
+            "--iface",
+            master,
+            "--json",
+            "--timeout-ms",
+            "2000",
+        ]);
+        let found: serde_json::Value = serde_json::from_str(&out).unwrap();
+        found.as_array().unwrap().clone()
+    })
+}
+
+#[test]
+fn sdo_read_and_write_reach_one_emulated_drive() {
+    with_emulator("ecat-sdo", &["--drives", "2"], |master| {
+        let sdo = |op: &str, rest: &[&str]| {
+            let mut args = vec!["ecat", "sdo", op, "--iface", master, "--timeout-ms", "2000"];
+            args.extend_from_slice(rest);
+            args.iter().map(|a| (*a).to_string()).collect::<Vec<_>>()
+        };
+        let run = |args: Vec<String>| {
+            let args: Vec<&str> = args.iter().map(String::as_str).collect();
+            tandem_ok(&args)
+        };
+        let product = run(sdo("read", &["0x1018:2", "--type", "u32"]));
+        assert_eq!(product.trim(), "0x1018:02 = 198948 (0x00030924)");
+        run(sdo(
+            "write",
+            &["--position", "1", "0x6085", "--type", "u32", "1234"],
+        ));
+        let json = run(sdo(
+            "read",
+            &["--position", "1", "0x6085:0", "--type", "u32", "--json"],
+        ));
+        let report: serde_json::Value = serde_json::from_str(&json).unwrap();
+        assert_eq!(report["position"], 1);
+        assert_eq!(report["index"], 0x6085);
+        assert_eq!(report["value"], "1234 (0x000004d2)");
+        assert_eq!(report["raw"], "d2 04 00 00");
+        let name = run(sdo("read", &["0x1008", "--type", "string"]));
+        assert!(name.contains("tandem CSV drive"), "{name}");
+
+        let args = sdo("read", &["0x2345"]);
+        let out = tandem().args(&args).output().unwrap();
+        assert!(!out.status.success());
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            stderr.contains("0x2345") && stderr.contains("aborted"),
+            "{stderr}"
+        );
+        let args = sdo("read", &["--position", "2", "0x1000"]);
+        let out = tandem().args(&args).output().unwrap();
+        assert!(!out.status.success());
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains("no SubDevice at position 2"), "{stderr}");
+    });
 }
 
 #[test]
@@ -124,4 +189,22 @@ fn the_errors_name_what_is_wrong() {
         .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("0xZZ"));
+    // SDO arguments are checked before any interface is opened.
+    for (args, named) in [
+        (
+            vec!["ecat", "sdo", "read", "--iface", "lo", "0x1018:300"],
+            "0xFF",
+        ),
+        (
+            vec![
+                "ecat", "sdo", "write", "--iface", "lo", "0x6060", "--type", "i8", "200",
+            ],
+            "200",
+        ),
+    ] {
+        let out = tandem().args(&args).output().unwrap();
+        assert!(!out.status.success());
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains(named), "{args:?}: {stderr}");
+    }
 }

@@ -113,6 +113,20 @@ pub enum EthercatError {
         /// ETG.1000.6's name for the code.
         meaning: String,
     },
+    /// No SubDevice at the position asked for.
+    #[error("EtherCAT: no SubDevice at position {position}: the chain has {found}")]
+    NoSuchSubDevice {
+        /// The position asked for, from 0.
+        position: usize,
+        /// SubDevices found.
+        found: usize,
+    },
+    /// An SDO download of a length ethercrab cannot write.
+    #[error("EtherCAT: an SDO download of {len} bytes; ethercrab writes 1, 2 or 4 (expedited)")]
+    SdoLength {
+        /// The length asked for.
+        len: usize,
+    },
     /// The working counter of the cyclic exchange was wrong: a SubDevice is gone or not in OP.
     /// The base quick-stops and refuses motion until `enable`.
     #[error("EtherCAT: working counter {got}, expected {expected}: a SubDevice is lost or left OP")]
@@ -154,7 +168,10 @@ pub enum EthercatError {
 impl tandem_hal::Error for EthercatError {
     fn kind(&self) -> ErrorKind {
         match self {
-            EthercatError::Config(_) | EthercatError::NotReady { .. } => ErrorKind::Rejected,
+            EthercatError::Config(_)
+            | EthercatError::NotReady { .. }
+            | EthercatError::NoSuchSubDevice { .. }
+            | EthercatError::SdoLength { .. } => ErrorKind::Rejected,
             EthercatError::Interface { .. } | EthercatError::Stopped { .. } => {
                 ErrorKind::Disconnected
             }

@@ -305,6 +305,82 @@ fn scan_lists_identity_name_and_state() {
     assert_eq!(found[0].name, CsvDriveConfig::default().name);
 }
 
+fn in_process(chain: &Arc<Mutex<EmulatedChain>>, clock: &ManualClock) -> Transport {
+    let chain = Arc::clone(chain);
+    let clock = clock.clone();
+    Transport::custom(move |tx, rx| {
+        InProcessLink::spawn(tx, rx, chain, clock).map(|link| Box::new(link) as _)
+    })
+}
+
+#[test]
+fn sdo_upload_and_download_reach_one_drive_of_the_chain() {
+    use tandem_ethercat::{sdo_download, sdo_upload};
+    let clock = ManualClock::new();
+    let chain = Arc::new(Mutex::new(EmulatedChain::csv_drives(3)));
+    let upload = |position, index, sub| {
+        sdo_upload(
+            in_process(&chain, &clock),
+            &clock,
+            &config(),
+            position,
+            index,
+            sub,
+        )
+    };
+    // Expedited: the identity object.
+    assert_eq!(upload(0, 0x1018, 1).unwrap(), 0x9Au32.to_le_bytes());
+    assert_eq!(upload(2, 0x1018, 4).unwrap(), 3u32.to_le_bytes());
+    // Normal: the name.
+    assert_eq!(
+        upload(1, 0x1008, 0).unwrap(),
+        CsvDriveConfig::default().name.as_bytes()
+    );
+    // Download, read back on the drive written and only there.
+    sdo_download(
+        in_process(&chain, &clock),
+        &clock,
+        &config(),
+        1,
+        0x6085,
+        0,
+        &123_456u32.to_le_bytes(),
+    )
+    .unwrap();
+    assert_eq!(upload(1, 0x6085, 0).unwrap(), 123_456u32.to_le_bytes());
+    assert_ne!(upload(0, 0x6085, 0).unwrap(), 123_456u32.to_le_bytes());
+
+    let err = upload(0, 0x2345, 0).unwrap_err();
+    let text = err.to_string();
+    assert!(
+        text.contains("0x2345") && text.contains("SDO upload"),
+        "{text}"
+    );
+    let err = upload(3, 0x1000, 0).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            EthercatError::NoSuchSubDevice {
+                position: 3,
+                found: 3
+            }
+        ),
+        "{err}"
+    );
+    assert_eq!(err.kind(), ErrorKind::Rejected);
+    let err = sdo_download(
+        in_process(&chain, &clock),
+        &clock,
+        &config(),
+        0,
+        0x6085,
+        0,
+        &[1, 2, 3],
+    )
+    .unwrap_err();
+    assert!(matches!(err, EthercatError::SdoLength { len: 3 }), "{err}");
+}
+
 /// The base shared between the contract (which commands it) and the harness (which runs
 /// its cycles on the manual clock).
 struct SharedBase(Rc<RefCell<Rig>>);
