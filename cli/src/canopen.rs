@@ -8,8 +8,10 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use tandem_canopen::{
-    CanBus, CanOpenDriveEmulator, DriveEmulatorConfig, MemBus, NodeInfo, SocketCanBus, UdpBus, scan,
+    CanBus, CanOpenDriveEmulator, DriveEmulatorConfig, MemBus, NodeId, NodeInfo, SocketCanBus,
+    UdpBus, read_object, scan, write_object,
 };
+use tandem_cli::sdo_value::{ObjectAddress, SdoType, hex};
 use tandem_hal::{Clock, MonotonicClock};
 
 use crate::drone::interrupt_flag;
@@ -28,6 +30,9 @@ pub enum CanOpenCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Read or write one object of one node by SDO (expedited or segmented).
+    #[command(subcommand)]
+    Sdo(CanSdoCommand),
     /// Emulate CiA 402 CSV drives on a UDP-encapsulated bus (this kernel has no CAN), until
     /// Ctrl-C; they answer whoever sends them frames.
     Emulate {
@@ -41,6 +46,48 @@ pub enum CanOpenCommand {
         #[arg(long = "for", value_name = "SECONDS")]
         run_for: Option<f64>,
     },
+}
+
+/// `tandem canopen sdo` subcommands.
+#[derive(Debug, clap::Subcommand)]
+pub enum CanSdoCommand {
+    /// Upload (read) an object: `tandem canopen sdo read --udp-peer ADDR --node 2 0x6061 --type i8`.
+    Read {
+        #[command(flatten)]
+        target: CanSdoTarget,
+        /// How to show the bytes.
+        #[arg(long = "type", value_enum, default_value = "hex")]
+        value_type: SdoType,
+        /// Print JSON: node, object, type, value and the raw bytes.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Download (write) an object: `tandem canopen sdo write --can can0 --node 2 0x6085 --type u32 4000000`.
+    Write {
+        #[command(flatten)]
+        target: CanSdoTarget,
+        /// How to read VALUE.
+        #[arg(long = "type", value_enum)]
+        value_type: SdoType,
+        /// The value, in the given type (integers decimal or 0x-hexadecimal).
+        #[arg(allow_hyphen_values = true)]
+        value: String,
+    },
+}
+
+/// Which object of which node, on which bus.
+#[derive(Debug, clap::Args)]
+pub struct CanSdoTarget {
+    #[command(flatten)]
+    bus: BusArgs,
+    /// The node id, 1 to 127.
+    #[arg(long, value_name = "ID", value_parser = clap::value_parser!(u8).range(1..=127))]
+    node: u8,
+    /// The object: `INDEX[:SUB]`, decimal or 0x-hexadecimal (`0x1018:2`; SUB defaults to 0).
+    object: ObjectAddress,
+    /// How long the node may take to answer each request, ms.
+    #[arg(long, default_value_t = 200, value_name = "MS")]
+    timeout_ms: u64,
 }
 
 /// Which bus: SocketCAN (`--can IFACE`) or CAN over UDP (`--udp-peer ADDR`).
@@ -80,12 +127,80 @@ pub fn run(command: CanOpenCommand) -> anyhow::Result<()> {
             };
             print_nodes(&nodes, json)
         }
+        CanOpenCommand::Sdo(command) => {
+            let bus = match &command {
+                CanSdoCommand::Read { target, .. } | CanSdoCommand::Write { target, .. } => {
+                    target.bus.clone()
+                }
+            };
+            match (&bus.can, bus.udp_peer.is_empty()) {
+                (Some(iface), _) => sdo(&mut SocketCanBus::open(iface)?, &command),
+                (None, false) => sdo(
+                    &mut UdpBus::with_peers(bus.udp_bind, &bus.udp_peer)?,
+                    &command,
+                ),
+                (None, true) => bail!("which bus? --can IFACE or --udp-peer ADDR:PORT"),
+            }
+        }
         CanOpenCommand::Emulate {
             bind,
             nodes,
             run_for,
         } => emulate(bind, &nodes, run_for),
     }
+}
+
+fn sdo<B>(bus: &mut B, command: &CanSdoCommand) -> anyhow::Result<()>
+where
+    B: CanBus,
+    B::Error: std::error::Error + Send + Sync + 'static,
+{
+    let clock = MonotonicClock::new();
+    match command {
+        CanSdoCommand::Read {
+            target,
+            value_type,
+            json,
+        } => {
+            let object = target.object;
+            let node = NodeId::new(target.node)?;
+            let timeout = Duration::from_millis(target.timeout_ms.max(1));
+            let bytes = read_object(bus, &clock, node, object.index, object.sub, timeout)?
+                .with_context(|| format!("reading {object} of node {}", target.node))?;
+            let value = value_type
+                .decode(&bytes)
+                .map_err(|e| anyhow::anyhow!("{object}: {e}"))?;
+            if *json {
+                let report = serde_json::json!({
+                    "node": target.node,
+                    "index": object.index,
+                    "sub": object.sub,
+                    "type": format!("{value_type:?}").to_lowercase(),
+                    "value": value,
+                    "raw": hex(&bytes),
+                });
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                println!("{object} = {value}");
+            }
+        }
+        CanSdoCommand::Write {
+            target,
+            value_type,
+            value,
+        } => {
+            let object = target.object;
+            let node = NodeId::new(target.node)?;
+            let timeout = Duration::from_millis(target.timeout_ms.max(1));
+            let bytes = value_type
+                .encode(value)
+                .map_err(|e| anyhow::anyhow!("VALUE: {e}"))?;
+            write_object(bus, &clock, node, object.index, object.sub, &bytes, timeout)?
+                .with_context(|| format!("writing {object} of node {}", target.node))?;
+            eprintln!("{object} <- {} ({})", value.trim(), hex(&bytes));
+        }
+    }
+    Ok(())
 }
 
 fn print_nodes(nodes: &[NodeInfo], json: bool) -> anyhow::Result<()> {

@@ -14,10 +14,11 @@ fn tandem() -> Command {
     Command::new(env!("CARGO_BIN_EXE_tandem"))
 }
 
-#[test]
-fn scan_finds_the_emulated_drives() {
+/// `tandem canopen emulate ARGS` in its own process, and the UDP address it prints.
+fn emulator(args: &[&str]) -> (std::process::Child, String) {
     let mut emulator = tandem()
-        .args(["canopen", "emulate", "--nodes", "2,7", "--for", "30"])
+        .args(["canopen", "emulate", "--for", "30"])
+        .args(args)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -31,6 +32,12 @@ fn scan_finds_the_emulated_drives() {
         .chars()
         .take_while(|c| !c.is_whitespace())
         .collect();
+    (emulator, address)
+}
+
+#[test]
+fn scan_finds_the_emulated_drives() {
+    let (mut emulator, address) = emulator(&["--nodes", "2,7"]);
     let out = tandem()
         .args(["canopen", "scan", "--udp-peer", &address, "--json"])
         .output()
@@ -52,6 +59,58 @@ fn scan_finds_the_emulated_drives() {
     assert_eq!(ids, [2, 7]);
     assert_eq!(nodes[0]["device_type"].as_u64().unwrap() & 0xffff, 402);
     assert_eq!(nodes[1]["identity"][3], 7);
+}
+
+#[test]
+fn sdo_read_and_write_reach_one_emulated_node() {
+    let (mut emulator, address) = emulator(&["--nodes", "2,7"]);
+    let sdo = |op: &str, rest: &[&str]| {
+        tandem()
+            .args([
+                "canopen",
+                "sdo",
+                op,
+                "--udp-peer",
+                &address,
+                "--timeout-ms",
+                "2000",
+            ])
+            .args(rest)
+            .output()
+            .unwrap()
+    };
+    let ok = |out: std::process::Output| {
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8(out.stdout).unwrap()
+    };
+    let serial = ok(sdo("read", &["--node", "7", "0x1018:4", "--type", "u32"]));
+    let name = ok(sdo("read", &["--node", "2", "0x1008", "--type", "string"]));
+    ok(sdo(
+        "write",
+        &["--node", "7", "0x6085", "--type", "u32", "0x1234"],
+    ));
+    let back = ok(sdo(
+        "read",
+        &["--node", "7", "0x6085", "--type", "u32", "--json"],
+    ));
+    let missing = sdo("read", &["--node", "2", "0x2345:1"]);
+    let _ = emulator.kill();
+    let _ = emulator.wait();
+    assert_eq!(serial.trim(), "0x1018:04 = 7 (0x00000007)");
+    assert_eq!(name.trim(), "0x1008:00 = tandem CiA 402 drive emulator");
+    let back: serde_json::Value = serde_json::from_str(&back).unwrap();
+    assert_eq!(back["node"], 7);
+    assert_eq!(back["raw"], "34 12 00 00");
+    assert!(!missing.status.success());
+    let stderr = String::from_utf8_lossy(&missing.stderr);
+    assert!(
+        stderr.contains("0x2345:01") && stderr.contains("node 2"),
+        "{stderr}"
+    );
 }
 
 #[test]

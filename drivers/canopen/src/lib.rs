@@ -24,5 +24,5 @@ pub use error::CanOpenError;
 pub use frame::{CanFrame, FrameError, NodeId};
 pub use master::{DriveInfo, Master, MasterStats, NodePhase};
 pub use nmt::{HeartbeatConsumer, Liveness, NmtCommand, NmtState, SyncProducer};
-pub use scan::{NodeInfo, Scanner, scan};
+pub use scan::{NodeInfo, Scanner, read_object, scan, write_object};
 pub use sdo::{SdoAbortCode, SdoClient, SdoError, SdoOutcome, SdoStep};

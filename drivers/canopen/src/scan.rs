@@ -9,7 +9,7 @@ use tandem_hal::{Clock, MonoTime};
 
 use crate::bus::CanBus;
 use crate::frame::{CanFrame, NodeId};
-use crate::sdo::{SdoClient, SdoOutcome, SdoStep};
+use crate::sdo::{SdoClient, SdoError, SdoOutcome, SdoStep};
 
 /// What a scan learnt about one node.
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize)]
@@ -203,4 +203,80 @@ pub fn scan<B: CanBus, C: Clock>(
         std::hint::spin_loop();
     }
     Ok(scanner.found().cloned().collect())
+}
+
+/// One SDO transfer with `node`, blocking: sends `request` and spins on `bus` until the
+/// answer (segments included) or the client's timeout. For bring-up tools
+/// (`tandem canopen sdo`), never for a control loop.
+fn transfer<B: CanBus, C: Clock>(
+    bus: &mut B,
+    clock: &C,
+    client: &mut SdoClient,
+    request: CanFrame,
+) -> Result<Result<SdoOutcome, SdoError>, B::Error> {
+    bus.send(&request)?;
+    loop {
+        while let Some(frame) = bus.try_recv()? {
+            let step = client.handle(&frame, clock.now());
+            if let Some(next) = &step.send {
+                bus.send(next)?;
+            }
+            if let Some(done) = step.done {
+                return Ok(done);
+            }
+        }
+        let step = client.poll(clock.now());
+        if let Some(abort) = &step.send {
+            bus.send(abort)?;
+        }
+        if let Some(done) = step.done {
+            return Ok(done);
+        }
+        std::hint::spin_loop();
+    }
+}
+
+/// Reads object `index`:`sub` of `node` by SDO upload (expedited or segmented), waiting at
+/// most `timeout` for each answer. Blocking, for bring-up tools.
+///
+/// # Errors
+/// The bus's error outside; inside, the [`SdoError`] (an abort with its code, a timeout).
+pub fn read_object<B: CanBus, C: Clock>(
+    bus: &mut B,
+    clock: &C,
+    node: NodeId,
+    index: u16,
+    sub: u8,
+    timeout: Duration,
+) -> Result<Result<Vec<u8>, SdoError>, B::Error> {
+    let mut client = SdoClient::new(node, timeout);
+    let request = match client.upload(index, sub, clock.now()) {
+        Ok(request) => request,
+        Err(e) => return Ok(Err(e)),
+    };
+    Ok(transfer(bus, clock, &mut client, request)?.map(|outcome| outcome.data().to_vec()))
+}
+
+/// Writes `data` (little-endian for numbers) to object `index`:`sub` of `node` by SDO
+/// download (expedited up to 4 bytes, segmented beyond), waiting at most `timeout` for each
+/// answer. Blocking, for bring-up tools.
+///
+/// # Errors
+/// The bus's error outside; inside, the [`SdoError`] (an abort with its code, a timeout, no
+/// data).
+pub fn write_object<B: CanBus, C: Clock>(
+    bus: &mut B,
+    clock: &C,
+    node: NodeId,
+    index: u16,
+    sub: u8,
+    data: &[u8],
+    timeout: Duration,
+) -> Result<Result<(), SdoError>, B::Error> {
+    let mut client = SdoClient::new(node, timeout);
+    let request = match client.download(index, sub, data, clock.now()) {
+        Ok(request) => request,
+        Err(e) => return Ok(Err(e)),
+    };
+    Ok(transfer(bus, clock, &mut client, request)?.map(|_| ()))
 }
