@@ -11,7 +11,7 @@ use tandem_canopen::{
     CanBus, CanOpenDriveEmulator, DriveEmulatorConfig, MemBus, NodeId, NodeInfo, SocketCanBus,
     UdpBus, read_object, scan, write_object,
 };
-use tandem_cli::sdo_value::{ObjectAddress, SdoType, hex};
+use tandem_cli::sdo_value::{ObjectAddress, SdoType, hex, show_read};
 use tandem_hal::{Clock, MonotonicClock};
 
 use crate::drone::interrupt_flag;
@@ -167,22 +167,10 @@ where
             let timeout = Duration::from_millis(target.timeout_ms.max(1));
             let bytes = read_object(bus, &clock, node, object.index, object.sub, timeout)?
                 .with_context(|| format!("reading {object} of node {}", target.node))?;
-            let value = value_type
-                .decode(&bytes)
-                .map_err(|e| anyhow::anyhow!("{object}: {e}"))?;
-            if *json {
-                let report = serde_json::json!({
-                    "node": target.node,
-                    "index": object.index,
-                    "sub": object.sub,
-                    "type": format!("{value_type:?}").to_lowercase(),
-                    "value": value,
-                    "raw": hex(&bytes),
-                });
-                println!("{}", serde_json::to_string_pretty(&report)?);
-            } else {
-                println!("{object} = {value}");
-            }
+            let owner = ("node", u64::from(target.node));
+            let shown =
+                show_read(owner, object, *value_type, &bytes, *json).map_err(anyhow::Error::msg)?;
+            println!("{shown}");
         }
         CanSdoCommand::Write {
             target,

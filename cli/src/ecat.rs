@@ -8,7 +8,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use tandem_cli::sdo_value::{ObjectAddress, SdoType, hex};
+use tandem_cli::sdo_value::{ObjectAddress, SdoType, hex, show_read};
 use tandem_ethercat::{
     EthercatBaseConfig, SubDeviceInfo, Transport, scan, sdo_download, sdo_upload,
 };
@@ -149,22 +149,10 @@ fn sdo(command: SdoCommand) -> anyhow::Result<()> {
                     target.position, target.iface
                 )
             })?;
-            let value = value_type
-                .decode(&bytes)
-                .map_err(|e| anyhow::anyhow!("{object}: {e}"))?;
-            if json {
-                let report = serde_json::json!({
-                    "position": target.position,
-                    "index": object.index,
-                    "sub": object.sub,
-                    "type": format!("{value_type:?}").to_lowercase(),
-                    "value": value,
-                    "raw": hex(&bytes),
-                });
-                println!("{}", serde_json::to_string_pretty(&report)?);
-            } else {
-                println!("{object} = {value}");
-            }
+            let owner = ("position", target.position as u64);
+            let shown =
+                show_read(owner, object, value_type, &bytes, json).map_err(anyhow::Error::msg)?;
+            println!("{shown}");
             Ok(())
         }
         SdoCommand::Write {

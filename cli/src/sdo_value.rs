@@ -201,6 +201,38 @@ impl SdoType {
     }
 }
 
+/// What an SDO read prints: `OBJECT = VALUE`, or with `json` an object with `owner` (the
+/// key and number naming the device: `("position", 0)`, `("node", 2)`), the object, the type,
+/// the value and the raw bytes.
+///
+/// # Errors
+/// As [`SdoType::decode`], prefixed with the object.
+pub fn show_read(
+    owner: (&str, u64),
+    object: ObjectAddress,
+    value_type: SdoType,
+    bytes: &[u8],
+    json: bool,
+) -> Result<String, String> {
+    let value = value_type
+        .decode(bytes)
+        .map_err(|e| format!("{object}: {e}"))?;
+    if !json {
+        return Ok(format!("{object} = {value}"));
+    }
+    let mut report = serde_json::Map::new();
+    report.insert(owner.0.to_string(), owner.1.into());
+    report.insert("index".into(), object.index.into());
+    report.insert("sub".into(), object.sub.into());
+    report.insert(
+        "type".into(),
+        format!("{value_type:?}").to_lowercase().into(),
+    );
+    report.insert("value".into(), value.into());
+    report.insert("raw".into(), hex(bytes).into());
+    serde_json::to_string_pretty(&report).map_err(|e| e.to_string())
+}
+
 /// Bytes as space-separated hexadecimal pairs.
 pub fn hex(bytes: &[u8]) -> String {
     let mut out = String::with_capacity(bytes.len() * 3);
