@@ -6,7 +6,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 
-use ethercrab::subdevice_group::{DcConfiguration, HasDc, NoDc, Op, SafeOp};
+use ethercrab::subdevice_group::{DcConfiguration, HasDc, NoDc, Op, PreOp, SafeOp};
 use ethercrab::{
     AlStatusCode, DcSupport, DcSync, DefaultLock, MainDevice, MainDeviceConfig, PduRx, PduStorage,
     PduTx, RegisterAddress, RetryBehaviour, SubDeviceGroup, SubDeviceState, Timeouts,
@@ -212,6 +212,27 @@ pub fn scan<C: Clock>(
     clock: &C,
     config: &EthercatBaseConfig,
 ) -> Result<Vec<SubDeviceInfo>, EthercatError> {
+    with_discovered(transport, clock, config, async |md, group| {
+        let mut found = Vec::with_capacity(group.len());
+        for (index, sd) in group.iter(md).enumerate() {
+            let state = sd
+                .status()
+                .await
+                .map_or_else(|e| format!("unknown ({e})"), |(st, _)| state_name(st));
+            found.push(SubDeviceInfo::of(index, &sd, state));
+        }
+        Ok(found)
+    })
+}
+
+/// Discovers the chain on `transport` (to PRE-OP) with the timeouts of `config`, whatever
+/// drives it lists, and runs `work` on the group: what the bring-up tools share.
+fn with_discovered<C: Clock, T>(
+    transport: Transport,
+    clock: &C,
+    config: &EthercatBaseConfig,
+    work: impl AsyncFnOnce(&MainDevice<'static>, &Group<PreOp>) -> Result<T, EthercatError>,
+) -> Result<T, EthercatError> {
     let mut relaxed = config.clone();
     if relaxed.drives.len() < 3 {
         relaxed.drives = vec![crate::ExpectedDrive::default(); 3];
@@ -225,15 +246,7 @@ pub fn scan<C: Clock>(
             .init_single_group::<MAX_SUBDEVICES, MAX_PDI>(now)
             .await
             .map_err(bus("discovering the chain"))?;
-        let mut found = Vec::with_capacity(group.len());
-        for (index, sd) in group.iter(md).enumerate() {
-            let state = sd
-                .status()
-                .await
-                .map_or_else(|e| format!("unknown ({e})"), |(st, _)| state_name(st));
-            found.push(SubDeviceInfo::of(index, &sd, state));
-        }
-        Ok(found)
+        work(md, &group).await
     })
 }
 
@@ -254,19 +267,7 @@ fn with_subdevice<C: Clock, T>(
         &ethercrab::SubDeviceRef<'_, &ethercrab::SubDevice>,
     ) -> Result<T, EthercatError>,
 ) -> Result<T, EthercatError> {
-    let mut relaxed = config.clone();
-    if relaxed.drives.len() < 3 {
-        relaxed.drives = vec![crate::ExpectedDrive::default(); 3];
-    }
-    let s = relaxed.settings()?;
-    let master = start_master(transport, &s)?;
-    let md = &*master.md;
-    let now = || clock.now().as_nanos();
-    block_on(async {
-        let group = md
-            .init_single_group::<MAX_SUBDEVICES, MAX_PDI>(now)
-            .await
-            .map_err(bus("discovering the chain"))?;
+    with_discovered(transport, clock, config, async |md, group| {
         let found = group.len();
         let sd = group
             .iter(md)
