@@ -5,7 +5,8 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::thread::JoinHandle;
 
-use parking_lot::{Condvar, Mutex};
+use parking_lot::Mutex;
+use tandem_hal::periodic::{Schedule, StopSignal};
 use tandem_hal::{
     BaseLimits, BaseState, Clock, ErrorType, MonoTime, MonotonicClock, OmniBase, Twist2,
 };
@@ -182,7 +183,7 @@ where
         }
         let limits = self.master.limits();
         let base = Arc::new(Mutex::new(self));
-        let stop = Arc::new((Mutex::new(false), Condvar::new()));
+        let stop = Arc::new(StopSignal::new());
         let overruns = Arc::new(AtomicU64::new(0));
         let thread = {
             let base = Arc::clone(&base);
@@ -208,10 +209,10 @@ where
 fn run_polls<B: CanBus, C: Clock>(
     base: &Mutex<CanOpenBase<B, C>>,
     period: Duration,
-    stop: &(Mutex<bool>, Condvar),
+    stop: &StopSignal,
     overruns: &AtomicU64,
 ) {
-    let mut next = base.lock().clock.now();
+    let mut schedule = Schedule::new(base.lock().clock.now(), period);
     loop {
         let now = {
             let mut base = base.lock();
@@ -219,23 +220,11 @@ fn run_polls<B: CanBus, C: Clock>(
             let _ = base.poll();
             base.clock.now()
         };
-        next = next.saturating_add(period);
-        if now.saturating_duration_since(next) >= period {
-            // A stall: skip the missed polls rather than burst them.
+        let pace = schedule.after_cycle(now, None);
+        if pace.skipped {
             overruns.fetch_add(1, Ordering::Relaxed);
-            next = now;
         }
-        let (lock, wake) = stop;
-        let mut stopped = lock.lock();
-        if *stopped {
-            return;
-        }
-        let remaining = next.saturating_duration_since(now);
-        if !remaining.is_zero() {
-            // Waiting on the stop signal doubles as the poll timer.
-            let _ = wake.wait_for(&mut stopped, remaining);
-        }
-        if *stopped {
+        if stop.sleep(pace.wait) {
             return;
         }
     }
@@ -248,7 +237,7 @@ fn run_polls<B: CanBus, C: Clock>(
 pub struct CanOpenBaseHandle<B: CanBus, C: Clock> {
     base: Arc<Mutex<CanOpenBase<B, C>>>,
     limits: BaseLimits,
-    stop: Arc<(Mutex<bool>, Condvar)>,
+    stop: Arc<StopSignal>,
     overruns: Arc<AtomicU64>,
     thread: Option<JoinHandle<()>>,
 }
@@ -278,9 +267,7 @@ impl<B: CanBus, C: Clock> CanOpenBaseHandle<B, C> {
     }
 
     fn halt(&mut self) {
-        let (lock, wake) = &*self.stop;
-        *lock.lock() = true;
-        wake.notify_all();
+        self.stop.stop();
         if let Some(thread) = self.thread.take() {
             let _ = thread.join();
         }

@@ -3,7 +3,7 @@
 use core::time::Duration;
 use std::io;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 
 use ethercrab::subdevice_group::{DcConfiguration, HasDc, NoDc, Op, PreOp, SafeOp};
@@ -12,10 +12,11 @@ use ethercrab::{
     PduTx, RegisterAddress, RetryBehaviour, SubDeviceGroup, SubDeviceState, Timeouts,
 };
 use futures_lite::future::block_on;
-use parking_lot::{Condvar, Mutex};
+use parking_lot::Mutex;
 use tandem_cia402::objects as obj;
 use tandem_cia402::{CsvRxPdo, CsvTxPdo, ModeOfOperation};
 use tandem_hal::base::MAX_WHEELS;
+use tandem_hal::periodic::{Schedule, StopSignal};
 use tandem_hal::{BaseLimits, BaseState, Clock, ErrorType, MonotonicClock, OmniBase, Twist2};
 
 use crate::config::{EthercatBaseConfig, Settings, SyncMode};
@@ -517,8 +518,8 @@ impl<C: Clock + 'static> EthercatBase<C> {
     {
         let core = Arc::clone(&self.core);
         let limits = core.lock().limits();
-        let stop = Arc::new((Mutex::new(false), Condvar::new()));
-        let overruns = Arc::new(std::sync::atomic::AtomicU64::new(0));
+        let stop = Arc::new(StopSignal::new());
+        let overruns = Arc::new(AtomicU64::new(0));
         let running = Arc::new(AtomicBool::new(true));
         let thread = {
             let stop = Arc::clone(&stop);
@@ -580,39 +581,21 @@ fn read_fault_codes<DC>(
     }
 }
 
-fn run_cycles<C: Clock>(
-    mut base: EthercatBase<C>,
-    stop: &(Mutex<bool>, Condvar),
-    overruns: &std::sync::atomic::AtomicU64,
-) {
-    let period = base.cycle_period;
-    let mut next = base.clock.now();
+fn run_cycles<C: Clock>(mut base: EthercatBase<C>, stop: &StopSignal, overruns: &AtomicU64) {
+    let mut schedule = Schedule::new(base.clock.now(), base.cycle_period);
     loop {
         let started = base.clock.now();
         // Errors are in the state: the cyclic logic has already reacted to them.
         let _ = base.cycle();
-        next = match base.next_cycle_wait {
-            // Keep the phase to SYNC0 that the reference clock reports (ethercat_canopen.md 1.4).
-            Some(wait) => started.saturating_add(wait),
-            None => next.saturating_add(period),
-        };
-        let now = base.clock.now();
-        if now.saturating_duration_since(next) >= period {
-            // A stall: skip the missed cycles rather than burst them.
+        // With SYNC0, keep the phase the reference clock reports (ethercat_canopen.md 1.4).
+        let due = base
+            .next_cycle_wait
+            .map(|wait| started.saturating_add(wait));
+        let pace = schedule.after_cycle(base.clock.now(), due);
+        if pace.skipped {
             overruns.fetch_add(1, Ordering::Relaxed);
-            next = now;
         }
-        let (lock, wake) = stop;
-        let mut stopped = lock.lock();
-        if *stopped {
-            return;
-        }
-        let remaining = next.saturating_duration_since(base.clock.now());
-        if !remaining.is_zero() {
-            // Waiting on the stop signal doubles as the cycle timer.
-            let _ = wake.wait_for(&mut stopped, remaining);
-        }
-        if *stopped {
+        if stop.sleep(pace.wait) {
             return;
         }
     }
@@ -875,8 +858,8 @@ where
 pub struct EthercatBaseHandle {
     core: Arc<Mutex<Cyclic>>,
     limits: BaseLimits,
-    stop: Arc<(Mutex<bool>, Condvar)>,
-    overruns: Arc<std::sync::atomic::AtomicU64>,
+    stop: Arc<StopSignal>,
+    overruns: Arc<AtomicU64>,
     running: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
 }
@@ -898,9 +881,7 @@ impl EthercatBaseHandle {
     }
 
     fn halt(&mut self) {
-        let (lock, wake) = &*self.stop;
-        *lock.lock() = true;
-        wake.notify_all();
+        self.stop.stop();
         if let Some(thread) = self.thread.take() {
             let _ = thread.join();
         }
