@@ -11,7 +11,7 @@ use tandem_canopen::{
     CanBus, CanOpenDriveEmulator, DriveEmulatorConfig, MemBus, NodeId, NodeInfo, SocketCanBus,
     UdpBus, read_object, scan, write_object,
 };
-use tandem_cli::sdo_value::{ObjectAddress, SdoType, hex, show_read};
+use tandem_cli::sdo_value::{ObjectAddress, SdoCommand, hex, show_read};
 use tandem_hal::{Clock, MonotonicClock};
 
 use crate::drone::interrupt_flag;
@@ -30,9 +30,10 @@ pub enum CanOpenCommand {
         #[arg(long)]
         json: bool,
     },
-    /// Read or write one object of one node by SDO (expedited or segmented).
+    /// Read or write one object of one node by SDO (expedited or segmented):
+    /// `tandem canopen sdo read --udp-peer ADDR --node 2 0x6061 --type i8`.
     #[command(subcommand)]
-    Sdo(CanSdoCommand),
+    Sdo(SdoCommand<CanSdoTarget>),
     /// Emulate CiA 402 CSV drives on a UDP-encapsulated bus (this kernel has no CAN), until
     /// Ctrl-C; they answer whoever sends them frames.
     Emulate {
@@ -45,33 +46,6 @@ pub enum CanOpenCommand {
         /// Stop after this many seconds.
         #[arg(long = "for", value_name = "SECONDS")]
         run_for: Option<f64>,
-    },
-}
-
-/// `tandem canopen sdo` subcommands.
-#[derive(Debug, clap::Subcommand)]
-pub enum CanSdoCommand {
-    /// Upload (read) an object: `tandem canopen sdo read --udp-peer ADDR --node 2 0x6061 --type i8`.
-    Read {
-        #[command(flatten)]
-        target: CanSdoTarget,
-        /// How to show the bytes.
-        #[arg(long = "type", value_enum, default_value = "hex")]
-        value_type: SdoType,
-        /// Print JSON: node, object, type, value and the raw bytes.
-        #[arg(long)]
-        json: bool,
-    },
-    /// Download (write) an object: `tandem canopen sdo write --can can0 --node 2 0x6085 --type u32 4000000`.
-    Write {
-        #[command(flatten)]
-        target: CanSdoTarget,
-        /// How to read VALUE.
-        #[arg(long = "type", value_enum)]
-        value_type: SdoType,
-        /// The value, in the given type (integers decimal or 0x-hexadecimal).
-        #[arg(allow_hyphen_values = true)]
-        value: String,
     },
 }
 
@@ -128,11 +102,7 @@ pub fn run(command: CanOpenCommand) -> anyhow::Result<()> {
             print_nodes(&nodes, json)
         }
         CanOpenCommand::Sdo(command) => {
-            let bus = match &command {
-                CanSdoCommand::Read { target, .. } | CanSdoCommand::Write { target, .. } => {
-                    target.bus.clone()
-                }
-            };
+            let bus = command.target().bus.clone();
             match (&bus.can, bus.udp_peer.is_empty()) {
                 (Some(iface), _) => sdo(&mut SocketCanBus::open(iface)?, &command),
                 (None, false) => sdo(
@@ -150,14 +120,14 @@ pub fn run(command: CanOpenCommand) -> anyhow::Result<()> {
     }
 }
 
-fn sdo<B>(bus: &mut B, command: &CanSdoCommand) -> anyhow::Result<()>
+fn sdo<B>(bus: &mut B, command: &SdoCommand<CanSdoTarget>) -> anyhow::Result<()>
 where
     B: CanBus,
     B::Error: std::error::Error + Send + Sync + 'static,
 {
     let clock = MonotonicClock::new();
     match command {
-        CanSdoCommand::Read {
+        SdoCommand::Read {
             target,
             value_type,
             json,
@@ -172,7 +142,7 @@ where
                 show_read(owner, object, *value_type, &bytes, *json).map_err(anyhow::Error::msg)?;
             println!("{shown}");
         }
-        CanSdoCommand::Write {
+        SdoCommand::Write {
             target,
             value_type,
             value,

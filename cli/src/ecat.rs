@@ -8,7 +8,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use tandem_cli::sdo_value::{ObjectAddress, SdoType, hex, show_read};
+use tandem_cli::sdo_value::{ObjectAddress, SdoCommand, hex, show_read};
 use tandem_ethercat::{
     EthercatBaseConfig, SubDeviceInfo, Transport, scan, sdo_download, sdo_upload,
 };
@@ -41,9 +41,11 @@ pub enum EcatCommand {
         json: bool,
     },
     /// Read or write one object of one SubDevice by CoE SDO, after discovering the line (it is
-    /// left in PRE-OP, where drives take their configuration). Needs root or CAP_NET_RAW.
+    /// left in PRE-OP, where drives take their configuration): `tandem ecat sdo write --iface
+    /// IF 0x6085 --type u32 4000000`. Writes are 1, 2 or 4 bytes (ethercrab writes expedited
+    /// transfers only). Needs root or CAP_NET_RAW.
     #[command(subcommand)]
-    Sdo(SdoCommand),
+    Sdo(SdoCommand<SdoTarget>),
     /// Answer as a chain of emulated CiA 402 CSV drives on a network interface (one end of a
     /// veth pair, the master on the other), until Ctrl-C. Needs root or CAP_NET_RAW.
     Emulate {
@@ -69,34 +71,6 @@ pub enum EcatCommand {
         /// Stop after this many seconds.
         #[arg(long = "for", value_name = "SECONDS")]
         run_for: Option<f64>,
-    },
-}
-
-/// `tandem ecat sdo` subcommands.
-#[derive(Debug, clap::Subcommand)]
-pub enum SdoCommand {
-    /// Upload (read) an object: `tandem ecat sdo read --iface IF 0x6061 --type i8`.
-    Read {
-        #[command(flatten)]
-        target: SdoTarget,
-        /// How to show the bytes.
-        #[arg(long = "type", value_enum, default_value = "hex")]
-        value_type: SdoType,
-        /// Print JSON: position, object, type, value and the raw bytes.
-        #[arg(long)]
-        json: bool,
-    },
-    /// Download (write) an object, 1, 2 or 4 bytes (ethercrab writes expedited transfers
-    /// only): `tandem ecat sdo write --iface IF 0x6085 --type u32 4000000`.
-    Write {
-        #[command(flatten)]
-        target: SdoTarget,
-        /// How to read VALUE.
-        #[arg(long = "type", value_enum)]
-        value_type: SdoType,
-        /// The value, in the given type (integers decimal or 0x-hexadecimal).
-        #[arg(allow_hyphen_values = true)]
-        value: String,
     },
 }
 
@@ -126,7 +100,7 @@ impl SdoTarget {
     }
 }
 
-fn sdo(command: SdoCommand) -> anyhow::Result<()> {
+fn sdo(command: SdoCommand<SdoTarget>) -> anyhow::Result<()> {
     let clock = MonotonicClock::new();
     match command {
         SdoCommand::Read {

@@ -201,6 +201,45 @@ impl SdoType {
     }
 }
 
+/// `sdo read|write` of a bus, with the bus's own way of naming the object (`T`: the interface
+/// and position on EtherCAT, the bus and node on CANopen).
+#[derive(Debug, clap::Subcommand)]
+pub enum SdoCommand<T: clap::Args> {
+    /// Upload (read) an object.
+    Read {
+        /// Which object of which device.
+        #[command(flatten)]
+        target: T,
+        /// How to show the bytes.
+        #[arg(long = "type", value_enum, default_value = "hex")]
+        value_type: SdoType,
+        /// Print JSON: the device, object, type, value and the raw bytes.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Download (write) an object.
+    Write {
+        /// Which object of which device.
+        #[command(flatten)]
+        target: T,
+        /// How to read VALUE.
+        #[arg(long = "type", value_enum)]
+        value_type: SdoType,
+        /// The value, in the given type (integers decimal or 0x-hexadecimal).
+        #[arg(allow_hyphen_values = true)]
+        value: String,
+    },
+}
+
+impl<T: clap::Args> SdoCommand<T> {
+    /// The device and object addressed.
+    pub fn target(&self) -> &T {
+        match self {
+            SdoCommand::Read { target, .. } | SdoCommand::Write { target, .. } => target,
+        }
+    }
+}
+
 /// What an SDO read prints: `OBJECT = VALUE`, or with `json` an object with `owner` (the
 /// key and number naming the device: `("position", 0)`, `("node", 2)`), the object, the type,
 /// the value and the raw bytes.

@@ -22,6 +22,23 @@ fn loopback() -> SocketAddr {
     "127.0.0.1:0".parse().unwrap()
 }
 
+/// The master's bus and one emulated drive per configured node, each on its own loopback
+/// socket (port 0), peered with the master.
+fn drives_on_udp(config: &CanOpenBaseConfig) -> (UdpBus, Vec<CanOpenDriveEmulator<UdpBus>>) {
+    let mut master_bus = UdpBus::bind(loopback()).unwrap();
+    let master_addr = master_bus.local_addr().unwrap();
+    let drives = config
+        .nodes
+        .iter()
+        .map(|&n| {
+            let bus = UdpBus::with_peers(loopback(), &[master_addr]).unwrap();
+            master_bus.add_peer(bus.local_addr().unwrap());
+            CanOpenDriveEmulator::new(bus, DriveEmulatorConfig::new(n)).unwrap()
+        })
+        .collect();
+    (master_bus, drives)
+}
+
 struct Rig {
     clock: ManualClock,
     base: CanOpenBase<UdpBus, ManualClock>,
@@ -31,17 +48,7 @@ struct Rig {
 impl Rig {
     fn new() -> Self {
         let config = CanOpenBaseConfig::default();
-        let mut master_bus = UdpBus::bind(loopback()).unwrap();
-        let master_addr = master_bus.local_addr().unwrap();
-        let drives: Vec<_> = config
-            .nodes
-            .iter()
-            .map(|&n| {
-                let bus = UdpBus::with_peers(loopback(), &[master_addr]).unwrap();
-                master_bus.add_peer(bus.local_addr().unwrap());
-                CanOpenDriveEmulator::new(bus, DriveEmulatorConfig::new(n)).unwrap()
-            })
-            .collect();
+        let (master_bus, drives) = drives_on_udp(&config);
         let clock = ManualClock::new();
         let base = CanOpenBase::new(master_bus, clock.clone(), &config).unwrap();
         Rig {
@@ -144,17 +151,7 @@ fn the_spawned_base_polls_itself() {
     // never timing.
     let clock = tandem_hal::MonotonicClock::new();
     let config = CanOpenBaseConfig::default();
-    let mut master_bus = UdpBus::bind(loopback()).unwrap();
-    let master_addr = master_bus.local_addr().unwrap();
-    let mut drives: Vec<_> = config
-        .nodes
-        .iter()
-        .map(|&n| {
-            let bus = UdpBus::with_peers(loopback(), &[master_addr]).unwrap();
-            master_bus.add_peer(bus.local_addr().unwrap());
-            CanOpenDriveEmulator::new(bus, DriveEmulatorConfig::new(n)).unwrap()
-        })
-        .collect();
+    let (master_bus, mut drives) = drives_on_udp(&config);
     let mut handle = CanOpenBase::new(master_bus, clock, &config)
         .unwrap()
         .spawn(Duration::from_millis(1))
