@@ -1,6 +1,6 @@
 //! `tandem ecat`, run as a user runs it: `emulate` in a network namespace on one end of a veth
 //! pair, `scan` on the other end. Needs root (CI runs as root); where the kernel forbids it
-//! the test fails loudly, or with `TANDEM_NETNS_OPTIONAL=1` says so on stderr.
+//! the test says so in one line on stderr and skips (a failure with `TANDEM_REQUIRE_NETNS=1`).
 #![allow(
     clippy::unwrap_used,
     clippy::expect_used,
@@ -18,8 +18,8 @@ fn tandem() -> Command {
 }
 
 /// Runs `work` on the master end of a veth pair whose other end, in a namespace, has
-/// `tandem ecat emulate ARGS` answering; `None` where the kernel forbids namespaces and
-/// `TANDEM_NETNS_OPTIONAL=1` allows skipping.
+/// `tandem ecat emulate ARGS` answering; `None` (the test skips) where the machine forbids
+/// namespaces and `TANDEM_REQUIRE_NETNS` is not `1`.
 fn with_emulator<T>(name: &str, args: &[&str], work: impl FnOnce(&str) -> T) -> Option<T> {
     let _one_at_a_time = serial();
     let ns = veth_or_loud(name)?;

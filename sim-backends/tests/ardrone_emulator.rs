@@ -28,7 +28,7 @@ const MS: Duration = Duration::from_millis(1);
 const FAILSAFE: Duration = Duration::from_secs(2);
 const FIXTURE: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
-    "/../../shared/fixtures/ardrone/node-ar-drone_pave.bin"
+    "/../drivers/ardrone/tests/fixtures/node-ar-drone_pave.bin"
 );
 
 fn config() -> ArDroneEmulatorConfig {

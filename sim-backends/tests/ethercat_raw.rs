@@ -6,10 +6,10 @@
 )]
 //! The EtherCAT emulator behind a real interface: emulated ESCs served by `serve_raw` on the
 //! device end of a veth pair inside a network namespace, driven from the master end by a
-//! hand-built frame and by the real ethercrab master (ethercat_canopen.md 2.8 (2)).
+//! hand-built frame and by the real ethercrab master (`docs/protocols/ethercat.md` §3.7 (2)).
 //!
-//! These tests need root (veth + netns); they fail loudly without it unless
-//! TANDEM_NETNS_OPTIONAL=1 (see `tandem_test_support::netns::veth_or_loud`). Each holds
+//! These tests need root (veth + netns); without it they skip with one line on stderr, unless
+//! `TANDEM_REQUIRE_NETNS=1` (see `tandem_test_support::netns::veth_or_loud`). Each holds
 //! `netns::serial()`, so no test's frames leak into another's master-end socket.
 
 use core::time::Duration;
@@ -26,7 +26,7 @@ use tandem_sim::ethercat::{
 use tandem_test_support::netns::{VethNamespace, serial, veth_or_loud};
 
 const BROADCAST: [u8; 6] = [0xFF; 6];
-/// ethercrab's source MAC (ethercat_canopen.md 0 fact 5).
+/// ethercrab's source MAC (`docs/protocols/ethercat.md` §1.3).
 const MASTER_MAC: [u8; 6] = [0x10; 6];
 /// How long a receive blocks before it returns None; only bounds how quickly loops notice things.
 const TIMEOUT: Duration = Duration::from_millis(50);
@@ -34,7 +34,7 @@ const TIMEOUT: Duration = Duration::from_millis(50);
 const ATTEMPTS: usize = 200;
 
 /// An identity EEPROM: words 0x0008..0x000F vendor, product, revision, serial; no mailbox, no
-/// categories (word 0x0040 reads 0xFFFF = end), ethercat_canopen.md 2.5.
+/// categories (word 0x0040 reads 0xFFFF = end), `docs/protocols/ethercat.md` §3.4.
 fn identity_eeprom(vendor: u32, product: u32, revision: u32, serial: u32) -> Vec<u16> {
     let mut words = vec![0u16; 0x40];
     for (i, v) in [vendor, product, revision, serial].into_iter().enumerate() {
@@ -151,7 +151,7 @@ fn a_hand_built_brd_is_answered_by_three_escs_and_foreign_frames_are_counted() {
     master.send(&sent).unwrap();
     let mut reply = next_reply(&mut master);
     assert_eq!(reply.len(), sent.len());
-    // The source MAC's first byte gets 0x02 (ethercat_canopen.md 2.2), the rest is unchanged.
+    // The source MAC's first byte gets 0x02 (`docs/protocols/ethercat.md` §3.1), the rest is unchanged.
     assert_eq!(reply[6], MASTER_MAC[0] | 0x02);
     assert_eq!(reply[7..12], MASTER_MAC[1..]);
     assert_eq!(reply[..6], BROADCAST);
@@ -248,7 +248,7 @@ fn opening_a_missing_interface_names_it() {
 }
 
 /// The real proof: ethercrab 0.7.1's own `tx_rx_task` on the master end brings three emulated
-/// ESCs to OP over the veth pair (ethercat_canopen.md 0 fact 4, 2.3).
+/// ESCs to OP over the veth pair (`docs/protocols/ethercat.md` §1.2, §3.2).
 #[test]
 fn ethercrab_enumerates_three_escs_over_veth_and_reaches_op() {
     static PDU_STORAGE: PduStorage<16, { PduStorage::element_size(1100) }> = PduStorage::new();

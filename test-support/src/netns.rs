@@ -1,5 +1,5 @@
 //! A throwaway network namespace holding one end of a veth pair, for tests that put an emulator
-//! behind a real network interface (ethercat_canopen.md 2.8 (2)).
+//! behind a real network interface (`docs/protocols/ethercat.md` §3.7 (2)).
 //!
 //! [`VethNamespace::create`] runs, as root (or with `CAP_SYS_ADMIN` + `CAP_NET_ADMIN`):
 //!
@@ -40,8 +40,9 @@
 //!   ends, every later PDU times out). Tests that open raw sockets on master ends therefore hold
 //!   [`serial`] for their whole run, which takes a process-wide mutex and a machine-wide `flock`.
 //! * "Operation not permitted" / "Permission denied" become [`NetnsError::Forbidden`], so a test
-//!   can tell "this machine does not let us" from "this is broken"; [`veth_or_loud`] makes the
-//!   former loud rather than a silent pass.
+//!   can tell "this machine does not let us" from "this is broken"; [`veth_or_loud`] turns the
+//!   former into a skip with one line naming the reason, or a failure under
+//!   `TANDEM_REQUIRE_NETNS=1`.
 
 use std::fs::File;
 use std::io::{self, Write as _};
@@ -54,9 +55,9 @@ use nix::fcntl::{Flock, FlockArg};
 use nix::sched::{CloneFlags, setns};
 use thiserror::Error;
 
-/// Environment variable that turns a forbidden set-up into a skip (loud on stderr) instead of a
-/// panic, for developer machines without root.
-pub const OPTIONAL_ENV: &str = "TANDEM_NETNS_OPTIONAL";
+/// Environment variable that makes a missing privilege or kernel feature a test failure instead
+/// of a skip. CI sets it to `1`, so the privileged tests are proven there.
+pub const REQUIRE_ENV: &str = "TANDEM_REQUIRE_NETNS";
 
 /// Where `ip netns add` leaves the namespace handles.
 const NETNS_DIR: &str = "/var/run/netns";
@@ -73,9 +74,12 @@ static COUNTER: AtomicU32 = AtomicU32::new(0);
 /// Why a namespace could not be set up.
 #[derive(Debug, Error)]
 pub enum NetnsError {
-    /// The kernel refused: not root / no CAP_SYS_ADMIN + CAP_NET_ADMIN (or a sandbox forbids
-    /// namespaces).
-    #[error("`{command}` was refused (needs root, or CAP_SYS_ADMIN and CAP_NET_ADMIN): {stderr}")]
+    /// The kernel refused or lacks the feature: not root / no CAP_SYS_ADMIN + CAP_NET_ADMIN, a
+    /// sandbox that forbids namespaces, no veth module, or a read-only `/run`.
+    #[error(
+        "`{command}` was refused (needs root, or CAP_SYS_ADMIN and CAP_NET_ADMIN, the veth module \
+         and a writable /run): {stderr}"
+    )]
     Forbidden {
         /// The command line that failed.
         command: String,
@@ -327,7 +331,7 @@ fn output(program: &str, args: &[&str]) -> Result<String, NetnsError> {
         return Ok(String::from_utf8_lossy(&out.stdout).into_owned());
     }
     let stderr = String::from_utf8_lossy(&out.stderr).trim().to_owned();
-    if stderr.contains("Operation not permitted") || stderr.contains("Permission denied") {
+    if is_refusal(&stderr) {
         return Err(NetnsError::Forbidden { command, stderr });
     }
     Err(NetnsError::Command {
@@ -335,6 +339,20 @@ fn output(program: &str, args: &[&str]) -> Result<String, NetnsError> {
         status: out.status.to_string(),
         stderr,
     })
+}
+
+/// Whether a tool's stderr says the machine does not allow or support the set-up, as opposed to
+/// a bug: no privilege, no veth driver in the kernel ("Unknown device type", "Operation not
+/// supported"), or a read-only `/run` where `ip netns` keeps its handles.
+fn is_refusal(stderr: &str) -> bool {
+    const REFUSALS: [&str; 5] = [
+        "Operation not permitted",
+        "Permission denied",
+        "Read-only file system",
+        "Unknown device type",
+        "Operation not supported",
+    ];
+    REFUSALS.iter().any(|r| stderr.contains(r))
 }
 
 static SERIAL: Mutex<()> = Mutex::new(());
@@ -372,32 +390,42 @@ pub fn serial() -> SerialGuard {
     }
 }
 
-/// For tests: the namespace, or, when this machine does not allow it (not root, no `ip`), a
-/// panic with a loud message naming the reason; with `TANDEM_NETNS_OPTIONAL=1` the message goes
-/// to stderr (uncaptured, visible even when the test passes) and the result is `None` (the
-/// caller returns early). Any other failure panics regardless: it is a bug, not a missing
-/// privilege.
+/// For tests: the namespace, or `None` when this machine does not allow or support it (not root,
+/// no `ip`, no veth module, a read-only `/run`), after one line on stderr saying which test did
+/// not run and why; the caller returns early. With `TANDEM_REQUIRE_NETNS=1` (as CI runs) that
+/// is a panic instead, so a CI machine that lost the privilege fails rather than passing
+/// quietly. Any other failure panics regardless: it is a bug, not a missing privilege.
 #[allow(clippy::panic)]
 pub fn veth_or_loud(tag: &str) -> Option<VethNamespace> {
     match VethNamespace::create(tag) {
         Ok(ns) => Some(ns),
         Err(e) if e.is_unavailable() => {
-            let optional = std::env::var(OPTIONAL_ENV).is_ok_and(|v| v == "1");
-            let msg = format!(
-                "NETNS TEST NOT RUN ({tag}): {e}. This test needs root (veth + network \
-                 namespaces); set {OPTIONAL_ENV}=1 to skip it on a machine without them."
-            );
-            if optional {
-                // Straight to the process's stderr: the test harness captures `eprintln!` of a
-                // passing test, and this must be seen.
-                let _ = writeln!(io::stderr(), "!!!!!!!! {msg}");
-                None
-            } else {
-                panic!("{msg}");
-            }
+            skip_or_fail(tag, &e.to_string());
+            None
         }
         Err(e) => panic!("setting up a veth namespace for {tag} failed: {e}"),
     }
+}
+
+/// Whether `TANDEM_REQUIRE_NETNS=1` is set (privileged tests must run, not skip).
+pub fn required() -> bool {
+    std::env::var(REQUIRE_ENV).is_ok_and(|v| v == "1")
+}
+
+/// Reports a privileged test that cannot run here: one line on stderr, or, when
+/// [`required`], a panic naming the test and the reason.
+#[allow(clippy::panic)]
+pub fn skip_or_fail(tag: &str, reason: &str) {
+    let line = format!(
+        "SKIPPED {tag}: needs root with network namespaces and veth ({reason}); \
+         {REQUIRE_ENV}=1 makes this a failure"
+    );
+    if required() {
+        panic!("{line}");
+    }
+    // Straight to the process's stderr: the test harness captures `eprintln!` of a passing
+    // test, and this must be seen.
+    let _ = writeln!(io::stderr(), "{line}");
 }
 
 #[cfg(test)]
@@ -484,6 +512,14 @@ mod tests {
             stderr: "RTNETLINK answers: Invalid argument".into(),
         };
         assert!(!broken.is_unavailable());
+        for refusal in [
+            "mount --make-shared /run/netns failed: Read-only file system",
+            "Error: Unknown device type.",
+            "RTNETLINK answers: Operation not supported",
+        ] {
+            assert!(is_refusal(refusal), "{refusal}");
+        }
+        assert!(!is_refusal("RTNETLINK answers: File exists"));
         // A tool that does not exist maps to Spawn/NotFound.
         let err = run("tandem-no-such-tool", &[]).unwrap_err();
         assert!(err.is_unavailable(), "{err}");

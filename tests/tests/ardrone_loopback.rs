@@ -572,7 +572,7 @@ fn the_video_stream_hands_out_synthetic_h264_frames() {
 fn the_video_stream_replays_a_capture() {
     let capture = concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/../../shared/fixtures/ardrone/node-ar-drone_pave.bin"
+        "/../drivers/ardrone/tests/fixtures/node-ar-drone_pave.bin"
     );
     let expected: Vec<(u32, usize)> =
         tandem_ardrone::pave::frames(&std::fs::read(capture).unwrap())

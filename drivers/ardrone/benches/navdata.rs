@@ -1,4 +1,4 @@
-//! Navdata codec throughput (ardrone.md 3): decoding the full 2120-byte capture (200 Hz in full
+//! Navdata codec throughput (`docs/protocols/ardrone.md` §3): decoding the full 2120-byte capture (200 Hz in full
 //! mode) and the 500-byte demo-mode packet (15 Hz), and encoding a demo packet (the emulator).
 #![allow(missing_docs, clippy::unwrap_used)]
 
@@ -9,11 +9,11 @@ use tandem_ardrone::navdata::{Navdata, decode, encode};
 
 const FULL: &[u8] = include_bytes!(concat!(
     env!("CARGO_MANIFEST_DIR"),
-    "/../../../shared/fixtures/ardrone/node-ar-drone_navdata.bin"
+    "/tests/fixtures/node-ar-drone_navdata.bin"
 ));
 const DEMO: &[u8] = include_bytes!(concat!(
     env!("CARGO_MANIFEST_DIR"),
-    "/../../../shared/fixtures/ardrone/derived_demo_mode_500B.bin"
+    "/tests/fixtures/derived_demo_mode_500B.bin"
 ));
 
 fn navdata(c: &mut Criterion) {

@@ -9,7 +9,7 @@ use tandem_ardrone::pave::{PaveReader, frames};
 
 const FIXTURE: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
-    "/../../../shared/fixtures/ardrone/node-ar-drone_pave.bin"
+    "/tests/fixtures/node-ar-drone_pave.bin"
 );
 
 fn pave(c: &mut Criterion) {

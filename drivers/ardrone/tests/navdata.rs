@@ -1,4 +1,4 @@
-//! The navdata codec against the spec's fixtures and expected values (ardrone.md 3, 5.2), the
+//! The navdata codec against the spec's fixtures and expected values (`docs/protocols/ardrone.md` §3, §5.2), the
 //! spec's error cases, golden encodings, round trips and hostile input.
 #![allow(
     clippy::unwrap_used,
@@ -19,14 +19,14 @@ macro_rules! fixture {
     ($name:literal) => {
         include_bytes!(concat!(
             env!("CARGO_MANIFEST_DIR"),
-            "/../../../shared/fixtures/ardrone/",
+            "/tests/fixtures/",
             $name
         ))
         .as_slice()
     };
 }
 
-/// node-ar-drone HEAD, full navdata, GPS of fw 2.4.8 (ardrone.md 5.2).
+/// node-ar-drone HEAD, full navdata, GPS of fw 2.4.8 (`docs/protocols/ardrone.md` §5.2).
 const HEAD: &[u8] = fixture!("node-ar-drone_navdata.bin");
 /// node-ar-drone 2cef874, GPS of fw 2.4.7 (480 bytes).
 const FW247: &[u8] = fixture!("node-ar-drone_navdata_fw247_2cef874.bin");
@@ -177,7 +177,7 @@ fn head_state_bits_are_named() {
 
 #[test]
 fn head_option_list_matches_the_spec() {
-    // ardrone.md 5.2, tag@offset:size.
+    // `docs/protocols/ardrone.md` §5.2, tag@offset:size.
     let expected: Vec<(u16, usize, usize)> = [
         (0, 16, 148),
         (1, 164, 8),
@@ -265,7 +265,7 @@ fn bootstrap_packet() {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Fixtures: option values (ardrone.md 5.2, node-ar-drone's test-parseNavdata.js)
+// Fixtures: option values (`docs/protocols/ardrone.md` §5.2, node-ar-drone's test-parseNavdata.js)
 // ---------------------------------------------------------------------------------------------
 
 #[test]
@@ -537,7 +537,7 @@ fn serializes_to_json() {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Error cases (ardrone.md 3.2, 5.2)
+// Error cases (`docs/protocols/ardrone.md` §3.2, §5.2)
 // ---------------------------------------------------------------------------------------------
 
 #[test]

@@ -1,5 +1,4 @@
-//! PaVE framing against the peers' captures and the values their tests assert (ardrone.md
-//! sections 4 and 5.2), resync on garbage, chunked delivery, and hostile input.
+//! PaVE framing against the peers' captures and the values their tests assert (`docs/protocols/ardrone.md` §4 and §5.2), resync on garbage, chunked delivery, and hostile input.
 #![allow(
     clippy::unwrap_used,
     clippy::expect_used,
@@ -18,7 +17,7 @@ macro_rules! fixture {
     ($name:literal) => {
         concat!(
             env!("CARGO_MANIFEST_DIR"),
-            "/../../../shared/fixtures/ardrone/",
+            "/tests/fixtures/",
             $name
         )
     };

@@ -6,8 +6,8 @@
 )]
 //! The driver over a real raw socket: ethercrab's AF_PACKET task on one end of a veth pair, the
 //! emulated chain on a raw socket at the other end, inside a network namespace. Needs root
-//! (CI runs as root); where the kernel forbids it the test fails loudly, or with
-//! `TANDEM_NETNS_OPTIONAL=1` says so on stderr.
+//! (CI runs as root); where the machine forbids it the test says so in one line on stderr and
+//! skips (a failure with `TANDEM_REQUIRE_NETNS=1`).
 
 use core::time::Duration;
 use std::sync::Arc;
