@@ -19,7 +19,7 @@ use crate::drone::interrupt_flag;
 /// The largest test force `check --test-force` renders, N: enough to feel, too little to
 /// throw a hand.
 const MAX_TEST_FORCE: f64 = 1.0;
-/// USB ids of the devices `list` recognises (haptics.md 1.1).
+/// USB ids of the devices `list` recognises (`docs/protocols/haptics.md` §1.1).
 const KNOWN_USB: &[(u16, u16, &str)] = &[
     (0x0403, 0xcb48, "Novint Falcon (falcon:)"),
     (

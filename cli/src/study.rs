@@ -1,4 +1,4 @@
-//! The paper's virtual user study (paper Sect. IV, DESIGN 5c): a rig of simulated devices,
+//! The paper's virtual user study (paper Sect. IV, `docs/controller.md` §8): a rig of simulated devices,
 //! the controller, the moving sphere and a simulated operator, stepped in lockstep on the
 //! manual clock, scored with the index of Eq. 8.
 //!

@@ -1,4 +1,4 @@
-//! Benchmarks of the kinematics and the CLIK step (DESIGN 4.3), the 1 kHz hot path of the
+//! Benchmarks of the kinematics and the CLIK step (`docs/controller.md` §4), the 1 kHz hot path of the
 //! whole-body controller, and of the Jacobi SVD against nalgebra's.
 #![allow(missing_docs, clippy::unwrap_used)]
 

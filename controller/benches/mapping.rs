@@ -1,5 +1,5 @@
 //! Benchmarks of the per-cycle paths of the mapping, the force feedback and the camera tracker,
-//! each run once per 1 kHz control cycle (DESIGN 4.1, 4.2, 4.4).
+//! each run once per 1 kHz control cycle (`docs/controller.md` §2, §3, §5).
 #![allow(missing_docs, clippy::unwrap_used)]
 
 use std::hint::black_box;

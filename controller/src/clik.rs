@@ -1,4 +1,4 @@
-//! Closed-loop inverse kinematics of the whole body, the paper's Eq. 7 (DESIGN 4.3):
+//! Closed-loop inverse kinematics of the whole body, the paper's Eq. 7 (`docs/controller.md` §4):
 //!
 //! `q_dot = J+ [ p_dot_d + K_P e_p ; L^-1 (L^T w_d + K_o e_o) ]`
 //!
@@ -676,7 +676,7 @@ impl Clik {
     /// The previous base rates `[x_dot, y_dot, theta_dot]` as world rates at heading `theta`
     /// that give the base the same twist in its own frame: the previous planar rate turned by
     /// the heading change. The acceleration limit applies relative to these, so the twist
-    /// the base receives changes no faster than it allows (DESIGN 4.3: base rates go to the
+    /// the base receives changes no faster than it allows (`docs/controller.md` §4: base rates go to the
     /// base as a twist in the base frame; a base limits the change of that twist).
     fn base_reference(&self, theta: f64) -> [f64; BASE_DOF] {
         let ([px, py, pt], _) = split(&self.previous_qdot);

@@ -10,8 +10,8 @@ use crate::mapping::MappingConfig;
 use crate::supervisor::SupervisorConfig;
 use crate::tracking::TrackingConfig;
 
-/// Every parameter of the controller. Each section has the defaults of DESIGN section 4 (the
-/// paper gives none; the table in DESIGN 4.1 says why each value was chosen).
+/// Every parameter of the controller. Each section has the defaults of `docs/controller.md` (the
+/// paper gives none; the table in `docs/controller.md` §2 says why each value was chosen).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 #[non_exhaustive]

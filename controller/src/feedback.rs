@@ -1,10 +1,10 @@
-//! Force feedback at the bubble wall (DESIGN 4.2).
+//! Force feedback at the bubble wall (`docs/controller.md` §3).
 //!
 //! Inside the bubble the operator feels nothing; beyond its wall a force pulls the tip back
 //! toward `mo`'s Z axis, growing with the penetration, with damping so a released stylus drifts
 //! back and stops the base. The force is rendered in the haptic frame `mo` (N): the paper
 //! multiplies its law by `R_so^s`, which would render a world-frame vector on the device and
-//! make the pull turn as `so` yaws; DESIGN 4.2 drops that factor.
+//! make the pull turn as `so` yaws; `docs/controller.md` §3 drops that factor.
 //!
 //! The orientation boundary (the yaw dead band of Eq. 6) renders no torque: the HAL's
 //! [`HapticDevice`](tandem_hal::HapticDevice) has no torque output, and the 3-DoF force devices
@@ -24,7 +24,7 @@ use crate::mapping::MappingConfig;
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 #[non_exhaustive]
 pub enum ForceLaw {
-    /// `F = -k_f (D_V - R_V) u - k_d v_XY` (DESIGN 4.2): a spring on the penetration beyond the
+    /// `F = -k_f (D_V - R_V) u - k_d v_XY` (`docs/controller.md` §3): a spring on the penetration beyond the
     /// wall along `u = p_XY / D_V`, and a damper on the tip's horizontal velocity `v_XY`.
     SpringDamper {
         /// The spring `k_f`, N/m (default 200).
@@ -85,7 +85,7 @@ impl ForceLaw {
     }
 }
 
-/// Configuration of the force feedback (DESIGN 4.2; TOML section `[feedback]`).
+/// Configuration of the force feedback (`docs/controller.md` §3; TOML section `[feedback]`).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 #[non_exhaustive]
@@ -123,7 +123,7 @@ impl FeedbackConfig {
     }
 }
 
-/// The force to render at the tip for the bubble wall, in `mo`, N (DESIGN 4.2).
+/// The force to render at the tip for the bubble wall, in `mo`, N (`docs/controller.md` §3).
 ///
 /// `tip_position` and `tip_velocity` are the tip's in `mo` (m, m/s). Zero inside the bubble
 /// (`D_V <= R_V`, with `D_V = |p_XY|` the distance from `mo`'s Z axis). Beyond the wall, with

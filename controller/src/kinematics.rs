@@ -1,8 +1,8 @@
-//! Whole-body kinematics of the mobile manipulator (DESIGN 4.3): a holonomic base
+//! Whole-body kinematics of the mobile manipulator (`docs/controller.md` §4): a holonomic base
 //! `(x, y, theta)`, a fixed mount, the KUKA LWR 4+ (7 joints, standard Denavit-Hartenberg) and
 //! a tool, 10 degrees of freedom in all.
 //!
-//! Frames (DESIGN 3): `s` the world, `b` the base (on the floor, Z up), `0` the arm base,
+//! Frames (`docs/controller.md` §1): `s` the world, `b` the base (on the floor, Z up), `0` the arm base,
 //! `7` the arm flange, `r` the TCP. The joint vector of the whole body is
 //! `q = [x, y, theta, q1, .., q7]` (m, m, rad, rad ..); `x`, `y`, `theta` are the pose of `b` in
 //! `s`.
@@ -21,7 +21,7 @@ use tandem_hal::config::InvalidConfig;
 
 use crate::transform::TransformConfig;
 
-/// Omni-wheel kinematics of the base, shared with the base drivers (DESIGN 4.3, "Wheel
+/// Omni-wheel kinematics of the base, shared with the base drivers (`docs/controller.md` §4, "Wheel
 /// kinematics"): `r * phi_dot_i = d_i . (v + w x p_i)` in the base frame `b`, odometry by the
 /// pseudo-inverse. BMM1's layout is not published; the default is three wheels at 120 degrees,
 /// [`WheelLayout::three_wheel`].
@@ -46,7 +46,7 @@ pub struct DhParameters {
     pub alpha: [f64; ARM_DOF],
 }
 
-/// The KUKA LWR 4+ (DESIGN 4.3): `d = (0.3105, 0, 0.40, 0, 0.39, 0, 0.078)` m, `a = 0`,
+/// The KUKA LWR 4+ (`docs/controller.md` §4): `d = (0.3105, 0, 0.40, 0, 0.39, 0, 0.078)` m, `a = 0`,
 /// `alpha = (pi/2, -pi/2, -pi/2, pi/2, pi/2, -pi/2, 0)`. At the zero configuration the arm
 /// stands straight up and the flange is 1.1785 m above the arm base.
 pub const LWR4_DH: DhParameters = {

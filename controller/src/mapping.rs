@@ -1,4 +1,4 @@
-//! The paper's "bubble" workspace mapping (DESIGN 4.1, paper Sect. II, Eqs. 1-6, algorithm
+//! The paper's "bubble" workspace mapping (`docs/controller.md` §2, paper Sect. II, Eqs. 1-6, algorithm
 //! steps 1-7).
 //!
 //! The haptic workspace `mo` is placed in the world `s` as the frame `so`, which only moves and
@@ -8,10 +8,10 @@
 //! the stylus about Z beyond a dead band yaws `so` (Eqs. 5-6). The camera `c` rides with `so`
 //! (Eq. 2), so what the operator sees turns with what they command.
 //!
-//! Frames (DESIGN 3): `mo` has X toward the operator (out of the screen), Y to the operator's
+//! Frames (`docs/controller.md` §1): `mo` has X toward the operator (out of the screen), Y to the operator's
 //! right, Z up. Every length is in metres, every angle in radians, every time in seconds.
 //!
-//! Departures from the paper, each recorded in DESIGN 4.1:
+//! Departures from the paper, each recorded in `docs/controller.md` §2:
 //! - Eq. 5 prints `beta = atan2(r31, ...)`; with ZYX angles `r31 = -sin(beta)`, so the minus
 //!   is restored here ([`stylus_angles`]).
 //! - Eq. 6 integrates `R_so` to first order (`I + S dt`), which drifts off SO(3); a yaw angle
@@ -31,11 +31,11 @@ use tandem_hal::types::wrap_angle;
 const DIRECTION_EPS: f64 = 1e-9;
 
 /// Where the camera sits relative to the placed haptic workspace `so`: the transform `T_c^so`
-/// built from a position and a point it looks at (DESIGN 4.1 step 6).
+/// built from a position and a point it looks at (`docs/controller.md` §2 step 6).
 ///
 /// The camera frame is optical (Z along the optical axis, X right in the image, Y down in the
 /// image, as in `tandem_hal::camera`), and its X axis is kept horizontal so the image is never
-/// rolled: "right is right on the screen" (DESIGN 3).
+/// rolled: "right is right on the screen" (`docs/controller.md` §1).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 #[non_exhaustive]
@@ -105,9 +105,9 @@ impl CameraPlacement {
     }
 }
 
-/// Parameters of the workspace mapping (DESIGN 4.1; TOML section `[mapping]`).
+/// Parameters of the workspace mapping (`docs/controller.md` §2; TOML section `[mapping]`).
 ///
-/// The paper gives no values; the defaults are DESIGN 4.1's table.
+/// The paper gives no values; the defaults are `docs/controller.md` §2's table.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 #[non_exhaustive]
@@ -128,7 +128,7 @@ pub struct MappingConfig {
     /// (default 0.6; Eq. 6).
     pub yaw_rate_gain: f64,
     /// The pitch guard `beta_B`: no yaw rate while the stylus pitch exceeds it in magnitude,
-    /// because the yaw angle is ill-defined near gimbal lock (DESIGN 4.1's reading of the
+    /// because the yaw angle is ill-defined near gimbal lock (`docs/controller.md` §2's reading of the
     /// listing's condition on `beta`), rad in `(0, pi/2]`; `None` (the default) turns it off.
     pub pitch_guard: Option<f64>,
     /// Where the camera rides relative to `so` (`T_c^so`, Eq. 2).
@@ -287,7 +287,7 @@ pub fn stylus_angles(r: &Rotation3<f64>) -> (f64, f64) {
     (gamma, beta)
 }
 
-/// The workspace mapping's state and step (DESIGN 4.1).
+/// The workspace mapping's state and step (`docs/controller.md` §2).
 ///
 /// State: the placed workspace `so` as a position `p_so` in `s` (m) and a yaw `yaw_so` about
 /// world Z (rad, wrapped to (-pi, pi]), and the orientation offset `R_off` captured at
@@ -368,7 +368,7 @@ impl WorkspaceMapping {
 
     /// Engages (clutches in) without a jump: re-anchors `p_so` so the current tip `T_mi^mo`
     /// maps exactly onto the current TCP position (`p_so = p_tcp - R_so K_S p_mi`) and captures
-    /// `R_off = R_mi^T R_so^T R_tcp`, so `R_so R_mi R_off = R_tcp` (DESIGN 4.1, engagement).
+    /// `R_off = R_mi^T R_so^T R_tcp`, so `R_so R_mi R_off = R_tcp` (`docs/controller.md` §2, engagement).
     /// `so`'s yaw is kept: the camera view does not turn on engagement.
     ///
     /// `tcp` is the current TCP pose `T_r^s` (m). Non-finite input leaves the state unchanged.

@@ -1,4 +1,4 @@
-//! The runtime: binds four `hal` devices to [`Teleop`] and runs it at a fixed rate (DESIGN 4.6).
+//! The runtime: binds four `hal` devices to [`Teleop`] and runs it at a fixed rate (`docs/controller.md` §7).
 //!
 //! One [`Runtime::cycle`] reads every device's latest state (the traits never block), runs
 //! [`Teleop::step`] with the time elapsed on the injected clock, and sends the outputs. A device
@@ -315,7 +315,7 @@ where
             .err()
             .map(|e| e.kind());
         for (i, e) in [haptic, base, arm, drone].into_iter().enumerate() {
-            // Logged once when a link starts failing, not every cycle (style R11).
+            // Logged once when a link starts failing, not every cycle.
             if let (Some(kind), Some(None), Some(link)) =
                 (e, self.command_errors.get(i), Link::ALL.get(i))
             {

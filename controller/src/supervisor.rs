@@ -1,4 +1,4 @@
-//! The safety supervisor (DESIGN 4.5): modes, per-link watchdogs on the injected clock, and the
+//! The safety supervisor (`docs/controller.md` §6): modes, per-link watchdogs on the injected clock, and the
 //! output limiters.
 //!
 //! Everything here is pure and allocation-free: the supervisor sees the devices only through the
@@ -641,7 +641,7 @@ pub struct OperatorRequests {
     pub reset: bool,
 }
 
-/// The mode state machine of DESIGN 4.5.
+/// The mode state machine of `docs/controller.md` §6.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct Supervisor {
     mode: Mode,

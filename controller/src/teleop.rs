@@ -1,4 +1,4 @@
-//! `Teleop::step`: one control cycle of the whole system (DESIGN 4.6), pure and deterministic.
+//! `Teleop::step`: one control cycle of the whole system (`docs/controller.md` §7), pure and deterministic.
 //!
 //! The step composes the supervisor, the workspace mapping, the whole-body CLIK, force feedback
 //! and camera tracking. It reads only its inputs (the devices' latest states, as the runtime
@@ -363,7 +363,7 @@ impl Teleop {
         };
         let solution = self.clik.step(&self.q, &target, dt);
 
-        // Base rates (world frame) to a base-frame twist (DESIGN 4.3), through the limiter;
+        // Base rates (world frame) to a base-frame twist (`docs/controller.md` §4), through the limiter;
         // the integrated base pose follows what was actually commanded.
         let theta = self.q[2];
         let (s, c) = theta.sin_cos();
@@ -441,7 +441,7 @@ impl Teleop {
         }
     }
 
-    /// The hold outputs of Disengaged, Fault and EStop (DESIGN 4.5). Only `Copy` values and
+    /// The hold outputs of Disengaged, Fault and EStop (`docs/controller.md` §6). Only `Copy` values and
     /// matches: this path cannot panic or allocate.
     fn hold(&mut self, inputs: &TeleopInputs, mode: Mode) -> Commands {
         self.base_output = Twist2::ZERO;

@@ -1,10 +1,10 @@
-//! Camera tracking: the drone follows the camera pose the mapping asks for (DESIGN 4.4).
+//! Camera tracking: the drone follows the camera pose the mapping asks for (`docs/controller.md` §5).
 //!
 //! The mapping gives the camera target `T_c^s` (Eq. 2) and its motion. A hovering drone is
 //! level, so it can only translate and yaw; its camera's pitch is fixed by the mount `T_c^d`.
 //! The tracker therefore finds the drone pose whose camera matches the target's position and
 //! the heading of its optical axis, and drives the drone there with a saturated proportional
-//! law plus the feed-forward of the target's motion (`so`'s motion, DESIGN 4.4).
+//! law plus the feed-forward of the target's motion (`so`'s motion, `docs/controller.md` §5).
 //!
 //! Frames: `s` world; `odom` the drone's odometry frame (its pose estimate is in it), placed in
 //! `s` by [`TrackingConfig::drone_origin`]; `d` the drone body; `h` its heading frame (X forward
@@ -23,7 +23,7 @@ use crate::transform::TransformConfig;
 /// A horizontal projection shorter than this (of a unit axis) has no usable heading.
 const HEADING_EPS: f64 = 1e-6;
 
-/// Parameters of the camera tracker (DESIGN 4.4; TOML section `[tracking]`).
+/// Parameters of the camera tracker (`docs/controller.md` §5; TOML section `[tracking]`).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 #[non_exhaustive]
@@ -80,7 +80,7 @@ impl TrackingConfig {
     }
 }
 
-/// The camera tracker: turns the camera target into drone velocity commands (DESIGN 4.4).
+/// The camera tracker: turns the camera target into drone velocity commands (`docs/controller.md` §5).
 /// Stateless between cycles; allocation-free and panic-free.
 #[derive(Clone, Debug, PartialEq)]
 pub struct CameraTracker {

@@ -1,4 +1,4 @@
-//! Force feedback at the bubble wall (DESIGN 4.2).
+//! Force feedback at the bubble wall (`docs/controller.md` §3).
 #![allow(
     clippy::unwrap_used,
     clippy::expect_used,

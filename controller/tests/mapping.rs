@@ -1,4 +1,4 @@
-//! The bubble workspace mapping (DESIGN 4.1, paper Eqs. 1-6).
+//! The bubble workspace mapping (`docs/controller.md` §2, paper Eqs. 1-6).
 #![allow(
     clippy::unwrap_used,
     clippy::expect_used,

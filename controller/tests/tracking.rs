@@ -1,4 +1,4 @@
-//! Camera tracking of the drone (DESIGN 4.4).
+//! Camera tracking of the drone (`docs/controller.md` §5).
 #![allow(
     clippy::unwrap_used,
     clippy::expect_used,

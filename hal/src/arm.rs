@@ -30,7 +30,7 @@ use crate::error::{CommandError, ErrorType, check_range};
 use crate::time::MonoTime;
 
 /// The mode of the link to the arm's controller (for FRI: `FRI_STATE_OFF/MON/CMD`,
-/// kuka_fri.md section 1.4).
+/// `docs/protocols/fri.md` §1.4).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 #[non_exhaustive]
 pub enum LinkMode {
@@ -89,7 +89,7 @@ const fn deg(d: f64) -> f64 {
     d * core::f64::consts::PI / 180.0
 }
 
-/// The KUKA LWR 4+ limits of kuka_fri.md section 4.2 (the commonly quoted data-sheet values:
+/// The KUKA LWR 4+ limits of `docs/protocols/fri.md` §4.2 (the commonly quoted data-sheet values:
 /// +-170/120/170/120/170/120/170 deg, 110/110/128/128/204/184/184 deg/s,
 /// 176/176/100/100/100/38/38 N m).
 pub const LWR4_LIMITS: JointLimits<7> = JointLimits {

@@ -8,7 +8,7 @@
 //! optical axis, X right in the image, Y down in the image.
 //!
 //! # Flight states
-//! [`FlightState`] is named after the AR.Drone's control states (ardrone.md section 3.5).
+//! [`FlightState`] is named after the AR.Drone's control states (`docs/protocols/ardrone.md` §3.5).
 //! [`takeoff`](FlyingCamera::takeoff) is accepted when landed, [`land`](FlyingCamera::land)
 //! when airborne; velocities take effect only while airborne and are otherwise accepted and
 //! ignored (as the AR.Drone ignores PCMD on the ground). [`emergency`](FlyingCamera::emergency)
@@ -116,8 +116,7 @@ impl CameraLimits {
     }
 }
 
-/// The flight state, after the AR.Drone's major control states (`CTRL_STATES`, ardrone.md
-/// section 3.5) plus the emergency state bit (bit 31).
+/// The flight state, after the AR.Drone's major control states (`CTRL_STATES`, `docs/protocols/ardrone.md` §3.5) plus the emergency state bit (bit 31).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 #[non_exhaustive]
 pub enum FlightState {

@@ -1,4 +1,4 @@
-//! The two-level error scheme (style R3): every driver has its own precise error enum, and each
+//! The two-level error scheme: every driver has its own precise error enum, and each
 //! of its values reports a generic [`ErrorKind`] that the controller acts on without knowing
 //! the driver.
 

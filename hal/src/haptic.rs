@@ -1,6 +1,6 @@
 //! The haptic input device: the operator's stylus.
 //!
-//! Frames (DESIGN section 3): every pose and force is in `mo`, the device's workspace origin,
+//! Frames (`docs/controller.md` §1): every pose and force is in `mo`, the device's workspace origin,
 //! with X toward the operator (out of the screen), Y to the operator's right and Z up. Each
 //! driver converts its device's own axes into `mo`.
 //!

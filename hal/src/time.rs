@@ -1,4 +1,4 @@
-//! Time, injected (style R7): drivers, the controller and simulated devices read a [`Clock`]
+//! Time, injected: drivers, the controller and simulated devices read a [`Clock`]
 //! they are given and never the system time.
 
 use core::fmt;

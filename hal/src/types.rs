@@ -1,5 +1,5 @@
 //! SI value types shared by the device traits. Each type says its unit and its frame; the frame
-//! names are the paper's (DESIGN section 3): `mo` the haptic workspace origin, `mi` the haptic
+//! names are the paper's (`docs/controller.md` §1): `mo` the haptic workspace origin, `mi` the haptic
 //! tip, `s` the remote world, `c` the camera, `r` the robot TCP; plus `b` the base frame of the
 //! mobile base (X forward, Y left, Z up) and `odom` the odometry frame a base or drone
 //! estimates its own pose in.
@@ -107,7 +107,7 @@ pub fn wrap_angle(angle: f64) -> f64 {
 }
 
 /// The buttons of a haptic device. `primary` is the deadman: the controller engages only while
-/// it is held (DESIGN 4.1, engagement).
+/// it is held (`docs/controller.md` §2, engagement).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 pub struct Buttons {
     /// The first stylus button (the Phantom Omni's grey one, the Falcon's centre one): the

@@ -1,5 +1,5 @@
 //! Omni-wheel kinematics of a holonomic base, shared by the base drivers, the simulated base
-//! and the controller (DESIGN 4.3, "Wheel kinematics").
+//! and the controller (`docs/controller.md` §4, "Wheel kinematics").
 //!
 //! Wheel `i` sits at `p_i` in the base frame `b`, drives along the unit direction `d_i` and has
 //! radius `r_i`. For a body twist `(v, w)` its speed is

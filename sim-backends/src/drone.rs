@@ -19,7 +19,7 @@ const DEVICE: &str = "sim drone";
 const GRAVITY: f64 = 9.81;
 
 /// Configuration of [`SimDrone`] (TOML section `[drone.sim]`). Limits default to the
-/// AR.Drone 2.0's configuration defaults where it has them (ardrone.md section 2.6).
+/// AR.Drone 2.0's configuration defaults where it has them (`docs/protocols/ardrone.md` §2.6).
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 #[non_exhaustive]
@@ -48,7 +48,7 @@ pub struct SimDroneConfig {
     /// as high for the default camera placement 5 m up).
     pub max_altitude: f64,
     /// Downward pitch of the camera's optical axis from the body's forward axis, rad (default
-    /// atan(5/3) = 1.0304, so the default camera placement of DESIGN 4.1, 3 m behind and 5 m
+    /// atan(5/3) = 1.0304, so the default camera placement of `docs/controller.md` §2, 3 m behind and 5 m
     /// above the workspace origin, looks at it with a level drone).
     pub camera_pitch: f64,
     /// Camera position in the body frame, m (default 0.1 m forward).

@@ -312,7 +312,7 @@ impl HapticSource for HapticRecording {
 }
 
 /// Configuration of [`SimHaptic`] (TOML section `[haptic.sim]`). Defaults model a Phantom
-/// Omni (haptics.md section 3).
+/// Omni (`docs/protocols/haptics.md` §3).
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 #[non_exhaustive]

@@ -1,4 +1,4 @@
-//! A simulated operator for the paper's virtual user study (paper Sect. IV, DESIGN 5c): a model
+//! A simulated operator for the paper's virtual user study (paper Sect. IV, `docs/controller.md` §8): a model
 //! of a person holding the stylus, watching the drone's camera, and trying to keep the tool on
 //! the moving sphere's spot.
 //!

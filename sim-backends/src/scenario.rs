@@ -1,4 +1,4 @@
-//! The paper's virtual scenario and its task index (paper Sect. IV / Eq. 8, DESIGN 5c).
+//! The paper's virtual scenario and its task index (paper Sect. IV / Eq. 8, `docs/controller.md` §8).
 //!
 //! A sphere with a marked spot drifts through a walled arena, pulled by an attractive pole
 //! (a position and a spot yaw) that is redrawn at random every few seconds and pushed back by
@@ -46,15 +46,14 @@ const MIN_WALL_DISTANCE: f64 = 1e-6;
 /// m ([`task_index`]).
 const MIN_HORIZONTAL_OFFSET: f64 = 1e-9;
 
-/// Configuration of the virtual scenario (TOML section `[study.scenario]` of a rig file; paper Sect. IV, DESIGN
-/// 5c). Positions are in the world frame `s`, SI units.
+/// Configuration of the virtual scenario (TOML section `[study.scenario]` of a rig file; paper Sect. IV, `docs/controller.md` §8). Positions are in the world frame `s`, SI units.
 ///
 /// The defaults keep the sphere slower than the robot an operator drives: its 0.2 m/s top speed
 /// stays under the 0.2-0.3 m/s an operator holds with the base in rate mode (the rate gain
 /// `k_V` of the mapping approaches 0.5 m/s only far outside the bubble), and its 0.3 rad/s top
 /// yaw rate under the ~0.4 rad/s at which the camera's yaw follows the stylus (the yaw rate gain
 /// `k_R` is 0.6 rad/s). A faster sphere could not be followed, and no operator could score
-/// (DESIGN 5c asks to start near 0.25 m/s and 0.3 rad/s).
+/// (`docs/controller.md` §8 asks to start near 0.25 m/s and 0.3 rad/s).
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 #[non_exhaustive]
@@ -193,7 +192,7 @@ impl ScenarioConfig {
     }
 }
 
-/// An attractive pole of the potential field (paper Sect. IV, DESIGN 5c).
+/// An attractive pole of the potential field (paper Sect. IV, `docs/controller.md` §8).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Pole {
     /// Where it pulls the sphere's centre, world XY, m.
@@ -241,7 +240,7 @@ struct Bounds {
     y_max: f64,
 }
 
-/// The virtual scenario of the paper's user study (paper Sect. IV, DESIGN 5c): a sphere moved
+/// The virtual scenario of the paper's user study (paper Sect. IV, `docs/controller.md` §8): a sphere moved
 /// by a potential field in a walled arena.
 ///
 /// The field pulls the sphere toward its current [`Pole`] with a spring
@@ -453,7 +452,7 @@ impl Scenario {
         ]
     }
 
-    /// The translation over one sub-step (paper Sect. IV, DESIGN 5c).
+    /// The translation over one sub-step (paper Sect. IV, `docs/controller.md` §8).
     ///
     /// 1. Brake: clamp each velocity component into the wall envelope for this sub-step. The
     ///    envelope left the previous velocity at most `a_b h` outside on each axis, so this
@@ -562,7 +561,7 @@ fn clamp_norm(v: [f64; 2], limit: f64) -> [f64; 2] {
 }
 
 /// The constants of the task index of Eq. 8 (TOML section `[study.index]`; paper Sect. IV / Eq. 8,
-/// DESIGN 5c).
+/// `docs/controller.md` §8).
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 #[non_exhaustive]
@@ -608,11 +607,11 @@ pub struct TaskIndex {
     pub value: f64,
 }
 
-/// The task index of one sample (paper Sect. IV / Eq. 8, DESIGN 5c): how well the TCP, at
+/// The task index of one sample (paper Sect. IV / Eq. 8, `docs/controller.md` §8): how well the TCP, at
 /// `tcp` (world frame `s`, m), sits close to `sphere` on its spot's side.
 ///
 /// This is tandem's reading of Eq. 8. The repository does not hold the paper's typeset
-/// equation: DESIGN 5c fixes its quantities, `alpha`, `D`, `alpha_0` and `D_0`, and this
+/// equation: `docs/controller.md` §8 fixes its quantities, `alpha`, `D`, `alpha_0` and `D_0`, and this
 /// piecewise form, continuous in `alpha` and `D`, is the reading implemented here:
 ///
 /// - `D = |TCP - centre|` (3-D), m;
@@ -673,7 +672,7 @@ pub fn task_index(config: &IndexConfig, tcp: &Vector3<f64>, sphere: &Sphere) -> 
     }
 }
 
-/// The running means of a trial's task-index samples (paper Sect. IV, DESIGN 5c): the trial
+/// The running means of a trial's task-index samples (paper Sect. IV, `docs/controller.md` §8): the trial
 /// score is 100 times the mean index. Fixed size, no allocation.
 ///
 /// ```

@@ -176,7 +176,7 @@ fn emergency_in_the_air_falls_and_latches_until_cleared_on_the_ground() {
 
 #[test]
 fn default_camera_mount_looks_at_the_workspace_origin_from_the_default_placement() {
-    // DESIGN 4.1: the camera 3 m behind (toward the operator, +X of `so`) and 5 m above the
+    // `docs/controller.md` §2: the camera 3 m behind (toward the operator, +X of `so`) and 5 m above the
     // origin, looking at it: a level drone there, facing -X, with the default mount.
     let mut config = SimDroneConfig::default();
     config.camera_offset = [0.0; 3];

@@ -5,7 +5,7 @@
     clippy::indexing_slicing
 )]
 //! The real ethercrab 0.7.1 MainDevice against emulated CiA 402 CSV drives, in process
-//! (ethercat_canopen.md 1.3, 2.3-2.8, 4): init to PRE-OP, SDO mapping, OP, cyclic CSV data,
+//! (`docs/protocols/ethercat.md` §2.3, §3.2-§3.7, `docs/protocols/cia402.md` §1): init to PRE-OP, SDO mapping, OP, cyclic CSV data,
 //! faults, cable cuts and refused AL transitions. Time for the drives is a ManualClock; the
 //! ethercrab timeouts are generous so a stalled VM does not fail a test.
 
@@ -84,7 +84,7 @@ impl Rig {
     }
 }
 
-/// The CSV mapping sequence of ethercat_canopen.md 1.3 / 4.5, then mode 9.
+/// The CSV mapping sequence of `docs/protocols/ethercat.md` §2.3 / `docs/protocols/cia402.md` §1.5, then mode 9.
 async fn write_csv_mapping<S>(sd: &ethercrab::SubDeviceRef<'_, S>) -> Result<(), Error>
 where
     S: core::ops::Deref<Target = ethercrab::SubDevice>,
@@ -137,7 +137,7 @@ fn inputs(rig: &Rig, group: &Group, i: usize) -> CsvTxPdo {
     CsvTxPdo::decode(sd.io_raw().inputs()).unwrap()
 }
 
-/// The enable sequence of ethercat_canopen.md 4.2, one step per cycle.
+/// The enable sequence of `docs/protocols/cia402.md` §1.2, one step per cycle.
 fn enable_step(sw: u16, target: i32) -> CsvRxPdo {
     let controlword = if sw & 0x4F == 0x08 {
         0x0080

@@ -4,7 +4,7 @@
     clippy::panic,
     clippy::indexing_slicing
 )]
-//! The emulated EtherCAT SubDevice against the wire rules of ethercat_canopen.md 2.2-2.7.
+//! The emulated EtherCAT SubDevice against the wire rules of `docs/protocols/ethercat.md` §3.1-§3.6.
 
 use proptest::prelude::*;
 use tandem_sim::ethercat::mailbox::MAX_OBJECT_LEN;

@@ -135,7 +135,7 @@ impl Rig {
         self.remote.send_to(&buf, self.krc.local_addr()).unwrap();
     }
 
-    /// Answers with the mirror rule (kuka_fri.md 2.3).
+    /// Answers with the mirror rule (`docs/protocols/fri.md` §2.3).
     fn mirror(&mut self) {
         let q = self.last.unwrap().commanded_joint_positions();
         self.answer(q);

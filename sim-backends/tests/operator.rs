@@ -4,7 +4,7 @@
     clippy::panic,
     clippy::indexing_slicing
 )]
-//! The simulated operator of the virtual user study (paper Sect. IV, DESIGN 5c), driven
+//! The simulated operator of the virtual user study (paper Sect. IV, `docs/controller.md` §8), driven
 //! directly: the tests call [`SimOperator::input`] and [`SimOperator::observe`] at 1 kHz and
 //! close the loop themselves with an ideal bubble mapping (the TCP exactly at
 //! `p_so + R_so K_S tip`, the camera exactly at `T_so^s T_c^so`; Eqs. 1-3 and 6 with the
@@ -21,7 +21,7 @@ static GLOBAL: CountingAllocator = CountingAllocator;
 
 /// The study's cycle, s.
 const DT: f64 = 1e-3;
-/// `K_S` of the default mapping, per axis (DESIGN 4.1).
+/// `K_S` of the default mapping, per axis (`docs/controller.md` §2).
 const SCALE: f64 = 8.0;
 /// The default bubble radius `R_V`, m.
 const BUBBLE_RADIUS: f64 = 0.05;

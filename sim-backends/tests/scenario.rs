@@ -4,7 +4,7 @@
     clippy::panic,
     clippy::indexing_slicing
 )]
-//! The paper's virtual scenario (paper Sect. IV / Eq. 8, DESIGN 5c): the index of Eq. 8 branch
+//! The paper's virtual scenario (paper Sect. IV / Eq. 8, `docs/controller.md` §8): the index of Eq. 8 branch
 //! by branch, the score, and the potential field's guarantees (the sphere never leaves the
 //! arena, every limit holds, the same seed gives the same trajectory).
 

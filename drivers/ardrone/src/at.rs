@@ -1,4 +1,4 @@
-//! The AT-command codec of UDP port 5556 (ardrone.md section 2): pure, no I/O, no allocation.
+//! The AT-command codec of UDP port 5556 (`docs/protocols/ardrone.md` §2): pure, no I/O, no allocation.
 //!
 //! A command is `AT*NAME=<seq>[,arg...]\r` (section 2.1): integers in decimal, strings in double
 //! quotes, floats as the decimal of the `i32` with the same IEEE-754 bits. Several commands

@@ -11,7 +11,7 @@ use tandem_hal::{CameraLimits, Isometry3};
 pub const GRAVITY: f64 = 9.81;
 
 /// Configuration of [`ArDrone`](crate::ArDrone). Every default is the real drone's
-/// (ardrone.md sections 1 and 2.6) or, where the drone has no such setting, this project's
+/// (`docs/protocols/ardrone.md` §1 and §2.6) or, where the drone has no such setting, this project's
 /// choice, said so below.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -54,7 +54,7 @@ pub struct ArDroneConfig {
     /// (200 Hz, every option) (default true).
     pub navdata_demo: bool,
     /// `control:altitude_max`, m (default 10.0; the drone's own default is 3 m, below the
-    /// default camera placement 5 m up, DESIGN 4.1).
+    /// default camera placement 5 m up, `docs/controller.md` §2).
     pub altitude_max: f64,
     /// `control:euler_angle_max`: the tilt of a full PCMD roll or pitch, rad (default 0.2094,
     /// the drone's 12 degrees).

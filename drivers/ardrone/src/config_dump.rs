@@ -1,4 +1,4 @@
-//! The configuration dump of the control port (TCP 5559, ardrone.md section 4).
+//! The configuration dump of the control port (TCP 5559, `docs/protocols/ardrone.md` §4).
 //!
 //! After `AT*CTRL=seq,4,0` the drone writes its whole configuration as text lines
 //! `section:key = value\n` and ends the dump with one NUL byte (SDK

@@ -21,14 +21,14 @@ use crate::error::ArDroneError;
 use crate::navdata::{NAVDATA_MAX_SIZE, Navdata};
 use crate::session::{LinkPhase, LinkStats, Session};
 
-/// The navdata wake-up: the SDK's int32 1, unicast (ardrone.md 3.1).
+/// The navdata wake-up: the SDK's int32 1, unicast (`docs/protocols/ardrone.md` §3.1).
 const WAKEUP: [u8; 4] = 1i32.to_le_bytes();
 /// How long connecting to the control port may take.
 const CONTROL_CONNECT_TIMEOUT: Duration = Duration::from_secs(2);
 /// How long the configuration dump may take to arrive, on the driver's clock.
 const CONFIG_DUMP_TIMEOUT: Duration = Duration::from_secs(3);
 
-/// A configuration dump being read from the control port (ardrone.md 4).
+/// A configuration dump being read from the control port (`docs/protocols/ardrone.md` §4).
 struct ControlRead {
     stream: TcpStream,
     reader: ConfigDumpReader,
@@ -288,7 +288,7 @@ impl<C: Clock> ArDrone<C> {
 
 impl<C: Clock + 'static> ArDrone<C> {
     /// Moves the driver to its own I/O thread, which pumps it whenever navdata arrives and at
-    /// every deadline: the keep-alive of ardrone.md 2.7, independent of the caller's loop.
+    /// every deadline: the keep-alive of `docs/protocols/ardrone.md` §2.7, independent of the caller's loop.
     ///
     /// # Errors
     /// [`ArDroneError::Io`] when the thread or its wait socket cannot be made.

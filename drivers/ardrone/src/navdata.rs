@@ -1,4 +1,4 @@
-//! The navdata codec of UDP port 5554 (ardrone.md section 3): pure, no I/O, no allocation.
+//! The navdata codec of UDP port 5554 (`docs/protocols/ardrone.md` §3): pure, no I/O, no allocation.
 //!
 //! A packet is a 16-byte header (magic [`NAVDATA_HEADER`], the drone's state bits, a sequence
 //! number, the vision flag; section 3.2) followed by options, each `u16 tag, u16 size` where the
@@ -16,7 +16,7 @@
 //! ```
 //! use tandem_ardrone::navdata::{decode, DroneStateFlags};
 //!
-//! // The bootstrap packet a fresh drone sends (ardrone.md 3.1, fixture
+//! // The bootstrap packet a fresh drone sends (`docs/protocols/ardrone.md` §3.1, fixture
 //! // `bootstrap_navdata_forum4546.bin`): header, state, sequence 1, no vision, checksum.
 //! let packet = [
 //!     0x88, 0x77, 0x66, 0x55, 0x10, 0x0c, 0x80, 0x4f, 0x01, 0x00, 0x00, 0x00, 0x00, 0x00,
@@ -34,23 +34,23 @@
 use serde::Serialize;
 use serde::ser::{SerializeSeq, SerializeStruct};
 
-/// The navdata magic, first `u32` of every packet (ardrone.md 3.2). [`decode`] also accepts
+/// The navdata magic, first `u32` of every packet (`docs/protocols/ardrone.md` §3.2). [`decode`] also accepts
 /// [`NAVDATA_HEADER_ALT`]; [`encode`] always writes this one.
 pub const NAVDATA_HEADER: u32 = 0x5566_7788;
-/// The other magic node-ar-drone accepts (ardrone.md 3.2).
+/// The other magic node-ar-drone accepts (`docs/protocols/ardrone.md` §3.2).
 pub const NAVDATA_HEADER_ALT: u32 = 0x5566_7789;
-/// Largest navdata packet, bytes (SDK `NAVDATA_MAX_SIZE`, ardrone.md 3.2).
+/// Largest navdata packet, bytes (SDK `NAVDATA_MAX_SIZE`, `docs/protocols/ardrone.md` §3.2).
 pub const NAVDATA_MAX_SIZE: usize = 4096;
-/// Tag of the checksum option, always the last option (ardrone.md 3.2).
+/// Tag of the checksum option, always the last option (`docs/protocols/ardrone.md` §3.2).
 pub const CHECKSUM_TAG: u16 = 0xFFFF;
-/// Bytes of the packet header: magic, state, sequence, vision flag (ardrone.md 3.2).
+/// Bytes of the packet header: magic, state, sequence, vision flag (`docs/protocols/ardrone.md` §3.2).
 pub const HEADER_LEN: usize = 16;
-/// Bytes of the checksum option, its 4-byte option header included (ardrone.md 3.2).
+/// Bytes of the checksum option, its 4-byte option header included (`docs/protocols/ardrone.md` §3.2).
 pub const CHECKSUM_LEN: usize = 8;
-/// Bytes of every option header: `u16 tag, u16 size` (ardrone.md 3.2).
+/// Bytes of every option header: `u16 tag, u16 size` (`docs/protocols/ardrone.md` §3.2).
 pub const OPTION_HEADER_LEN: usize = 4;
 
-/// The option tags of `navdata_keys.h` (ardrone.md 3.4). Those without a decoder in this module
+/// The option tags of `navdata_keys.h` (`docs/protocols/ardrone.md` §3.4). Those without a decoder in this module
 /// are skipped by [`decode`] and counted in [`Navdata::skipped_options`].
 pub mod tag {
     /// `navdata_demo_t`, 148 bytes: [`super::Demo`].
@@ -117,7 +117,7 @@ pub mod tag {
 // State bits and control state
 // ---------------------------------------------------------------------------------------------
 
-/// The 32 `ardrone_state` bits of the packet header (ardrone.md 3.3, `config.h`
+/// The 32 `ardrone_state` bits of the packet header (`docs/protocols/ardrone.md` §3.3, `config.h`
 /// `def_ardrone_state_mask_t`) as named flags.
 ///
 /// Serializes (serde) as `{"bits": <u32>, "set": [<names of the set bits, bit order>]}`, the
@@ -125,7 +125,7 @@ pub mod tag {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 pub struct DroneStateFlags(pub u32);
 
-/// The snake_case names of the 32 state bits, indexed by bit (ardrone.md 3.3).
+/// The snake_case names of the 32 state bits, indexed by bit (`docs/protocols/ardrone.md` §3.3).
 const STATE_NAMES: [&str; 32] = [
     "fly",
     "video",
@@ -259,7 +259,7 @@ impl DroneStateFlags {
     }
 
     /// The snake_case names of the set bits, in bit order (`"fly"`, `"command_ack"`,
-    /// `"navdata_bootstrap"`, `"com_watchdog"`, ...; ardrone.md 3.3).
+    /// `"navdata_bootstrap"`, `"com_watchdog"`, ...; `docs/protocols/ardrone.md` §3.3).
     pub fn names(self) -> impl Iterator<Item = &'static str> {
         STATE_NAMES
             .iter()
@@ -297,7 +297,7 @@ impl Serialize for DroneStateFlags {
     }
 }
 
-/// Major control state: the high 16 bits of the demo option's `ctrl_state` (ardrone.md 3.5,
+/// Major control state: the high 16 bits of the demo option's `ctrl_state` (`docs/protocols/ardrone.md` §3.5,
 /// `control_states.h` CTRL_STATES). `Unknown` holds only values above 9 (from
 /// [`ControlState::from_raw`]).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize)]
@@ -385,15 +385,15 @@ impl ControlState {
 // Options
 // ---------------------------------------------------------------------------------------------
 
-/// Tag 0, 148 bytes: `navdata_demo_t` (ardrone.md 3.5), the option of demo mode. Units as on the
+/// Tag 0, 148 bytes: `navdata_demo_t` (`docs/protocols/ardrone.md` §3.5), the option of demo mode. Units as on the
 /// wire, named in the field. Angles are the drone's attitude estimate; velocities are the
-/// estimate in the drone's body axes (ardrone.md 3.5 "body frame estimate").
+/// estimate in the drone's body axes (`docs/protocols/ardrone.md` §3.5 "body frame estimate").
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct Demo {
     /// Major state: `ctrl_state >> 16`.
     pub control_state: ControlState,
     /// Minor state: `ctrl_state & 0xFFFF` (FLYING_OK, HOVERING_YAW ... by major state; each
-    /// enum starts at 0, ardrone.md 3.5).
+    /// enum starts at 0, `docs/protocols/ardrone.md` §3.5).
     pub minor_state: u16,
     /// Battery charge, percent (`vbat_flying_percentage`; the SDK comment's "mV" is wrong).
     pub battery_percent: u32,
@@ -427,7 +427,7 @@ pub struct Demo {
     pub drone_camera_trans: [f32; 3],
 }
 
-/// Tag 1, 8 bytes: the drone's clock word (ardrone.md 3.6): top 11 bits seconds, low 21 bits
+/// Tag 1, 8 bytes: the drone's clock word (`docs/protocols/ardrone.md` §3.6): top 11 bits seconds, low 21 bits
 /// microseconds, counted from the drone's boot.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize)]
 pub struct DroneTime(pub u32);
@@ -455,7 +455,7 @@ impl DroneTime {
     }
 }
 
-/// Tag 2, 52 bytes: raw sensor words, `navdata_raw_measures_t` (ardrone.md 3.6). ADC counts
+/// Tag 2, 52 bytes: raw sensor words, `navdata_raw_measures_t` (`docs/protocols/ardrone.md` §3.6). ADC counts
 /// unless stated.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct RawMeasures {
@@ -493,7 +493,7 @@ pub struct RawMeasures {
     pub gradient: i16,
 }
 
-/// Tag 3, 46 bytes: calibrated sensors, `navdata_phys_measures_t` (ardrone.md 3.4,
+/// Tag 3, 46 bytes: calibrated sensors, `navdata_phys_measures_t` (`docs/protocols/ardrone.md` §3.4,
 /// `navdata_common.h`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct PhysMeasures {
@@ -529,7 +529,7 @@ pub struct EulerAngles {
     pub phi_a_mdeg: f32,
 }
 
-/// Tag 9, 76 bytes: motor commands and the altitude loop, `navdata_pwm_t` (ardrone.md 3.6).
+/// Tag 9, 76 bytes: motor commands and the altitude loop, `navdata_pwm_t` (`docs/protocols/ardrone.md` §3.6).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct Pwm {
     /// Motor PWM commands 1-4, 0-255.
@@ -568,7 +568,7 @@ pub struct Pwm {
     pub altitude_der: f32,
 }
 
-/// Tag 10, 56 bytes: the altitude estimator, `navdata_altitude_t` (ardrone.md 3.6).
+/// Tag 10, 56 bytes: the altitude estimator, `navdata_altitude_t` (`docs/protocols/ardrone.md` §3.6).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct Altitude {
     /// Altitude from the vision/ultrasound fusion, millimetres.
@@ -600,7 +600,7 @@ pub struct Watchdog {
     pub watchdog: u32,
 }
 
-/// Tag 21, 18 bytes: barometer words, `navdata_pressure_raw_t` (ardrone.md 3.6).
+/// Tag 21, 18 bytes: barometer words, `navdata_pressure_raw_t` (`docs/protocols/ardrone.md` §3.6).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize)]
 pub struct PressureRaw {
     /// Uncompensated pressure, raw (`up`).
@@ -613,7 +613,7 @@ pub struct PressureRaw {
     pub pressure_pa: i32,
 }
 
-/// Tag 22, 75 bytes: the magnetometer, `navdata_magneto_t` (ardrone.md 3.6). Sensor axes.
+/// Tag 22, 75 bytes: the magnetometer, `navdata_magneto_t` (`docs/protocols/ardrone.md` §3.6). Sensor axes.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct Magneto {
     /// Field x, raw counts.
@@ -646,7 +646,7 @@ pub struct Magneto {
     pub error_var: f32,
 }
 
-/// Tag 23, 56 bytes: the wind estimator, `navdata_wind_speed_t` (ardrone.md 3.6).
+/// Tag 23, 56 bytes: the wind estimator, `navdata_wind_speed_t` (`docs/protocols/ardrone.md` §3.6).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct WindSpeed {
     /// Wind speed, m/s.
@@ -664,7 +664,7 @@ pub struct WindSpeed {
 }
 
 /// Tag 24, 72 bytes: the barometric Kalman filter, `navdata_kalman_pressure_t`
-/// (`navdata_common.h`; `bool_t` is 4 bytes, ardrone.md 3.2).
+/// (`navdata_common.h`; `bool_t` is 4 bytes, `docs/protocols/ardrone.md` §3.2).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct KalmanPressure {
     /// Pressure offset, pascals.
@@ -703,7 +703,7 @@ pub struct KalmanPressure {
     pub flag_multisinus_debut: bool,
 }
 
-/// Tag 26, 8 bytes: the Wi-Fi link word (ardrone.md 3.6).
+/// Tag 26, 8 bytes: the Wi-Fi link word (`docs/protocols/ardrone.md` §3.6).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct Wifi {
     /// The word as a float, as sent; node-ar-drone reports the link quality as `1 - raw`
@@ -712,7 +712,7 @@ pub struct Wifi {
 }
 
 impl Wifi {
-    /// Link quality, 1 = best (node-ar-drone's reading of the word, ardrone.md 3.6).
+    /// Link quality, 1 = best (node-ar-drone's reading of the word, `docs/protocols/ardrone.md` §3.6).
     pub fn link_quality(self) -> f32 {
         1.0 - self.raw
     }
@@ -728,7 +728,7 @@ pub struct GpsChannel {
 }
 
 /// The GPS option common to both firmware layouts: the whole 216-byte option of fw 2.4.8, the
-/// first 212 bytes after the option header of the 480-byte option of fw 2.4.7 (ardrone.md 3.6;
+/// first 212 bytes after the option header of the 480-byte option of fw 2.4.7 (`docs/protocols/ardrone.md` §3.6;
 /// the 2.4.7 capture holds the same values at the same offsets). Positions are WGS-84.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct GpsFix {
@@ -810,7 +810,7 @@ pub struct GpsFix {
     pub firmware_status: u32,
 }
 
-/// The 480-byte GPS option of fw 2.4.7 (ardrone.md 3.4): [`GpsFix`], then receiver fields at
+/// The 480-byte GPS option of fw 2.4.7 (`docs/protocols/ardrone.md` §3.4): [`GpsFix`], then receiver fields at
 /// the offsets of paparazzi's `at_com.h`, as clj-drone decodes the node-ar-drone 2cef874
 /// capture (`node-ar-drone_navdata_fw247_2cef874.bin`). The bytes between the named fields are
 /// not decoded and encode as zeros. Offsets below are from the start of the option's data
@@ -844,7 +844,7 @@ pub struct GpsFw247 {
 }
 
 /// Tag 27, the GPS option (Flight Recorder accessory), in the layout its size tells
-/// (ardrone.md 3.4, 3.6). Serializes with a `"layout"` field (`"fw248"`/`"fw247"`).
+/// (`docs/protocols/ardrone.md` §3.4, §3.6). Serializes with a `"layout"` field (`"fw248"`/`"fw247"`).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 #[serde(tag = "layout", rename_all = "snake_case")]
 pub enum Gps {
@@ -864,13 +864,13 @@ impl Gps {
     }
 }
 
-/// One decoded navdata packet (ardrone.md 3.2). Options not present are `None`. Decoding never
+/// One decoded navdata packet (`docs/protocols/ardrone.md` §3.2). Options not present are `None`. Decoding never
 /// allocates.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct Navdata {
-    /// The `ardrone_state` bits (ardrone.md 3.3).
+    /// The `ardrone_state` bits (`docs/protocols/ardrone.md` §3.3).
     pub state: DroneStateFlags,
-    /// Packet sequence number (ardrone.md 3.1: accept only increasing numbers).
+    /// Packet sequence number (`docs/protocols/ardrone.md` §3.1: accept only increasing numbers).
     pub sequence: u32,
     /// The vision flag word is not 0.
     pub vision_defined: bool,
@@ -958,7 +958,7 @@ impl Navdata {
 // Errors
 // ---------------------------------------------------------------------------------------------
 
-/// Why a packet cannot be decoded (ardrone.md 3.2). Every variant carries the values that
+/// Why a packet cannot be decoded (`docs/protocols/ardrone.md` §3.2). Every variant carries the values that
 /// explain it; offsets are from the start of the packet.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
 #[non_exhaustive]
@@ -1074,7 +1074,7 @@ impl tandem_hal::Error for NavdataEncodeError {
 // Raw walking
 // ---------------------------------------------------------------------------------------------
 
-/// The wrapping `u32` sum of `bytes` (ardrone.md 3.2, `ardrone_navdata_compute_cks`); a packet's
+/// The wrapping `u32` sum of `bytes` (`docs/protocols/ardrone.md` §3.2, `ardrone_navdata_compute_cks`); a packet's
 /// checksum is that of its bytes before the checksum option.
 pub fn checksum(bytes: &[u8]) -> u32 {
     // Sum in u64 chunks of u8 (no overflow for any chunk below 2^56 bytes), then wrap: the
@@ -1170,7 +1170,7 @@ fn read_u32(bytes: &[u8], offset: usize) -> u32 {
         .map_or(0, |b| u32::from_le_bytes(*b))
 }
 
-/// Verifies a packet's framing (ardrone.md 3.2: length, header, option sizes, the checksum
+/// Verifies a packet's framing (`docs/protocols/ardrone.md` §3.2: length, header, option sizes, the checksum
 /// option last) and its checksum, and returns its options but the checksum, for tools that list
 /// tags. [`decode`] uses it.
 pub fn options(packet: &[u8]) -> Result<Options<'_>, NavdataError> {
@@ -1306,7 +1306,7 @@ macro_rules! wire_number {
 }
 wire_number!(u8, u16, i16, u32, i32, f32, f64);
 
-/// `bool_t` is a 4-byte word (ardrone.md 3.2); any non-zero word reads as true.
+/// `bool_t` is a 4-byte word (`docs/protocols/ardrone.md` §3.2); any non-zero word reads as true.
 impl Wire for bool {
     fn read(r: &mut Reader<'_>) -> Option<Self> {
         u32::read(r).map(|v| v != 0)
@@ -1406,7 +1406,7 @@ impl Wire for GpsChannel {
     }
 }
 
-// ctrl_state is one u32: minor state in its low half, major in its high half (ardrone.md 3.5).
+// ctrl_state is one u32: minor state in its low half, major in its high half (`docs/protocols/ardrone.md` §3.5).
 wire_struct! {
     Demo {
         minor_state, control_state, battery_percent, theta_mdeg, phi_mdeg, psi_mdeg, altitude_mm,
@@ -1492,7 +1492,7 @@ wire_struct! {
         gps_plugged, ephemeris_status, vx_traj, vy_traj, firmware_status,
     }
 }
-// Data offsets (ardrone.md 3.6 for the shared part; paparazzi at_com.h for the rest): fix
+// Data offsets (`docs/protocols/ardrone.md` §3.6 for the shared part; paparazzi at_com.h for the rest): fix
 // 0..212, 92 unknown, gps_time 304, week 312, gps_fix 314, num_satellites 315, 24 unknown,
 // ned velocity 340, accuracies 364 and 368, 72 unknown, temperature 444, pressure 448,
 // 24 unknown to 476.
@@ -1503,7 +1503,7 @@ wire_struct! {
     }
 }
 
-/// An option layout: its tag and its wire size, option header included (ardrone.md 3.4).
+/// An option layout: its tag and its wire size, option header included (`docs/protocols/ardrone.md` §3.4).
 trait Layout: Wire {
     const TAG: u16;
     const SIZE: u16;
@@ -1541,7 +1541,7 @@ layout! {
 // ---------------------------------------------------------------------------------------------
 
 /// Decodes a known option's leading layout; firmware may append fields, so a larger size is
-/// fine (ardrone.md 3.5), a smaller one an error.
+/// fine (`docs/protocols/ardrone.md` §3.5), a smaller one an error.
 fn read_layout<T: Layout>(option: &RawOption<'_>) -> Result<T, NavdataError> {
     let size = u16::try_from(option.size()).unwrap_or(u16::MAX);
     let error = NavdataError::OptionLayout {
@@ -1558,7 +1558,7 @@ fn read_layout<T: Layout>(option: &RawOption<'_>) -> Result<T, NavdataError> {
     .ok_or(error)
 }
 
-/// Decodes one datagram (ardrone.md 3.2): header, checksum (verified first), then every option
+/// Decodes one datagram (`docs/protocols/ardrone.md` §3.2): header, checksum (verified first), then every option
 /// by its tag and size. Known options are decoded from their leading bytes; unknown tags and
 /// tag 27 of a size other than 216 or 480 are skipped and counted. Should a tag repeat, the last
 /// one wins.
@@ -1598,7 +1598,7 @@ fn decode_option(navdata: &mut Navdata, option: &RawOption<'_>) -> Result<bool, 
         tag::WIND_SPEED => navdata.wind_speed = Some(read_layout(option)?),
         tag::KALMAN_PRESSURE => navdata.kalman_pressure = Some(read_layout(option)?),
         tag::WIFI => navdata.wifi = Some(read_layout(option)?),
-        // Tag 27's layout changed with the firmware (ardrone.md 3.4): only the size tells which,
+        // Tag 27's layout changed with the firmware (`docs/protocols/ardrone.md` §3.4): only the size tells which,
         // so only the two known sizes are decoded; zimmu_3000 (12 bytes) and others are opaque.
         tag::GPS => match option.size() {
             216 => navdata.gps = Some(Gps::Fw248(read_layout(option)?)),
@@ -1648,7 +1648,7 @@ fn write_layout<T: Layout>(w: &mut Writer<'_>, option: &Option<T>) -> Option<()>
     Some(())
 }
 
-/// Encodes `navdata` into the front of `out` (ardrone.md 3.2): the header with
+/// Encodes `navdata` into the front of `out` (`docs/protocols/ardrone.md` §3.2): the header with
 /// [`NAVDATA_HEADER`] and the vision flag as 1 or 0, every `Some` option in tag order with its
 /// layout's size, then the checksum option; returns the length written. `option_count`,
 /// `skipped_options` and `checksum` are ignored (decode computes them, see

@@ -1,4 +1,4 @@
-//! PaVE video framing (TCP 5555): header decoding and frame reassembly (ardrone.md section 4).
+//! PaVE video framing (TCP 5555): header decoding and frame reassembly (`docs/protocols/ardrone.md` §4).
 //!
 //! The drone streams H.264 wrapped in PaVE ("Parrot Video Encapsulation") frames: a
 //! little-endian header of `header_size` bytes (64, or 68 on later firmware) followed by
@@ -11,7 +11,7 @@
 //! - [`frames`] walks a whole capture in memory, without copying.
 //!
 //! Both readers resync on garbage by scanning for `"PaVE"` (a TCP stream can begin mid-frame,
-//! ardrone.md section 4), so one bad header costs the bytes up to the next signature and never
+//! `docs/protocols/ardrone.md` §4), so one bad header costs the bytes up to the next signature and never
 //! the rest of the stream.
 
 /// The signature that opens every header (section 4: LE u32 0x45566150).

@@ -1,7 +1,7 @@
 //! The protocol session, without I/O: everything the driver decides, fed with navdata bytes
 //! and the time, producing AT datagrams. [`ArDrone`](crate::ArDrone) adds the sockets.
 //!
-//! What it does, by spec section (`../shared/specs/ardrone.md`):
+//! What it does, by spec section (`docs/protocols/ardrone.md`):
 //! - 2.1: one datagram every `command_period` (30 ms), sequence numbers from 1, +1 per command,
 //!   back to 1 after a reconnect; REF and PCMD in every datagram, whatever the teleoperation
 //!   loop does (2.7: on its silence, hover).
@@ -39,7 +39,7 @@ const MAX_INTEGRATION_STEP: f64 = 0.2;
 /// Time constant of the yaw-rate estimate's low-pass filter, s.
 const YAW_RATE_FILTER: f64 = 0.1;
 
-/// Where the link is in its life (ardrone.md 3.1).
+/// Where the link is in its life (`docs/protocols/ardrone.md` §3.1).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum LinkPhase {
@@ -129,7 +129,7 @@ struct Estimate {
     yaw_rate: f64,
 }
 
-/// The keys that belong to a session, profile or application (ardrone.md 2.6): the drone
+/// The keys that belong to a session, profile or application (`docs/protocols/ardrone.md` §2.6): the drone
 /// ignores them unless `AT*CONFIG_IDS` precedes the `AT*CONFIG`.
 pub fn needs_config_ids(key: &str) -> bool {
     const KEYED: [&str; 9] = [
@@ -157,7 +157,7 @@ fn bool_value(on: bool) -> &'static str {
     if on { "TRUE" } else { "FALSE" }
 }
 
-/// The AR.Drone's major control state as a tandem flight state (ardrone.md 3.5); the
+/// The AR.Drone's major control state as a tandem flight state (`docs/protocols/ardrone.md` §3.5); the
 /// emergency bit (31) wins over it.
 pub fn flight_state(flags: DroneStateFlags, control: ControlState) -> FlightState {
     if flags.contains(DroneStateFlags::EMERGENCY) {
@@ -265,7 +265,7 @@ impl Session {
         &self.config
     }
 
-    /// The start-up configuration (ardrone.md 2.6, 3.1), in front of anything queued: the
+    /// The start-up configuration (`docs/protocols/ardrone.md` §2.6, §3.1), in front of anything queued: the
     /// navdata mode first (it ends bootstrap), the altitude limit, the multiconfiguration ids
     /// (session first, as the SDK does), then the control limits the PCMD scaling relies on.
     fn queue_startup(&mut self) {
@@ -348,7 +348,7 @@ impl Session {
     }
 
     /// Asks for the configuration dump on the control port (`AT*CTRL=..,4,0`), sent once no
-    /// configuration is waiting for its ACK (ardrone.md 4).
+    /// configuration is waiting for its ACK (`docs/protocols/ardrone.md` §4).
     pub fn request_config_dump(&mut self) {
         self.dump_requested = true;
     }
@@ -451,7 +451,7 @@ impl Session {
         was != LinkPhase::Connecting && self.phase == LinkPhase::Connecting
     }
 
-    /// Whether a navdata wake-up (ardrone.md 3.1) is to be sent now.
+    /// Whether a navdata wake-up (`docs/protocols/ardrone.md` §3.1) is to be sent now.
     pub fn poll_wakeup(&mut self, now: MonoTime) -> bool {
         self.check_link(now);
         if self.phase != LinkPhase::Connecting || now < self.next_wakeup {
@@ -690,7 +690,7 @@ impl Session {
     }
 
     /// Leaves emergency: the toggle, held while navdata shows the emergency bit, dropped as
-    /// soon as it clears (ardrone.md 2.3). A no-op outside emergency.
+    /// soon as it clears (`docs/protocols/ardrone.md` §2.3). A no-op outside emergency.
     ///
     /// # Errors
     /// The link error.
@@ -785,7 +785,7 @@ impl Session {
         }
     }
 
-    /// One step of the CONFIG / ACK / CTRL 5 handshake (ardrone.md 2.5).
+    /// One step of the CONFIG / ACK / CTRL 5 handshake (`docs/protocols/ardrone.md` §2.5).
     fn configuration_step(&mut self, now: MonoTime, out: &mut Datagram) {
         let ack = self.flags.contains(DroneStateFlags::COMMAND_ACK);
         let ack_timeout = ArDroneConfig::seconds(self.config.ack_timeout);
@@ -869,7 +869,7 @@ impl Session {
     }
 
     /// Sends the front configuration key: `CONFIG_IDS` right before `CONFIG` when it needs the
-    /// ids (ardrone.md 2.6, as the SDK's `ardrone_at_set_toy_configuration_ids`).
+    /// ids (`docs/protocols/ardrone.md` §2.6, as the SDK's `ardrone_at_set_toy_configuration_ids`).
     fn send_front(&mut self, out: &mut Datagram) -> bool {
         let Some(item) = self.queue.front() else {
             return false;
@@ -903,7 +903,7 @@ impl Session {
         true
     }
 
-    /// The REF emergency bit for this datagram (ardrone.md 2.3).
+    /// The REF emergency bit for this datagram (`docs/protocols/ardrone.md` §2.3).
     fn emergency_bit(&mut self, now: MonoTime, fresh: bool) -> bool {
         let Some(toggle) = self.emergency else {
             self.emergency_bit = false;
@@ -941,7 +941,7 @@ impl Session {
     /// The PCMD for this datagram: hover unless airborne, fresh and commanded; otherwise the
     /// velocity loop (tilt feed-forward from the tilt model, plus PI on the navdata velocity
     /// error) for the horizontal axes, and the drone's own vertical-speed and yaw-rate loops
-    /// scaled by their configured maxima (ardrone.md 2.4; signs per the conventions).
+    /// scaled by their configured maxima (`docs/protocols/ardrone.md` §2.4; signs per the conventions).
     fn pcmd(&mut self, now: MonoTime, fresh: bool) -> AtCommand<'static> {
         let hover = AtCommand::Pcmd {
             flags: PcmdFlags::HOVER,

@@ -1,4 +1,4 @@
-//! The video stream (TCP 5555, ardrone.md section 4): PaVE frames off the socket, handed out
+//! The video stream (TCP 5555, `docs/protocols/ardrone.md` §4): PaVE frames off the socket, handed out
 //! as H.264 payloads with their headers. No video decoding: feed the payloads to a decoder
 //! (the IDR frames carry SPS and PPS first).
 

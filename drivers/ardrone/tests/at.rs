@@ -1,4 +1,4 @@
-//! The AT-command codec against the spec's golden strings (ardrone.md section 2), round trips,
+//! The AT-command codec against the spec's golden strings (`docs/protocols/ardrone.md` §2), round trips,
 //! packing rules, and hostile input.
 #![allow(
     clippy::unwrap_used,

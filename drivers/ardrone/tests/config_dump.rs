@@ -1,4 +1,4 @@
-//! The control-port configuration dump (ardrone.md section 4): the drone's format written and
+//! The control-port configuration dump (`docs/protocols/ardrone.md` §4): the drone's format written and
 //! read back, arbitrary chunking, tolerated oddities, limits, and hostile input.
 #![allow(
     clippy::unwrap_used,

@@ -1,10 +1,10 @@
 //! CAN transports behind one trait: [`MemBus`] (in-process broadcast, for tests and
-//! simulation), [`UdpBus`] (the 11-byte UDP framing of ethercat_canopen.md 5.3, for a Python
+//! simulation), [`UdpBus`] (the 11-byte UDP framing of `docs/protocols/canopen.md` §1.3, for a Python
 //! `canopen` peer or emulators in other processes) and [`SocketCanBus`] (Linux SocketCAN, the
 //! real bus).
 //!
 //! Every transport is non-blocking: [`CanBus::try_recv`] returns `Ok(None)` when nothing
-//! waits, and pacing is the caller's business (the injected clock, style R7).
+//! waits, and pacing is the caller's business (the injected clock).
 
 use core::net::SocketAddr;
 use std::collections::VecDeque;
@@ -70,7 +70,7 @@ pub enum BusError {
         source: std::io::Error,
     },
     /// A SocketCAN interface could not be opened. On a kernel without CAN support (no AF_CAN,
-    /// no `vcan` module, as on this project's CI machines: ethercat_canopen.md 0 #9) every
+    /// no `vcan` module, as on this project's CI machines: `docs/protocols/canopen.md` §1.2) every
     /// interface fails so; use [`MemBus`] or [`UdpBus`] there.
     #[error(
         "SocketCAN interface `{interface}` cannot be opened (is it up, and does this kernel have CAN support?)"
@@ -283,7 +283,7 @@ impl CanBus for MemEndpoint {
 // UdpBus
 
 /// CAN over UDP: each frame is one 11-byte datagram `struct.pack('<HB8s', id, len, data)`
-/// (ethercat_canopen.md 5.3), sent to every peer; datagrams from any sender are received.
+/// (`docs/protocols/canopen.md` §1.3), sent to every peer; datagrams from any sender are received.
 /// Malformed datagrams are counted ([`BusStats::malformed`]) and dropped. Meant for loopback
 /// (a Python `canopen.Network` subclass as the peer, or emulators in other processes); UDP
 /// may drop or reorder frames elsewhere, which CANopen does not expect.
@@ -423,7 +423,7 @@ impl CanBus for UdpBus {
 // ---------------------------------------------------------------------------------------
 // SocketCanBus
 
-/// Linux SocketCAN (the `socketcan` crate, ethercat_canopen.md 5.1), non-blocking, classic
+/// Linux SocketCAN (the `socketcan` crate, `docs/protocols/canopen.md` §1.1), non-blocking, classic
 /// frames with 11-bit ids. Remote, error and extended-id frames are counted as malformed and
 /// skipped.
 ///

@@ -1,5 +1,5 @@
 //! The predefined connection set of CiA 301: which service a COB-ID carries
-//! (ethercat_canopen.md 5.2).
+//! (`docs/protocols/canopen.md` §2).
 
 use crate::frame::NodeId;
 

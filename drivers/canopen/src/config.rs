@@ -16,7 +16,7 @@ use crate::frame::NodeId;
 pub use tandem_hal::Wheel as WheelConfig;
 
 /// Configuration of the CANopen omni base: one CiA 402 drive per wheel. Defaults are a
-/// plausible BMM1-sized base (its own figures are not published, ethercat_canopen.md 6) and
+/// plausible BMM1-sized base (its own figures are not published, `docs/protocols/cia402.md` §2) and
 /// CiA 301 practice.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]

@@ -1,6 +1,6 @@
 //! Emergency messages (CiA 301 EMCY, COB-ID 0x080 + node): a u16 error code (for a CiA 402
 //! drive the same code as object 0x603F), the u8 error register (0x1001) and 5 manufacturer
-//! bytes (ethercat_canopen.md 5.2).
+//! bytes (`docs/protocols/canopen.md` §2).
 
 use crate::cob;
 use crate::frame::{CanFrame, NodeId};

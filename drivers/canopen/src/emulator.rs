@@ -1,5 +1,5 @@
 //! The emulator: a CiA 402 drive node in cyclic synchronous velocity mode on any [`CanBus`],
-//! for tests and simulation of the CANopen omni base without hardware (ethercat_canopen.md 5.3,
+//! for tests and simulation of the CANopen omni base without hardware (`docs/protocols/canopen.md` §1.3,
 //! "an in-process simulated CiA 402 CANopen node behind the `CanBus` trait").
 //!
 //! [`DriveNode`] is the node without I/O: it takes frames and the time and queues the frames it

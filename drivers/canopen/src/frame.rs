@@ -1,5 +1,5 @@
 //! The classic CAN 2.0A data frame (11-bit identifier, up to 8 data bytes), the node id of
-//! CiA 301, and the 11-byte UDP framing of ethercat_canopen.md 5.3
+//! CiA 301, and the 11-byte UDP framing of `docs/protocols/canopen.md` §1.3
 //! (`struct.pack('<HB8s', id, len, data)`).
 
 use core::fmt;
@@ -7,7 +7,7 @@ use core::fmt;
 /// The largest 11-bit CAN identifier (CAN 2.0A).
 pub const MAX_STANDARD_ID: u16 = 0x7FF;
 /// Size of one frame in the UDP framing: u16 id (little-endian), u8 length, 8 data bytes
-/// (ethercat_canopen.md 5.3).
+/// (`docs/protocols/canopen.md` §1.3).
 pub const UDP_FRAME_LEN: usize = 11;
 
 /// Why a frame, a datagram or a node id is not valid.
@@ -125,7 +125,7 @@ impl CanFrame {
     }
 
     /// The frame in the UDP framing: id (u16 little-endian), len (u8), 8 data bytes
-    /// (ethercat_canopen.md 5.3).
+    /// (`docs/protocols/canopen.md` §1.3).
     pub fn to_udp(&self) -> [u8; UDP_FRAME_LEN] {
         let mut out = [0u8; UDP_FRAME_LEN];
         let (head, data) = out.split_at_mut(3);

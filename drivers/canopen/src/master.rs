@@ -1,7 +1,7 @@
 //! The CANopen master of the omni base, without I/O: fed with received frames and the time,
 //! it produces the frames to send ([`CanOpenBase`](crate::CanOpenBase) adds the bus).
 //!
-//! What it does, by spec section (ethercat_canopen.md):
+//! What it does, by spec section (`docs/protocols/canopen.md`):
 //! - 5.2 start-up, per drive: NMT enter pre-operational, then by SDO: read 0x1000 (the low 16
 //!   bits must be 402), read 0x1008 (the name, optional), 0x1017 = the heartbeat period (the
 //!   heartbeat consumer starts then), 0x6060 = 9 (CSV) checked through 0x6061, 0x6085 = the

@@ -1,5 +1,5 @@
 //! Network management (CiA 301): NMT commands, node states, the heartbeat and boot-up
-//! messages, and the heartbeat consumer (ethercat_canopen.md 5.2).
+//! messages, and the heartbeat consumer (`docs/protocols/canopen.md` §2).
 
 use core::time::Duration;
 

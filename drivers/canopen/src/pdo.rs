@@ -1,4 +1,4 @@
-//! PDO configuration by SDO (CiA 301; the remap sequence of ethercat_canopen.md 5.2):
+//! PDO configuration by SDO (CiA 301; the remap sequence of `docs/protocols/canopen.md` §2):
 //! communication parameters at 0x1400 + n (RPDO) / 0x1800 + n (TPDO), mapping at 0x1600 + n /
 //! 0x1A00 + n, entries `index << 16 | sub << 8 | bits`.
 
@@ -226,7 +226,7 @@ impl PdoConfig {
         self.communication_index() + 0x200
     }
 
-    /// The remap sequence of ethercat_canopen.md 5.2, in order: COB-ID with bit 31 (invalid),
+    /// The remap sequence of `docs/protocols/canopen.md` §2, in order: COB-ID with bit 31 (invalid),
     /// transmission type, mapping :00 = 0, the entries, :00 = n, COB-ID without bit 31.
     pub fn remap_writes(&self) -> Vec<SdoWrite> {
         let comm = self.communication_index();

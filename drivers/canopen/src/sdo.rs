@@ -1,7 +1,7 @@
 //! The SDO client (CiA 301): expedited and segmented upload and download, the toggle bit, the
 //! abort codes with their names, and a per-frame timeout on the injected clock. Sans-IO: it
 //! makes request frames and takes response frames; the caller moves them
-//! (ethercat_canopen.md 5.2).
+//! (`docs/protocols/canopen.md` §2).
 //!
 //! Requests go to COB-ID 0x600 + node, responses come from 0x580 + node, always 8 bytes:
 //! `[command, index_lo, index_hi, sub, d0, d1, d2, d3]` for the initiate and abort messages,
@@ -545,7 +545,7 @@ pub fn multiplexer(data: &[u8; 8]) -> (u16, u8) {
     (u16::from_le_bytes([lo, hi]), sub)
 }
 
-/// How an initiate message's command byte frames its data (ethercat_canopen.md 5.2): `None`
+/// How an initiate message's command byte frames its data (`docs/protocols/canopen.md` §2): `None`
 /// for a segmented transfer, `Some(Some(n))` for an expedited one with `n` bytes (1 to 4),
 /// `Some(None)` for an expedited one whose size is not indicated.
 pub fn expedited_len(cmd: u8) -> Option<Option<usize>> {

@@ -219,7 +219,7 @@ fn udp_bus_counts_and_drops_malformed_datagrams() {
 
 #[test]
 fn socketcan_open_fails_with_a_typed_error_without_kernel_can() {
-    // This kernel has no AF_CAN and no vcan (ethercat_canopen.md 0 #9): opening must fail with
+    // This kernel has no AF_CAN and no vcan (`docs/protocols/canopen.md` §1.2): opening must fail with
     // a typed, explained error rather than panic. On a machine with vcan0 up it opens.
     match SocketCanBus::open("vcan0") {
         Ok(bus) => assert_eq!(bus.interface(), "vcan0"),

@@ -1,5 +1,5 @@
 //! NMT commands, heartbeats, the heartbeat consumer, the SYNC producer, EMCY and the COB-ID
-//! classification, on golden frames and hand-set times (CiA 301, ethercat_canopen.md 5.2).
+//! classification, on golden frames and hand-set times (CiA 301, `docs/protocols/canopen.md` §2).
 #![allow(
     clippy::unwrap_used,
     clippy::expect_used,

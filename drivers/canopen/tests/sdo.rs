@@ -1,4 +1,4 @@
-//! The SDO client on golden frames (CiA 301, ethercat_canopen.md 5.2): expedited upload and
+//! The SDO client on golden frames (CiA 301, `docs/protocols/canopen.md` §2): expedited upload and
 //! download of 1, 2, 3 and 4 bytes, segmented transfers with their toggles, aborts from both
 //! sides with their names, timeouts, stray answers.
 #![allow(

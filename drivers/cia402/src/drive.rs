@@ -1,9 +1,9 @@
 //! The drive side of the CiA 402 state machine, for emulators: the transitions a drive makes
-//! on the controlword it receives (ethercat_canopen.md 4.1 and 4.2).
+//! on the controlword it receives (`docs/protocols/cia402.md` §1.1 and §1.2).
 
 use crate::words::{Command, Controlword, DriveState, Statusword};
 
-/// The CiA 402 power state machine a drive runs (ethercat_canopen.md 4.2), transitions 1 to 16:
+/// The CiA 402 power state machine a drive runs (`docs/protocols/cia402.md` §1.2), transitions 1 to 16:
 ///
 /// | # | From | Command | To |
 /// |---|------|---------|----|

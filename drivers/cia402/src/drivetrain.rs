@@ -1,6 +1,6 @@
 //! The drive train of an omni base on CiA 402 drives, as the field-bus masters configure it:
 //! the wheel layout, each drive's counting direction, the increment scaling, the base limits
-//! and each drive's quick-stop deceleration (ethercat_canopen.md 6, 4.6). The CANopen and the
+//! and each drive's quick-stop deceleration (`docs/protocols/cia402.md` §2, §1.6). The CANopen and the
 //! EtherCAT configurations share these keys and their checks.
 
 pub use tandem_hal::BaseLimits;

@@ -1,5 +1,5 @@
 //! Base-level motion shared by the field-bus masters of the omni base (CANopen, EtherCAT):
-//! the commanded twist's ramp and the odometry integration (ethercat_canopen.md 6, the
+//! the commanded twist's ramp and the odometry integration (`docs/protocols/cia402.md` §2, the
 //! implementation notes).
 
 use tandem_hal::types::wrap_angle;

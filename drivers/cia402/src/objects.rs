@@ -1,5 +1,5 @@
 //! Object dictionary indices of the CiA 402 profile and the CiA 301 communication objects the
-//! CSV process data needs (ethercat_canopen.md 4.4 and 4.5), and the PDO mapping-entry encoder.
+//! CSV process data needs (`docs/protocols/cia402.md` §1.4 and §1.5), and the PDO mapping-entry encoder.
 //!
 //! Indices are `u16`; sub-indices are 0 unless the name says otherwise.
 

@@ -1,4 +1,4 @@
-//! The CSV process data (ethercat_canopen.md 4.5): the layout both buses map, little-endian,
+//! The CSV process data (`docs/protocols/cia402.md` §1.5): the layout both buses map, little-endian,
 //! and the unit conversion between drive increments and wheel radians.
 
 use crate::objects::{
@@ -42,7 +42,7 @@ fn head_mut<const N: usize>(out: &mut [u8]) -> Result<&mut [u8; N], PdoError> {
         .ok_or(PdoError::TooShort { needed: N, len })
 }
 
-/// The CSV RxPDO (master to drive, ethercat_canopen.md 4.5, 0x1600): controlword then target
+/// The CSV RxPDO (master to drive, `docs/protocols/cia402.md` §1.5, 0x1600): controlword then target
 /// velocity, 6 bytes little-endian.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 pub struct CsvRxPdo {
@@ -81,7 +81,7 @@ impl CsvRxPdo {
     }
 }
 
-/// The CSV TxPDO (drive to master, ethercat_canopen.md 4.5, 0x1A00): statusword, position
+/// The CSV TxPDO (drive to master, `docs/protocols/cia402.md` §1.5, 0x1A00): statusword, position
 /// actual, velocity actual, 10 bytes little-endian.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 pub struct CsvTxPdo {

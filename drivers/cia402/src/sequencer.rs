@@ -1,5 +1,5 @@
 //! The master side of the CiA 402 state machine: walk a drive to a goal, one controlword per
-//! cycle (ethercat_canopen.md 4.2, "Enable sequence").
+//! cycle (`docs/protocols/cia402.md` §1.2, "Enable sequence").
 
 use crate::words::{Controlword, DriveState};
 
@@ -20,7 +20,7 @@ pub enum Goal {
 }
 
 /// Walks a drive to its [`Goal`] one controlword per cycle, from the statusword read in that
-/// cycle (ethercat_canopen.md 4.2 "Enable sequence").
+/// cycle (`docs/protocols/cia402.md` §1.2 "Enable sequence").
 ///
 /// It only ever sends the words of the spec's command table (4.1): 0x0000, 0x0002, 0x0006,
 /// 0x0007, 0x000F and 0x0080. It is stateless apart from the last word sent (for the rising

@@ -1,5 +1,5 @@
 //! The wheel behind an emulated CSV drive: the speed ramps toward a target at a bounded rate and
-//! the position integrates it exactly (ethercat_canopen.md 4.2 and 4.5). Shared by the CANopen and
+//! the position integrates it exactly (`docs/protocols/cia402.md` §1.2 and §1.5). Shared by the CANopen and
 //! the EtherCAT drive emulators so both buses move their wheels the same way.
 
 /// A wheel's motion in drive units: speed in increments/s, position in increments (not wrapped).

@@ -1,9 +1,9 @@
 //! The controlword 0x6040, the statusword 0x6041, the drive states they encode and the modes of
-//! operation 0x6060 (ethercat_canopen.md 4.1 to 4.3).
+//! operation 0x6060 (`docs/protocols/cia402.md` §1.1 to 4.3).
 
 use core::fmt;
 
-/// A state of the CiA 402 power state machine (ethercat_canopen.md 4.2), as the statusword
+/// A state of the CiA 402 power state machine (`docs/protocols/cia402.md` §1.2), as the statusword
 /// reports it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 pub enum DriveState {
@@ -39,7 +39,7 @@ impl DriveState {
         DriveState::Fault,
     ];
 
-    /// The state a statusword encodes, by the masks of ethercat_canopen.md 4.2 (0x004F for the
+    /// The state a statusword encodes, by the masks of `docs/protocols/cia402.md` §1.2 (0x004F for the
     /// states that do not look at bit 5, 0x006F for the others); `None` for a pattern the
     /// spec does not define (e.g. switch-on disabled together with ready to switch on).
     pub fn from_statusword(sw: u16) -> Option<DriveState> {
@@ -105,7 +105,7 @@ impl fmt::Display for DriveState {
     }
 }
 
-/// The statusword 0x6041 (ethercat_canopen.md 4.2), with its bits by name.
+/// The statusword 0x6041 (`docs/protocols/cia402.md` §1.2), with its bits by name.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 pub struct Statusword(pub u16);
 
@@ -224,7 +224,7 @@ impl From<u16> for Statusword {
 }
 
 /// A device-control command, what the state machine reads from bits 0-3 and 7 of the
-/// controlword (the command table of ethercat_canopen.md 4.1).
+/// controlword (the command table of `docs/protocols/cia402.md` §1.1).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Command {
     /// `0 x x 0 x`: disable voltage (transitions 7, 9, 10, 12).
@@ -242,7 +242,7 @@ pub enum Command {
     FaultReset,
 }
 
-/// The controlword 0x6040 (ethercat_canopen.md 4.1), with the commands by name.
+/// The controlword 0x6040 (`docs/protocols/cia402.md` §1.1), with the commands by name.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 pub struct Controlword(pub u16);
 
@@ -340,7 +340,7 @@ impl From<u16> for Controlword {
     }
 }
 
-/// A mode of operation, object 0x6060 / 0x6061 (i8; ethercat_canopen.md 4.3).
+/// A mode of operation, object 0x6060 / 0x6061 (i8; `docs/protocols/cia402.md` §1.3).
 #[derive(
     Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize,
 )]

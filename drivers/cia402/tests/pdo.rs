@@ -1,4 +1,4 @@
-//! The CSV process data of ethercat_canopen.md 4.5: golden bytes, round trips, short buffers,
+//! The CSV process data of `docs/protocols/cia402.md` §1.5: golden bytes, round trips, short buffers,
 //! the mapping entries, and the unit scaling.
 #![allow(
     clippy::unwrap_used,

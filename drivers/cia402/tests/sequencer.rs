@@ -1,6 +1,6 @@
 //! The master side: `DriveSequencer` against `DriveStateMachine` in a loop, from every state,
 //! with faults, quick stops and jumps, and against random statuswords
-//! (ethercat_canopen.md 4.1, 4.2 "Enable sequence").
+//! (`docs/protocols/cia402.md` §1.1, §1.2 "Enable sequence").
 #![allow(
     clippy::unwrap_used,
     clippy::expect_used,

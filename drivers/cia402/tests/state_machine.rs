@@ -1,4 +1,4 @@
-//! The drive side: every transition of ethercat_canopen.md 4.2 on `DriveStateMachine`, the
+//! The drive side: every transition of `docs/protocols/cia402.md` §1.2 on `DriveStateMachine`, the
 //! fault path, the statusword and the error code.
 #![allow(
     clippy::unwrap_used,

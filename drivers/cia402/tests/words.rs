@@ -1,4 +1,4 @@
-//! Statusword decoding by the masks of ethercat_canopen.md 4.2, the controlword commands of
+//! Statusword decoding by the masks of `docs/protocols/cia402.md` §1.2, the controlword commands of
 //! 4.1, the modes of 4.3 and the objects and mapping entries of 4.4 and 4.5.
 #![allow(
     clippy::unwrap_used,

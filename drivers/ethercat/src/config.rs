@@ -10,7 +10,7 @@ use tandem_hal::BaseLimits;
 use tandem_hal::config::{InvalidConfig, positive};
 use tandem_hal::wheels::WheelLayout;
 
-/// Elmo Motion Control's EtherCAT vendor id (ethercat_canopen.md 2.5).
+/// Elmo Motion Control's EtherCAT vendor id (`docs/protocols/ethercat.md` §3.4).
 pub const ELMO_VENDOR_ID: u32 = 0x0000_009A;
 /// The Elmo Gold product code the default configuration expects.
 pub const ELMO_GOLD_PRODUCT: u32 = 0x0003_0924;
@@ -63,7 +63,7 @@ impl ExpectedDrive {
     }
 }
 
-/// How the drives' cycles are tied to the master's (ethercat_canopen.md 1.4).
+/// How the drives' cycles are tied to the master's (`docs/protocols/ethercat.md` §2.4).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, serde::Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum SyncMode {
@@ -102,7 +102,7 @@ pub use tandem_hal::Wheel as WheelConfig;
 
 /// Configuration of the EtherCAT omni base: one CiA 402 drive per wheel, the SubDevices in
 /// chain order being the wheels in order. Defaults are a plausible BMM1-sized base (its own
-/// figures are not published, ethercat_canopen.md 6) with three Elmo Gold drives.
+/// figures are not published, `docs/protocols/cia402.md` §2) with three Elmo Gold drives.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 #[non_exhaustive]

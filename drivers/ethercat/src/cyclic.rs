@@ -28,7 +28,7 @@ use crate::config::Settings;
 use crate::error::EthercatError;
 
 /// Working-counter increment per drive in one LRW of its inputs and outputs (ETG.1000.4,
-/// ethercat_canopen.md 2.2).
+/// `docs/protocols/ethercat.md` §3.1).
 pub const WKC_PER_DRIVE: u16 = 3;
 /// The longest interval odometry integrates over: a longer gap is a stall, not motion.
 const MAX_INTEGRATION_STEP: f64 = 0.2;
@@ -217,7 +217,7 @@ impl Cyclic {
         if dt > 0.0 {
             // Odometry from the encoders' travel (0x6064 deltas), not the sampled speeds: what
             // the wheels turned between two frames, whatever their speed did in between
-            // (ethercat_canopen.md 6, implementation notes).
+            // (`docs/protocols/cia402.md` §2, implementation notes).
             let mut speeds = [0.0; MAX_WHEELS];
             for ((speed, counts), sign) in speeds.iter_mut().zip(travel).zip(&self.s.signs) {
                 *speed = self.s.scaling.counts_to_rad(counts) * sign / dt;

@@ -23,7 +23,7 @@ use crate::config::{EthercatBaseConfig, Settings, SyncMode};
 use crate::cyclic::{CycleStats, Cyclic};
 use crate::error::{EthercatError, bus};
 
-/// SubDevices one group holds at most (a power of two, ethercat_canopen.md 1.1).
+/// SubDevices one group holds at most (a power of two, `docs/protocols/ethercat.md` §2.1).
 pub const MAX_SUBDEVICES: usize = 16;
 /// Process-image bytes one group holds at most.
 pub const MAX_PDI: usize = 512;
@@ -57,7 +57,7 @@ pub enum Transport {
     /// A raw socket (AF_PACKET, EtherType 0x88A4) on this network interface, driven by
     /// ethercrab's `tx_rx_task` on its own thread. Needs root or CAP_NET_RAW.
     Interface(String),
-    /// Any other pump, e.g. an in-process emulator (ethercat_canopen.md 2.8 (1)).
+    /// Any other pump, e.g. an in-process emulator (`docs/protocols/ethercat.md` §3.7 (1)).
     Custom(PumpStarter),
 }
 
@@ -201,7 +201,7 @@ fn state_name(state: ethercrab::SubDeviceState) -> String {
     }
 }
 
-/// Discovers the chain on `transport` and lists every SubDevice (ethercat_canopen.md 2.3
+/// Discovers the chain on `transport` and lists every SubDevice (`docs/protocols/ethercat.md` §3.2
 /// steps 1-8: they end in PRE-OP). Uses the timeouts of `config`; its drive list is not
 /// checked.
 ///
@@ -254,7 +254,7 @@ fn with_discovered<C: Clock, T>(
 /// The largest value [`sdo_upload`] returns, bytes.
 pub const MAX_SDO_UPLOAD: usize = 512;
 /// The largest value [`sdo_download`] writes, bytes: ethercrab 0.7.1 writes expedited
-/// transfers only (ethercat_canopen.md 1.3).
+/// transfers only (`docs/protocols/ethercat.md` §2.3).
 pub const MAX_SDO_DOWNLOAD: usize = 4;
 
 /// One SDO on one SubDevice of a discovered chain, for bring-up: discovery brings the line to
@@ -346,8 +346,7 @@ enum Expedited {
     Four(u32),
 }
 
-/// The EtherCAT omni base: one CiA 402 drive per wheel, in CSV (ethercat_canopen.md 1.3,
-/// 2.3, 4).
+/// The EtherCAT omni base: one CiA 402 drive per wheel, in CSV (`docs/protocols/ethercat.md` §2.3,§3.2, `docs/protocols/cia402.md` §1).
 ///
 /// [`connect`](EthercatBase::connect) discovers the chain, checks every SubDevice's
 /// identity against the configuration before writing anything, maps the CSV PDOs by SDO in
@@ -587,7 +586,7 @@ fn run_cycles<C: Clock>(mut base: EthercatBase<C>, stop: &StopSignal, overruns: 
         let started = base.clock.now();
         // Errors are in the state: the cyclic logic has already reacted to them.
         let _ = base.cycle();
-        // With SYNC0, keep the phase the reference clock reports (ethercat_canopen.md 1.4).
+        // With SYNC0, keep the phase the reference clock reports (`docs/protocols/ethercat.md` §2.4).
         let due = base
             .next_cycle_wait
             .map(|wait| started.saturating_add(wait));
@@ -687,7 +686,7 @@ fn use_sync0(mode: SyncMode, drives: &[SubDeviceInfo]) -> Result<bool, EthercatE
 
 /// SAFE-OP to OP with process data running: the mapping checked, OP requested, then zeros
 /// exchanged (controlword 0: no motion) until the whole group is there, since drives may want
-/// valid process data, or SYNC0 running, before they enter OP (ethercat_canopen.md 1.3).
+/// valid process data, or SYNC0 running, before they enter OP (`docs/protocols/ethercat.md` §2.3).
 async fn into_op<DC>(
     group: Group<SafeOp, DC>,
     md: &MainDevice<'static>,
@@ -788,7 +787,7 @@ async fn not_in_op<DC>(
     None
 }
 
-/// The CSV mapping by SDO in PRE-OP (ethercat_canopen.md 1.3 and 4.5).
+/// The CSV mapping by SDO in PRE-OP (`docs/protocols/ethercat.md` §2.3 and `docs/protocols/cia402.md` §1.5).
 async fn map_csv<S>(
     sd: &ethercrab::SubDeviceRef<'_, S>,
     wheel: usize,

@@ -1,4 +1,4 @@
-//! FRI codec throughput (kuka_fri.md 1.6): decoding and encoding the 916-byte measurement and
+//! FRI codec throughput (`docs/protocols/fri.md` §1.6): decoding and encoding the 916-byte measurement and
 //! the 376-byte command. At the fastest FRI cycle (1 ms, section 2.5) a remote does one of
 //! each per millisecond, so these figures are the codec's share of that budget.
 #![allow(missing_docs, clippy::unwrap_used)]

@@ -1,10 +1,10 @@
-//! The FRI 1.x datagrams (kuka_fri.md section 1): pure, little-endian, no allocation.
+//! The FRI 1.x datagrams (`docs/protocols/fri.md` §1): pure, little-endian, no allocation.
 //!
-//! Two fixed-size datagrams travel over UDP (kuka_fri.md 1.6): the KRC sends a [`MsrData`]
+//! Two fixed-size datagrams travel over UDP (`docs/protocols/fri.md` §1.6): the KRC sends a [`MsrData`]
 //! (measurement, [`MSR_SIZE`] = 916 bytes, id [`MSR_DATAGRAM_ID`] = 0x2006) every cycle and the
 //! remote answers each with one [`CmdData`] (command, [`CMD_SIZE`] = 376 bytes, id
 //! [`CMD_DATAGRAM_ID`] = 0x1005). Every field is little-endian, floats are IEEE-754 single
-//! precision and there is no implicit padding (kuka_fri.md 1.2), so the codec reads and writes
+//! precision and there is no implicit padding (`docs/protocols/fri.md` §1.2), so the codec reads and writes
 //! the fields in table order.
 //!
 //! [`MsrData::decode`] and [`CmdData::decode`] refuse a datagram of the wrong length, the wrong
@@ -13,30 +13,30 @@
 //! is a fixed-size array and the header is written as given ([`Header::msr`] and
 //! [`Header::cmd`] fill the right size and id).
 //!
-//! Sequence counters are `u16` and wrap after 65535 to 0 (kuka_fri.md 1.2). The codec only
+//! Sequence counters are `u16` and wrap after 65535 to 0 (`docs/protocols/fri.md` §1.2). The codec only
 //! carries them: incrementing (`wrapping_add(1)`) and comparing them modulo 2^16 is the
 //! caller's job.
 //!
 //! Frames: Cartesian poses are 3x4 row-major homogeneous frames without the last row
 //! (`[r11 r12 r13 px r21 r22 r23 py r31 r32 r33 pz]`, metres) in the base and tool frames set by
 //! KRL `$stiffness.base/.tool`; Cartesian force/torque vectors are in the task frame
-//! (`$STIFFNESS.TASKFRAME`) in the order `[Fx Fy Fz Tz Ty Tx]` (kuka_fri.md 1.5).
+//! (`$STIFFNESS.TASKFRAME`) in the order `[Fx Fy Fz Tz Ty Tx]` (`docs/protocols/fri.md` §1.5).
 
 use serde::{Serialize, Serializer, ser::SerializeStruct};
 
-/// Number of joints of the LWR, the length of every joint vector (kuka_fri.md 1.3, `LBR_MNJ`).
+/// Number of joints of the LWR, the length of every joint vector (`docs/protocols/fri.md` §1.3, `LBR_MNJ`).
 pub const LBR_MNJ: usize = 7;
-/// Length of each KRL exchange array (kuka_fri.md 1.3, `FRI_USER_SIZE`).
+/// Length of each KRL exchange array (`docs/protocols/fri.md` §1.3, `FRI_USER_SIZE`).
 pub const FRI_USER_SIZE: usize = 16;
-/// Datagram id of the measurement datagram, KRC to remote (kuka_fri.md 1.3).
+/// Datagram id of the measurement datagram, KRC to remote (`docs/protocols/fri.md` §1.3).
 pub const MSR_DATAGRAM_ID: u16 = 0x2006;
-/// Datagram id of the command datagram, remote to KRC (kuka_fri.md 1.3).
+/// Datagram id of the command datagram, remote to KRC (`docs/protocols/fri.md` §1.3).
 pub const CMD_DATAGRAM_ID: u16 = 0x1005;
-/// Size of the measurement datagram, bytes (kuka_fri.md 1.3, `FRI_MSR_DATA_SIZE`).
+/// Size of the measurement datagram, bytes (`docs/protocols/fri.md` §1.3, `FRI_MSR_DATA_SIZE`).
 pub const MSR_SIZE: usize = 916;
-/// Size of the command datagram, bytes (kuka_fri.md 1.3, `FRI_CMD_DATA_SIZE`).
+/// Size of the command datagram, bytes (`docs/protocols/fri.md` §1.3, `FRI_CMD_DATA_SIZE`).
 pub const CMD_SIZE: usize = 376;
-/// The remote's default UDP port (kuka_fri.md 1.3 and 2.1; the KRC is configured with the real
+/// The remote's default UDP port (`docs/protocols/fri.md` §1.3 and §2.1; the KRC is configured with the real
 /// one, so this is a default, not a law).
 pub const DEFAULT_PORT: u16 = 49938;
 
@@ -49,7 +49,7 @@ const _: () = assert!(MSR_SIZE_U16 as usize == MSR_SIZE && CMD_SIZE_U16 as usize
 // Header and KRL data
 // ---------------------------------------------------------------------------------------------
 
-/// The datagram header, 8 bytes at offset 0 of both datagrams (kuka_fri.md 1.5 `tFriHeader`).
+/// The datagram header, 8 bytes at offset 0 of both datagrams (`docs/protocols/fri.md` §1.5 `tFriHeader`).
 ///
 /// The counters wrap after 65535 to 0; the codec neither increments nor checks them.
 /// `Default` is all zeros (not a valid header: use [`Header::msr`] or [`Header::cmd`]).
@@ -58,7 +58,7 @@ pub struct Header {
     /// The sender's sequence counter, +1 (wrapping) every datagram.
     pub send_seq: u16,
     /// The `send_seq` of the last datagram received from the peer (the remote mirrors the
-    /// KRC's counter here, kuka_fri.md 2.2).
+    /// KRC's counter here, `docs/protocols/fri.md` §2.2).
     pub refl_seq: u16,
     /// The datagram's size, bytes (916 for MSR, 376 for CMD).
     pub packet_size: u16,
@@ -88,7 +88,7 @@ impl Header {
     }
 }
 
-/// The KRL exchange arrays, 132 bytes at offset 8 of both datagrams (kuka_fri.md 1.5
+/// The KRL exchange arrays, 132 bytes at offset 8 of both datagrams (`docs/protocols/fri.md` §1.5
 /// `tFriKrlData`). In the measurement they are KRL's `$FRI_TO_REA/INT/BOOL`, in the command
 /// `$FRI_FRM_REA/INT/BOOL`; KRL index = array index + 1. The 2-byte pad after `bools` is not
 /// kept: it is written as 0 and ignored on decode.
@@ -128,7 +128,7 @@ impl KrlData {
 // Enums
 // ---------------------------------------------------------------------------------------------
 
-/// The interface state `intf.state` (kuka_fri.md 1.4 `FRI_STATE`), a `u16` on the wire.
+/// The interface state `intf.state` (`docs/protocols/fri.md` §1.4 `FRI_STATE`), a `u16` on the wire.
 /// `Unknown` holds every other value as sent, including `INVALID` (-1, sent as 0xFFFF); from
 /// [`FriState::from_raw`] it never holds 0, 1 or 2.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize)]
@@ -138,7 +138,7 @@ pub enum FriState {
     #[default]
     Off,
     /// 1: monitor mode: data flows, commands are not executed (the remote must mirror,
-    /// kuka_fri.md 2.3).
+    /// `docs/protocols/fri.md` §2.3).
     Monitor,
     /// 2: command mode: the KRC executes the commands.
     Command,
@@ -179,7 +179,7 @@ impl FriState {
 }
 
 /// The link quality `intf.quality` as rated by the KRC over the last 100 datagrams
-/// (kuka_fri.md 1.4 `FRI_QUALITY`, 2.5), a `u16` on the wire. The levels are ordered
+/// (`docs/protocols/fri.md` §1.4 `FRI_QUALITY`, 2.5), a `u16` on the wire. The levels are ordered
 /// (`Unacceptable < Bad < Ok < Perfect`) but `Unknown` has no place in that order, so the enum
 /// is not `PartialOrd`: compare with [`FriQuality::level`] or [`FriQuality::at_least`].
 /// `Unknown` holds every other value as sent, including `INVALID` (-1, sent as 0xFFFF); from
@@ -254,14 +254,14 @@ impl FriQuality {
     }
 
     /// Whether the KRC allows commanding at this quality: `Bad`, `Ok` or `Perfect`
-    /// (kuka_fri.md 1.4, the header's comment). A driver wanting margin uses
+    /// (`docs/protocols/fri.md` §1.4, the header's comment). A driver wanting margin uses
     /// `at_least(FriQuality::Ok)` as KUKA's sample remote does.
     pub const fn allows_commanding(self) -> bool {
         self.at_least(Self::Bad)
     }
 }
 
-/// The active control strategy `robot.control` (kuka_fri.md 1.4 `FRI_CTRL`), a `u16` on the
+/// The active control strategy `robot.control` (`docs/protocols/fri.md` §1.4 `FRI_CTRL`), a `u16` on the
 /// wire; KRL `$stiffness.strategy` is 10 times the value. `Unknown` holds every other value as
 /// sent; from [`FriControl::from_raw`] it never holds 0 to 3.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize)]
@@ -320,13 +320,13 @@ impl FriControl {
 // Command flags
 // ---------------------------------------------------------------------------------------------
 
-/// The command flags `cmd.cmdFlags` (kuka_fri.md 1.4): which fields of [`RobotCommand`] the
+/// The command flags `cmd.cmdFlags` (`docs/protocols/fri.md` §1.4): which fields of [`RobotCommand`] the
 /// KRC reads. The KRC refuses a change of flags in command mode, so set them in monitor mode.
 /// Bits without a name (0x2 and 0x200 were velocity flags, never supported) are kept as sent.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 pub struct CmdFlags(pub u32);
 
-/// Names of the flag bits, by bit number (kuka_fri.md 1.4); `""` for bits without a name.
+/// Names of the flag bits, by bit number (`docs/protocols/fri.md` §1.4); `""` for bits without a name.
 const FLAG_NAMES: [&str; 14] = [
     "jnt_pos",
     "",
@@ -361,7 +361,7 @@ impl CmdFlags {
     pub const CART_STIFF: CmdFlags = CmdFlags(0x1000);
     /// 0x2000 `FRI_CMD_CARTDAMP`: `cart_damping` is valid.
     pub const CART_DAMP: CmdFlags = CmdFlags(0x2000);
-    /// The flags of joint position control (kuka_fri.md 1.4, typical sets).
+    /// The flags of joint position control (`docs/protocols/fri.md` §1.4, typical sets).
     pub const POSITION: CmdFlags = Self::JNT_POS;
     /// The flags of joint impedance control.
     pub const JOINT_IMPEDANCE: CmdFlags =
@@ -433,7 +433,7 @@ impl Serialize for CmdFlags {
 // Measurement parts
 // ---------------------------------------------------------------------------------------------
 
-/// The link statistics, averaged by the KRC over the last 100 datagrams (kuka_fri.md 1.5
+/// The link statistics, averaged by the KRC over the last 100 datagrams (`docs/protocols/fri.md` §1.5
 /// `tFriIntfStatistics`, 20 bytes at offset 160 of the measurement).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct IntfStatistics {
@@ -449,7 +449,7 @@ pub struct IntfStatistics {
     pub miss_counter: u32,
 }
 
-/// The interface state (kuka_fri.md 1.5 `tFriIntfState`, 40 bytes at offset 140 of the
+/// The interface state (`docs/protocols/fri.md` §1.5 `tFriIntfState`, 40 bytes at offset 140 of the
 /// measurement).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct IntfState {
@@ -470,7 +470,7 @@ pub struct IntfState {
     pub stat: IntfStatistics,
 }
 
-/// The drives' state (kuka_fri.md 1.5 `tFriRobotState`, 36 bytes at offset 180 of the
+/// The drives' state (`docs/protocols/fri.md` §1.5 `tFriRobotState`, 36 bytes at offset 180 of the
 /// measurement).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct RobotState {
@@ -488,7 +488,7 @@ pub struct RobotState {
 }
 
 impl RobotState {
-    /// Whether the drives are powered (`power != 0`, kuka_fri.md 1.5).
+    /// Whether the drives are powered (`power != 0`, `docs/protocols/fri.md` §1.5).
     pub const fn powered(&self) -> bool {
         self.power != 0
     }
@@ -502,7 +502,7 @@ fn serialize_array<S: Serializer, const N: usize>(
     serializer.collect_seq(array)
 }
 
-/// The measured and commanded robot data (kuka_fri.md 1.5 `tFriRobotData`, 700 bytes at
+/// The measured and commanded robot data (`docs/protocols/fri.md` §1.5 `tFriRobotData`, 700 bytes at
 /// offset 216 of the measurement). Joint vectors are joints 1 to 7; frames and Cartesian
 /// vectors as in the [module documentation](self).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -538,7 +538,7 @@ pub struct RobotData {
     #[serde(serialize_with = "serialize_array")]
     pub mass_matrix: [f32; 49],
     /// `gravity`: per-joint gravity term, joints 1 to 7. KUKA's header says m/s^2 but consumers
-    /// use it as gravity torque, Nm (kuka_fri.md 1.5).
+    /// use it as gravity torque, Nm (`docs/protocols/fri.md` §1.5).
     pub gravity: [f32; LBR_MNJ],
 }
 
@@ -562,7 +562,7 @@ impl Default for RobotData {
     }
 }
 
-/// The command (kuka_fri.md 1.5 `tFriRobotCommand`, 236 bytes at offset 140 of the command).
+/// The command (`docs/protocols/fri.md` §1.5 `tFriRobotCommand`, 236 bytes at offset 140 of the command).
 /// The KRC reads only the fields whose flag is set in `flags`; joint vectors are joints 1 to
 /// 7; frames and Cartesian vectors as in the [module documentation](self).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
@@ -593,7 +593,7 @@ pub struct RobotCommand {
 // Datagrams
 // ---------------------------------------------------------------------------------------------
 
-/// The measurement datagram, KRC to remote (kuka_fri.md 1.6 `tFriMsrData`, [`MSR_SIZE`] bytes,
+/// The measurement datagram, KRC to remote (`docs/protocols/fri.md` §1.6 `tFriMsrData`, [`MSR_SIZE`] bytes,
 /// id [`MSR_DATAGRAM_ID`]). `Default` has the header `Header::msr(0, 0)` and zeros elsewhere.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct MsrData {
@@ -621,7 +621,7 @@ impl Default for MsrData {
     }
 }
 
-/// The command datagram, remote to KRC (kuka_fri.md 1.6 `tFriCmdData`, [`CMD_SIZE`] bytes, id
+/// The command datagram, remote to KRC (`docs/protocols/fri.md` §1.6 `tFriCmdData`, [`CMD_SIZE`] bytes, id
 /// [`CMD_DATAGRAM_ID`]). `Default` has the header `Header::cmd(0, 0)` and zeros elsewhere.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct CmdData {
@@ -643,7 +643,7 @@ impl Default for CmdData {
     }
 }
 
-/// Why a datagram was refused (kuka_fri.md 1.6: reference receivers reject a wrong length; the
+/// Why a datagram was refused (`docs/protocols/fri.md` §1.6: reference receivers reject a wrong length; the
 /// id and the header's size are checked too, to catch version mismatches and foreign packets).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
 #[non_exhaustive]
@@ -680,7 +680,7 @@ impl tandem_hal::Error for FriDecodeError {
     }
 }
 
-/// The datagram id of a datagram (the `u16` at offset 6, kuka_fri.md 1.5), without checking
+/// The datagram id of a datagram (the `u16` at offset 6, `docs/protocols/fri.md` §1.5), without checking
 /// anything else; `None` if it is shorter than the 8-byte header. Lets a receiver tell a
 /// measurement from a command before decoding.
 pub fn peek_id(bytes: &[u8]) -> Option<u16> {
@@ -688,7 +688,7 @@ pub fn peek_id(bytes: &[u8]) -> Option<u16> {
     Some(u16::from_le_bytes(*id))
 }
 
-/// Checks length, id and header size; the checks in that order (kuka_fri.md 1.6).
+/// Checks length, id and header size; the checks in that order (`docs/protocols/fri.md` §1.6).
 fn check(bytes: &[u8], size: usize, id: u16) -> Result<Header, FriDecodeError> {
     let wrong_size = FriDecodeError::WrongSize {
         len: bytes.len(),
@@ -738,7 +738,7 @@ impl MsrData {
 
     /// The joint positions the KRC commands, rad: `cmd_jnt_pos + cmd_jnt_pos_fri_offset`.
     /// In monitor mode (or with the drives off) the remote sends these as its `jnt_pos` so
-    /// that switching to command mode does not jump (kuka_fri.md 2.3, the mirroring rule).
+    /// that switching to command mode does not jump (`docs/protocols/fri.md` §2.3, the mirroring rule).
     pub fn commanded_joint_positions(&self) -> [f32; LBR_MNJ] {
         let mut out = self.data.cmd_jnt_pos;
         for (q, offset) in out.iter_mut().zip(self.data.cmd_jnt_pos_fri_offset) {
@@ -773,7 +773,7 @@ impl CmdData {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Field-by-field reading and writing, in table order (kuka_fri.md 1.5: no implicit padding)
+// Field-by-field reading and writing, in table order (`docs/protocols/fri.md` §1.5: no implicit padding)
 // ---------------------------------------------------------------------------------------------
 
 /// Consumes bytes from the front.
@@ -881,7 +881,7 @@ impl Wire for CmdFlags {
 }
 
 /// Implements [`Wire`] for a struct as its fields in order, each with its offset in the
-/// struct from the spec's tables (kuka_fri.md 1.5 and 1.6). Reading checks every offset, so a
+/// struct from the spec's tables (`docs/protocols/fri.md` §1.5 and §1.6). Reading checks every offset, so a
 /// layout slip fails every decode (and the tests) instead of shifting fields silently.
 macro_rules! wire_struct {
     ($t:ident { $($field:ident @ $off:literal),* $(,)? }) => {

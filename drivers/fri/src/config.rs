@@ -10,7 +10,7 @@ use tandem_hal::{JointLimits, LWR4_LIMITS};
 use crate::codec::DEFAULT_PORT;
 
 /// Configuration of [`FriRemote`](crate::FriRemote). The port is FRI's default
-/// (kuka_fri.md 1.3); the KRC's address has no default in FRI, so set yours.
+/// (`docs/protocols/fri.md` §1.3); the KRC's address has no default in FRI, so set yours.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 #[non_exhaustive]

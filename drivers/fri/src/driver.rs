@@ -152,7 +152,7 @@ fn answer_one(
 
 impl<C: Clock + 'static> FriRemote<C> {
     /// Moves the remote to its own I/O thread: a blocking receive that answers each
-    /// measurement at once (kuka_fri.md 2.2), the session shared with the handle.
+    /// measurement at once (`docs/protocols/fri.md` §2.2), the session shared with the handle.
     ///
     /// # Errors
     /// [`FriError::Io`] when the socket cannot be made blocking or the thread not started.

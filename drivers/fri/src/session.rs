@@ -1,5 +1,5 @@
 //! The remote session without I/O: one measurement datagram in, its answer out
-//! (kuka_fri.md section 2). [`FriRemote`](crate::FriRemote) adds the socket.
+//! (`docs/protocols/fri.md` §2). [`FriRemote`](crate::FriRemote) adds the socket.
 //!
 //! The rules, by spec section:
 //! - 2.2: every measurement is answered exactly once, at once, with `reflSeqCount` = its
@@ -336,7 +336,7 @@ impl RemoteSession {
     }
 
     /// The KRC's interface statistics of the newest measurement (averaged over its last 100
-    /// packets, kuka_fri.md 1.5).
+    /// packets, `docs/protocols/fri.md` §1.5).
     pub fn statistics(&self) -> Option<IntfStatistics> {
         self.last.as_ref().map(|m| m.intf.stat)
     }

@@ -1,4 +1,4 @@
-//! The FRI 1.x datagram codec against the layout of kuka_fri.md 1.6 (absolute offsets), the
+//! The FRI 1.x datagram codec against the layout of `docs/protocols/fri.md` §1.6 (absolute offsets), the
 //! enums and flags of 1.4, and the mirroring rule of 2.3.
 #![allow(
     clippy::unwrap_used,
@@ -14,7 +14,7 @@ use proptest::test_runner::RngSeed;
 use tandem_fri::codec::*;
 use tandem_hal::{Error as _, ErrorKind};
 
-/// The byte-order probe of kuka_fri.md 1.2: pi as an f32 (0x40490FDB), little-endian.
+/// The byte-order probe of `docs/protocols/fri.md` §1.2: pi as an f32 (0x40490FDB), little-endian.
 const PI_BYTES: [u8; 4] = [0xDB, 0x0F, 0x49, 0x40];
 
 // ---------------------------------------------------------------------------------------------
@@ -31,7 +31,7 @@ enum Kind {
 
 use Kind::*;
 
-/// kuka_fri.md 1.6, `tFriMsrData`: (offset, field, element kind, element count).
+/// `docs/protocols/fri.md` §1.6, `tFriMsrData`: (offset, field, element kind, element count).
 const MSR_TABLE: &[(usize, &str, Kind, usize)] = &[
     (0, "head.sendSeqCount", U16, 1),
     (2, "head.reflSeqCount", U16, 1),
@@ -71,7 +71,7 @@ const MSR_TABLE: &[(usize, &str, Kind, usize)] = &[
     (888, "data.gravity", F32, 7),
 ];
 
-/// kuka_fri.md 1.6, `tFriCmdData`.
+/// `docs/protocols/fri.md` §1.6, `tFriCmdData`.
 const CMD_TABLE: &[(usize, &str, Kind, usize)] = &[
     (0, "head.sendSeqCount", U16, 1),
     (2, "head.reflSeqCount", U16, 1),
@@ -260,7 +260,7 @@ fn msr_golden_bytes_sit_at_the_spec_offsets() {
         bytes[0..8],
         [0x00, 0x40, 0x02, 0x40, 0x94, 0x03, 0x06, 0x20]
     );
-    // Spot checks written out by hand (kuka_fri.md 1.6).
+    // Spot checks written out by hand (`docs/protocols/fri.md` §1.6).
     assert_eq!(bytes[216..220], 216.25_f32.to_le_bytes()); // msrJntPos[0]
     assert_eq!(bytes[524..528], 524.25_f32.to_le_bytes()); // jacobian[0]
     assert_eq!(bytes[688..692], 688.25_f32.to_le_bytes()); // jacobian[41]

@@ -26,7 +26,7 @@ const IDLE: Duration = Duration::from_secs(5);
 const MS: Duration = Duration::from_millis(1);
 
 // ---------------------------------------------------------------------------------------------
-// Golden messages (docs.haply.co realtime/control-commands and websocket-protocol, haptics.md 1.3)
+// Golden messages (docs.haply.co realtime/control-commands and websocket-protocol, `docs/protocols/haptics.md` §1.3)
 
 #[test]
 fn set_cursor_force_is_the_documented_shape() {

@@ -30,7 +30,7 @@ const STEP: Duration = Duration::from_millis(10);
 
 #[test]
 fn spec_examples_encode_byte_for_byte() {
-    // haptics.md 2.2 "Examples for this suite".
+    // `docs/protocols/haptics.md` §2.2 "Examples for this suite".
     let advertise = Op::Advertise {
         id: None,
         topic: "/phantom/force_feedback".into(),

@@ -1,5 +1,5 @@
 //! The drone's behaviour without its sockets: AT commands in, flight and state bits out
-//! (ardrone.md 2.1-2.7). Times are the emulator's `now`; the dynamics are a [`SimDrone`] in a
+//! (`docs/protocols/ardrone.md` §2.1-§2.7). Times are the emulator's `now`; the dynamics are a [`SimDrone`] in a
 //! world of its own, stepped in sub-steps of at most [`STEP`].
 
 use core::time::Duration;
@@ -18,7 +18,7 @@ use crate::world::SimWorld;
 /// flight and trips the watchdogs within this much of their deadline.
 pub(crate) const STEP: Duration = Duration::from_millis(10);
 
-/// Silence after which state bit 30 (COM_WATCHDOG) is set (ardrone.md 2.7).
+/// Silence after which state bit 30 (COM_WATCHDOG) is set (`docs/protocols/ardrone.md` §2.7).
 pub(crate) const COM_WATCHDOG_DELAY: Duration = Duration::from_millis(50);
 
 const GRAVITY: f64 = 9.81;
@@ -27,7 +27,7 @@ const GRAVITY: f64 = 9.81;
 /// speed is clamped to the dynamics' limits anyway).
 const MAX_TILT: f64 = 1.5;
 
-/// ardrone_state bits (ardrone.md 3.3, `config.h`).
+/// ardrone_state bits (`docs/protocols/ardrone.md` §3.3, `config.h`).
 pub(crate) mod bits {
     /// 0: flying.
     pub(crate) const FLY: u32 = 1 << 0;
@@ -45,7 +45,7 @@ pub(crate) mod bits {
     pub(crate) const COM_LOST: u32 = 1 << 13;
     /// 15: battery too low.
     pub(crate) const VBAT_LOW: u32 = 1 << 15;
-    /// 23: PIC version OK (set in every captured packet, ardrone.md 5.2).
+    /// 23: PIC version OK (set in every captured packet, `docs/protocols/ardrone.md` §5.2).
     pub(crate) const PIC_VERSION: u32 = 1 << 23;
     /// 24-27: the AT codec, navdata, video and acquisition threads are on.
     pub(crate) const THREADS_ON: u32 = 0xF << 24;
@@ -55,7 +55,7 @@ pub(crate) mod bits {
     pub(crate) const EMERGENCY: u32 = 1 << 31;
 }
 
-/// Major control states (ardrone.md 3.5, `control_states.h`).
+/// Major control states (`docs/protocols/ardrone.md` §3.5, `control_states.h`).
 pub(crate) mod ctrl {
     pub(crate) const DEFAULT: u16 = 0;
     pub(crate) const INIT: u16 = 1;
@@ -68,7 +68,7 @@ pub(crate) mod ctrl {
     pub(crate) const HOVERING_LOST_COM: u16 = 8;
 }
 
-/// What the navdata port sends (ardrone.md 3.1).
+/// What the navdata port sends (`docs/protocols/ardrone.md` §3.1).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum NavdataMode {
     /// `general:navdata_demo` not configured since start-up or the last link loss: 24-byte
@@ -289,7 +289,7 @@ impl Machine {
         }
     }
 
-    /// Major and minor control state (ardrone.md 3.5; in emergency Landed on the ground and
+    /// Major and minor control state (`docs/protocols/ardrone.md` §3.5; in emergency Landed on the ground and
     /// Default while falling, conventions.md).
     pub(crate) fn control_state(&self) -> (u16, u16) {
         match self.state.flight {
@@ -305,7 +305,7 @@ impl Machine {
         }
     }
 
-    /// The ardrone_state word (ardrone.md 3.3, conventions.md).
+    /// The ardrone_state word (`docs/protocols/ardrone.md` §3.3, conventions.md).
     pub(crate) fn state_bits(&self) -> u32 {
         let mut word = bits::ALTITUDE | bits::CAMERA | bits::PIC_VERSION | bits::THREADS_ON;
         let flight = self.state.flight;
@@ -330,7 +330,7 @@ impl Machine {
         set(&mut word, bits::VBAT_LOW, self.state.battery_low);
         set(&mut word, bits::COM_WATCHDOG, self.com_watchdog);
         set(&mut word, bits::EMERGENCY, flight == FlightState::Emergency);
-        // The captured bootstrap packet has both 10 and 11 set (ardrone.md 5.2).
+        // The captured bootstrap packet has both 10 and 11 set (`docs/protocols/ardrone.md` §5.2).
         word |= match self.navdata_mode() {
             NavdataMode::Bootstrap => bits::NAVDATA_DEMO | bits::NAVDATA_BOOTSTRAP,
             NavdataMode::Demo => bits::NAVDATA_DEMO,
@@ -356,7 +356,7 @@ impl Machine {
         next
     }
 
-    /// One command of a datagram, received at `at` (ardrone.md 2.1: stale sequence numbers
+    /// One command of a datagram, received at `at` (`docs/protocols/ardrone.md` §2.1: stale sequence numbers
     /// are dropped, 1 resets the counter; a malformed command does not hide the others).
     pub(crate) fn command(
         &mut self,
@@ -432,7 +432,7 @@ impl Machine {
                     Outcome::IgnoredMulticonfig => self.stats.configs_ignored += 1,
                     Outcome::Invalid => self.stats.configs_invalid += 1,
                 }
-                // Every CONFIG is acknowledged, applied or not (ardrone.md 2.5, conventions.md).
+                // Every CONFIG is acknowledged, applied or not (`docs/protocols/ardrone.md` §2.5, conventions.md).
                 self.ack = true;
             }
             AtCommand::ConfigIds { session, .. } => {
@@ -456,7 +456,7 @@ impl Machine {
         }
     }
 
-    /// AT*REF (ardrone.md 2.3): bit 8 toggles emergency on its rising edge; bit 9 is
+    /// AT*REF (`docs/protocols/ardrone.md` §2.3): bit 8 toggles emergency on its rising edge; bit 9 is
     /// level-triggered, take off when landed and set, land when airborne and clear.
     fn reference(&mut self, takeoff: bool, emergency: bool) {
         let rising = emergency && !self.emergency_held;
@@ -504,7 +504,7 @@ impl Machine {
         }
     }
 
-    /// The watchdogs (ardrone.md 2.7) and the lost-link landing (this project's model).
+    /// The watchdogs (`docs/protocols/ardrone.md` §2.7) and the lost-link landing (this project's model).
     fn timers(&mut self, t: MonoTime) {
         let quiet = t - self.last_command;
         if !self.com_watchdog && quiet > COM_WATCHDOG_DELAY {
@@ -576,7 +576,7 @@ fn tilt(fraction: f64, max: f64) -> f64 {
     (fraction * max).clamp(-MAX_TILT, MAX_TILT)
 }
 
-/// A PCMD argument as a fraction in [-1, 1] (ardrone.md 2.4).
+/// A PCMD argument as a fraction in [-1, 1] (`docs/protocols/ardrone.md` §2.4).
 fn fraction(value: f32) -> f64 {
     f64::from(value).clamp(-1.0, 1.0)
 }

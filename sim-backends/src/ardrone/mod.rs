@@ -169,7 +169,7 @@ impl tandem_hal::Error for EmulatorError {
 }
 
 /// An AR.Drone 2.0 on loopback: the drone's four ports, speaking its protocol, flying a
-/// [`SimDrone`] (ardrone.md sections 2-4), so the real driver can be tested without hardware.
+/// [`SimDrone`] (`docs/protocols/ardrone.md` §2-§4), so the real driver can be tested without hardware.
 ///
 /// | port (default) | protocol | what the emulator does |
 /// | --- | --- | --- |
@@ -186,7 +186,7 @@ impl tandem_hal::Error for EmulatorError {
 /// landing, the tilt-to-speed model, the navdata sequence restarting at 1 after a lost link.
 ///
 /// # The model, in short
-/// - **Sequence** (ardrone.md 2.1): a command is accepted when its sequence number is greater
+/// - **Sequence** (`docs/protocols/ardrone.md` §2.1): a command is accepted when its sequence number is greater
 ///   than the last accepted one, or is 1 (which resets the counter); others are stale,
 ///   counted and ignored. A lost link resets the counter.
 /// - **REF** (2.3): bit 9 level-triggered (landed and set: take off; taking off or airborne
@@ -380,7 +380,7 @@ impl ArDroneEmulator {
         self.serve_control();
         self.machine.advance(now);
         if core::mem::take(&mut self.machine.link_lost_event) {
-            // ardrone.md 2.7: navdata stops; the client must redo the handshake.
+            // `docs/protocols/ardrone.md` §2.7: navdata stops; the client must redo the handshake.
             self.navdata_client = None;
             self.navdata_sequence = 0;
         }
@@ -457,7 +457,7 @@ impl ArDroneEmulator {
         self.machine.stats
     }
 
-    /// The ardrone_state word the next navdata packet carries (ardrone.md 3.3).
+    /// The ardrone_state word the next navdata packet carries (`docs/protocols/ardrone.md` §3.3).
     pub fn state_flags(&self) -> DroneStateFlags {
         DroneStateFlags(self.machine.state_bits())
     }
@@ -494,7 +494,7 @@ impl ArDroneEmulator {
         Ok(())
     }
 
-    /// Navdata wake-ups (ardrone.md 3.1): any datagram (the SDK sends int32 1, node-ar-drone
+    /// Navdata wake-ups (`docs/protocols/ardrone.md` §3.1): any datagram (the SDK sends int32 1, node-ar-drone
     /// one byte 1) registers its source as the client, replacing the previous one.
     /// Returns whether datagrams were left unread.
     fn receive_wakeups(&mut self, at: MonoTime) -> Result<bool, EmulatorError> {
@@ -548,7 +548,7 @@ impl ArDroneEmulator {
         Ok(true)
     }
 
-    /// CTRL 4 and 6 (ardrone.md 2.5, 4): the dump, `section:key = value` lines and a NUL, to
+    /// CTRL 4 and 6 (`docs/protocols/ardrone.md` §2.5, §4): the dump, `section:key = value` lines and a NUL, to
     /// every control client connected.
     fn serve_control(&mut self) {
         for _ in 0..core::mem::take(&mut self.machine.dumps_requested) {
@@ -602,7 +602,7 @@ impl ArDroneEmulator {
         }
     }
 
-    /// One frame every 1/30 s of `now` to every video client (ardrone.md 4).
+    /// One frame every 1/30 s of `now` to every video client (`docs/protocols/ardrone.md` §4).
     fn stream_video(&mut self, now: MonoTime) {
         if now < self.next_frame {
             return;

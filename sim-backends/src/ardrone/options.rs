@@ -17,7 +17,7 @@ use crate::drone::SimDroneConfig;
 pub struct ArDroneEmulatorConfig {
     /// Address every socket binds to (default 127.0.0.1; the real drone is 192.168.1.1).
     pub bind: IpAddr,
-    /// UDP port of the AT commands (default 5556, ardrone.md 1); 0 picks an ephemeral port.
+    /// UDP port of the AT commands (default 5556, `docs/protocols/ardrone.md` §1); 0 picks an ephemeral port.
     pub at_port: u16,
     /// UDP port of the navdata (default 5554); 0 picks an ephemeral port.
     pub navdata_port: u16,
@@ -33,7 +33,7 @@ pub struct ArDroneEmulatorConfig {
     /// horizontal speed `g * tan(a) / tilt_drag` (conventions.md, this project's model).
     pub tilt_drag: f64,
     /// Seconds after the link is lost (COM_LOST) before the hovering drone lands by itself
-    /// (default 5.0; this project's model, ardrone.md 2.7 infers "hovers, then lands").
+    /// (default 5.0; this project's model, `docs/protocols/ardrone.md` §2.7 infers "hovers, then lands").
     pub lost_link_landing_delay: f64,
     /// A PaVE capture replayed in a loop on the video port at 30 frames per second; `None`
     /// streams synthetic frames (valid PaVE headers around a dummy payload).

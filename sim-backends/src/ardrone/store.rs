@@ -1,5 +1,5 @@
 //! The drone's configuration as the emulator keeps it: every key the TCP 5559 dump prints,
-//! with its value as text (ardrone.md 2.5, 2.6; defaults and categories from conventions.md).
+//! with its value as text (`docs/protocols/ardrone.md` §2.5, §2.6; defaults and categories from conventions.md).
 
 /// How a key's value is checked before it is stored.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -129,7 +129,7 @@ impl Store {
 
     /// The id lists for CTRL 6, as `(key, id)` pairs: every application, profile and session
     /// id ever set, the default `00000000` first (this project's format; the SDK's
-    /// `CUSTOM_CFG_GET` reply is not documented in ardrone.md).
+    /// `CUSTOM_CFG_GET` reply is not documented in `docs/protocols/ardrone.md`).
     pub(crate) fn id_lists(&self) -> impl Iterator<Item = (&str, &str)> + '_ {
         const KEYS: [&str; 3] = [
             "custom:application_id",
@@ -212,7 +212,7 @@ impl Store {
 }
 
 /// Whether `key` is of the SESSION/APPLI/USER categories, which need CONFIG_IDS
-/// (conventions.md, multiconfig; ardrone.md 2.6).
+/// (conventions.md, multiconfig; `docs/protocols/ardrone.md` §2.6).
 pub(crate) fn needs_ids(key: &str) -> bool {
     matches!(
         key,

@@ -1,4 +1,4 @@
-//! The navdata packets the emulator sends (ardrone.md 3.1-3.6), built from the drone's state
+//! The navdata packets the emulator sends (`docs/protocols/ardrone.md` §3.1-§3.6), built from the drone's state
 //! with the conventions.md signs and units.
 
 use core::time::Duration;
@@ -37,7 +37,7 @@ pub(crate) fn packet(machine: &Machine, sequence: u32, uptime: Duration) -> Navd
         ..Navdata::default()
     };
     let mask = match machine.navdata_mode() {
-        // Header and checksum only (ardrone.md 3.1 step 2, the captured bootstrap packet).
+        // Header and checksum only (`docs/protocols/ardrone.md` §3.1 step 2, the captured bootstrap packet).
         NavdataMode::Bootstrap => return n,
         // The demo option always, then what else navdata_options asks for.
         NavdataMode::Demo => {

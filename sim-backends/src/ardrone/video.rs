@@ -1,4 +1,4 @@
-//! What the video port streams (ardrone.md 4): a PaVE capture replayed in a loop, or
+//! What the video port streams (`docs/protocols/ardrone.md` §4): a PaVE capture replayed in a loop, or
 //! synthetic frames. The H.264 payload is never decoded.
 
 use std::path::{Path, PathBuf};
@@ -13,7 +13,7 @@ pub(crate) const FPS: u32 = 30;
 /// An IDR frame every this many synthetic frames (one per second at 30 fps).
 const IDR_INTERVAL: u32 = 30;
 
-/// A PaVE header of 64 bytes (ardrone.md 4: 64 or 68).
+/// A PaVE header of 64 bytes (`docs/protocols/ardrone.md` §4: 64 or 68).
 const HEADER_SIZE: u16 = 64;
 
 /// Annex B of a dummy SPS (header1), PPS (header2), IDR slice and P slice: start codes and NAL

@@ -1,5 +1,5 @@
 //! A line of emulated CSV drives that processes EtherCAT frames in place
-//! (ethercat_canopen.md 2.2, 2.8 (1)).
+//! (`docs/protocols/ethercat.md` §3.1, §3.7 (1)).
 //!
 //! A frame goes through the connected drives in line order, each applying every PDU (the order
 //! of a real line: device-major); the reply carries the source MAC with bit 0x02 of its first

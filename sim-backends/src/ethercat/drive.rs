@@ -1,6 +1,6 @@
 //! An emulated CiA 402 drive in cyclic synchronous velocity mode on EtherCAT: one [`Esc`], a
 //! CoE object dictionary behind the [`SdoServer`], the [`DriveStateMachine`] and a
-//! [`WheelModel`] (ethercat_canopen.md 2.5-2.7, 4).
+//! [`WheelModel`] (`docs/protocols/ethercat.md` §3.4-§3.6, `docs/protocols/cia402.md` §1).
 //!
 //! What it models, and the choices made:
 //! - **SII** ([`CsvDriveConfig::eeprom`]): identity, the standard CoE mailbox (SM0 out

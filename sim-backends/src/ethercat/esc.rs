@@ -1,5 +1,5 @@
 //! One emulated EtherCAT SubDevice: a 64 KiB register/RAM image and the command rules of
-//! ethercat_canopen.md 2.2, the registers of 2.4, SII EEPROM reads of 2.5, the FMMU
+//! `docs/protocols/ethercat.md` §3.1, the registers of 2.4, SII EEPROM reads of 2.5, the FMMU
 //! mapping of 2.7, the sync-manager mailbox handshake of 2.6, the distributed-clock registers of
 //! 1.4 / 2.4 and the AL state checks of 2.7.
 //!
@@ -23,7 +23,7 @@ use super::frame::{Command, EcatFrame, FrameError, PduMut};
 
 /// Size of the register/RAM image, bytes.
 pub const MEMORY_SIZE: usize = 0x1_0000;
-/// Support flags register (ethercat_canopen.md 2.4).
+/// Support flags register (`docs/protocols/ethercat.md` §3.3).
 pub const REG_SUPPORT: u16 = 0x0008;
 /// Configured station address register.
 pub const REG_STATION: u16 = 0x0010;
@@ -71,24 +71,24 @@ pub const REG_DC_START_TIME: u16 = 0x0990;
 pub const REG_DC_SYNC0_CYCLE: u16 = 0x09A0;
 /// AL status error bit (bit 4).
 pub const AL_ERROR: u16 = 0x0010;
-/// AL status code for a refused state request (ethercat_canopen.md 2.7).
+/// AL status code for a refused state request (`docs/protocols/ethercat.md` §3.6).
 pub const AL_CODE_INVALID_STATE: u16 = 0x0011;
 /// AL status code: invalid mailbox configuration for PRE-OP (ETG.1000.6 Table 11).
 pub const AL_CODE_INVALID_MAILBOX: u16 = 0x0016;
-/// AL status code: invalid output configuration (SM2 / output FMMU, ethercat_canopen.md 2.7).
+/// AL status code: invalid output configuration (SM2 / output FMMU, `docs/protocols/ethercat.md` §3.6).
 pub const AL_CODE_INVALID_OUTPUTS: u16 = 0x001D;
-/// AL status code: invalid input configuration (SM3 / input FMMU, ethercat_canopen.md 2.7).
+/// AL status code: invalid input configuration (SM3 / input FMMU, `docs/protocols/ethercat.md` §3.6).
 pub const AL_CODE_INVALID_INPUTS: u16 = 0x001E;
 /// AL status code: invalid DC SYNC configuration (ETG.1000.6 table 11).
 pub const AL_CODE_INVALID_DC_SYNC: u16 = 0x0030;
 /// Support flag: DC supported (bit 2).
 pub const SUPPORT_DC: u16 = 1 << 2;
-/// Support flags of a 64-bit DC device with enhanced SYNC (ethercat_canopen.md 2.4).
+/// Support flags of a 64-bit DC device with enhanced SYNC (`docs/protocols/ethercat.md` §3.3).
 pub const SUPPORT_DC64_SYNC: u16 = 0x010C;
 /// SM status bit 3: mailbox full.
 pub const SM_STATUS_FULL: u8 = 0x08;
 
-/// DL status of the last device in a line: link on port 0 only (ethercat_canopen.md 2.4).
+/// DL status of the last device in a line: link on port 0 only (`docs/protocols/ethercat.md` §3.3).
 const DL_LAST: u16 = 0x0010;
 /// DL status of any other device: link on ports 0 and 1, else ethercrab fails with Topology.
 const DL_MIDDLE: u16 = 0x0030;
@@ -100,7 +100,7 @@ const SII_BUSY: u16 = 1 << 15;
 /// How one SubDevice is built.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct EscConfig {
-    /// The SII EEPROM image, little-endian words (ethercat_canopen.md 2.5). Words beyond it read
+    /// The SII EEPROM image, little-endian words (`docs/protocols/ethercat.md` §3.4). Words beyond it read
     /// 0xFFFF, as a blank EEPROM does.
     pub eeprom: Vec<u16>,
     /// Support flags at 0x0008 (0x0000 = no DC).
@@ -119,7 +119,7 @@ impl Default for EscConfig {
     }
 }
 
-/// One sync manager's registers (0x0800 + 8 n, ethercat_canopen.md 2.4).
+/// One sync manager's registers (0x0800 + 8 n, `docs/protocols/ethercat.md` §3.3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct SyncManagerRegs {
     /// Physical start address in the ESC image.
@@ -163,7 +163,7 @@ impl SyncManagerRegs {
     }
 }
 
-/// One FMMU's registers (0x0600 + 16 n, ethercat_canopen.md 2.4).
+/// One FMMU's registers (0x0600 + 16 n, `docs/protocols/ethercat.md` §3.3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct FmmuRegs {
     /// Logical start address.
@@ -180,7 +180,7 @@ pub struct FmmuRegs {
     pub enabled: bool,
 }
 
-/// What the device checks before it takes an AL state (ethercat_canopen.md 2.7): the mailbox
+/// What the device checks before it takes an AL state (`docs/protocols/ethercat.md` §3.6): the mailbox
 /// sync managers for PRE-OP and the process-data sync managers and FMMUs for SAFE-OP.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct AlChecks {
@@ -217,7 +217,7 @@ pub struct Esc {
 }
 
 impl Esc {
-    /// A device in INIT with the registers of ethercat_canopen.md 2.4 preset.
+    /// A device in INIT with the registers of `docs/protocols/ethercat.md` §3.3 preset.
     pub fn new(config: EscConfig) -> Esc {
         let mut esc = Esc {
             mem: vec![0u8; MEMORY_SIZE].into_boxed_slice(),
@@ -228,14 +228,14 @@ impl Esc {
             sm_written: 0,
             al_refusals: 0,
         };
-        // Type 0x11, 16 FMMUs, 16 SMs, 60 kB RAM (informational, ethercat_canopen.md 2.4).
+        // Type 0x11, 16 FMMUs, 16 SMs, 60 kB RAM (informational, `docs/protocols/ethercat.md` §3.3).
         esc.set_u8(0x0000, 0x11);
         esc.set_u8(0x0004, 16);
         esc.set_u8(0x0005, 16);
         esc.set_u8(0x0006, 60);
         esc.set_u16(REG_SUPPORT, config.support_flags);
         esc.set_last_in_line(config.last_in_line);
-        // The alias comes from EEPROM word 4 (ethercat_canopen.md 2.5).
+        // The alias comes from EEPROM word 4 (`docs/protocols/ethercat.md` §3.4).
         let alias = esc.eeprom_word(4);
         esc.set_u16(REG_ALIAS, if alias == 0xFFFF { 0 } else { alias });
         esc.set_u16(REG_AL_STATUS, 1);
@@ -328,7 +328,7 @@ impl Esc {
 
     /// The delays the DC latch adds to the local time for port 0 and port 1 receive times, ns
     /// (a chain sets them from the device's position so ethercrab measures plausible
-    /// propagation delays, ethercat_canopen.md 2.4).
+    /// propagation delays, `docs/protocols/ethercat.md` §3.3).
     pub fn set_port_delays(&mut self, port0: u32, port1: Option<u32>) {
         self.port_delays = (port0, port1);
     }
@@ -338,7 +338,7 @@ impl Esc {
         self.set_u16(REG_DL_STATUS, if last { DL_LAST } else { DL_MIDDLE });
     }
 
-    /// Turns the AL checks of ethercat_canopen.md 2.7 on (`Some`) or off (`None`: every valid
+    /// Turns the AL checks of `docs/protocols/ethercat.md` §3.6 on (`Some`) or off (`None`: every valid
     /// transition is taken). The device updates them when its PDO mapping changes.
     pub fn set_al_checks(&mut self, checks: Option<AlChecks>) {
         self.al_checks = checks;
@@ -402,7 +402,7 @@ impl Esc {
 
     /// Device side: takes the request in the write mailbox `sm` (SM0) if it is full: copies its
     /// area into `out` (up to `out.len()` bytes), clears full and returns the bytes copied
-    /// (ethercat_canopen.md 2.6).
+    /// (`docs/protocols/ethercat.md` §3.5).
     pub fn mailbox_receive(&mut self, sm: u16, out: &mut [u8]) -> Option<usize> {
         let regs = self.sm(sm);
         if !regs.enabled || !regs.is_mailbox() || regs.status & SM_STATUS_FULL == 0 {
@@ -624,7 +624,7 @@ impl Esc {
     }
 
     /// Sync-manager area side effects: written flags, and a write mailbox becomes full when its
-    /// last byte is written (ethercat_canopen.md 2.6).
+    /// last byte is written (`docs/protocols/ethercat.md` §3.5).
     fn after_write_areas(&mut self, addr: usize, len: usize, full_before: u16) {
         if addr + len <= 0x1000 {
             return;
@@ -647,7 +647,7 @@ impl Esc {
         }
     }
 
-    /// DC latch on a write to 0x0900 (ethercat_canopen.md 1.4): port receive times and the
+    /// DC latch on a write to 0x0900 (`docs/protocols/ethercat.md` §2.4): port receive times and the
     /// processing-unit receive time from the local time plus the port delays.
     fn dc_latch(&mut self) {
         let (d0, d1) = self.port_delays;
@@ -683,7 +683,7 @@ impl Esc {
         self.set_u32(REG_DC_DIFF, mag | if ahead { 1 << 31 } else { 0 });
     }
 
-    /// AL control -> AL status (ethercat_canopen.md 2.4, 2.7). Valid transitions: INIT <->
+    /// AL control -> AL status (`docs/protocols/ethercat.md` §3.3, §3.6). Valid transitions: INIT <->
     /// PRE-OP <-> SAFE-OP <-> OP and any state back down; others set the error bit and code
     /// 0x0011. With [`AlChecks`], PRE-OP needs the mailbox SMs and SAFE-OP the process-data SMs
     /// and FMMUs of the current mapping (codes 0x0016, 0x001D, 0x001E), and OP running SYNC0
@@ -782,7 +782,7 @@ impl Esc {
         sm_ok && fmmu_ok
     }
 
-    /// SII read (ethercat_canopen.md 2.4): on a read command, load 4 words at the word address
+    /// SII read (`docs/protocols/ethercat.md` §3.3): on a read command, load 4 words at the word address
     /// into 0x0508 and report 8-byte reads (bit 6), busy, read and error bits clear.
     fn sii_command(&mut self) {
         let control = self.u16_at(REG_SII_CONTROL);
@@ -797,7 +797,7 @@ impl Esc {
         self.set_u16(REG_SII_CONTROL, kept | SII_READ_8);
     }
 
-    /// Applies every PDU of `frame` as this device would, in place (ethercat_canopen.md 2.2).
+    /// Applies every PDU of `frame` as this device would, in place (`docs/protocols/ethercat.md` §3.1).
     /// A malformed frame is left untouched.
     pub fn process(&mut self, frame: &mut [u8]) -> Result<(), FrameError> {
         let mut f = EcatFrame::parse(frame)?;
@@ -807,7 +807,7 @@ impl Esc {
         Ok(())
     }
 
-    /// Applies one PDU as this device would (ethercat_canopen.md 2.2): addressing, data and
+    /// Applies one PDU as this device would (`docs/protocols/ethercat.md` §3.1): addressing, data and
     /// working counter. Returns whether the PDU addressed this device.
     pub fn process_pdu(&mut self, pdu: &mut PduMut<'_>) -> bool {
         let Some(cmd) = pdu.command() else {
@@ -869,7 +869,7 @@ impl Esc {
                 self.swap(ado, pdu.data_mut());
                 3
             }
-            // ethercat_canopen.md 2.2: "+1 each" for the broadcast commands.
+            // `docs/protocols/ethercat.md` §3.1: "+1 each" for the broadcast commands.
             Command::Brw => {
                 self.swap(ado, pdu.data_mut());
                 1
@@ -880,7 +880,7 @@ impl Esc {
         inc > 0
     }
 
-    /// LRD/LWR/LRW through the enabled FMMUs (ethercat_canopen.md 2.7), byte granular: writes
+    /// LRD/LWR/LRW through the enabled FMMUs (`docs/protocols/ethercat.md` §3.6), byte granular: writes
     /// first (datagram -> RAM, write bit), then reads (RAM -> datagram, read bit).
     fn logical(&mut self, cmd: Command, pdu: &mut PduMut<'_>, wkc: u16) -> bool {
         let laddr = u64::from(pdu.logical());
@@ -934,7 +934,7 @@ impl Esc {
 }
 
 /// Passes `frame` through `devices` in line order, then ORs 0x02 into the source MAC's first
-/// byte, as a real ESC does on port 0 (ethercat_canopen.md 2.2).
+/// byte, as a real ESC does on port 0 (`docs/protocols/ethercat.md` §3.1).
 pub fn chain(devices: &mut [Esc], frame: &mut [u8]) -> Result<(), FrameError> {
     EcatFrame::parse(frame)?;
     for d in devices.iter_mut() {

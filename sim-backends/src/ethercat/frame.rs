@@ -1,7 +1,7 @@
 //! EtherCAT frames on Ethernet: parsing in place, PDU views and a test builder
-//! (ethercat_canopen.md 2.2). Pure, no allocation.
+//! (`docs/protocols/ethercat.md` §3.1). Pure, no allocation.
 
-/// The EtherType of EtherCAT frames (ethercat_canopen.md 2.2).
+/// The EtherType of EtherCAT frames (`docs/protocols/ethercat.md` §3.1).
 pub const ETHERTYPE_ETHERCAT: u16 = 0x88A4;
 /// Length of the Ethernet header (dst, src, EtherType), bytes.
 pub const ETH_HEADER_LEN: usize = 14;
@@ -11,17 +11,17 @@ pub const ECAT_HEADER_LEN: usize = 2;
 pub const PDU_HEADER_LEN: usize = 10;
 /// Length of a PDU's working counter, bytes.
 pub const WKC_LEN: usize = 2;
-/// The EtherCAT header type of frames carrying PDUs (ethercat_canopen.md 2.2).
+/// The EtherCAT header type of frames carrying PDUs (`docs/protocols/ethercat.md` §3.1).
 pub const HEADER_TYPE_PDU: u8 = 1;
 /// Largest length an 11-bit length field holds, bytes.
 pub const MAX_LEN_11: usize = 0x07FF;
 
-/// Bit 14 of a PDU's length field: the frame has circulated (ethercat_canopen.md 2.2).
+/// Bit 14 of a PDU's length field: the frame has circulated (`docs/protocols/ethercat.md` §3.1).
 const CIRCULATING: u16 = 1 << 14;
-/// Bit 15 of a PDU's length field: another PDU follows (ethercat_canopen.md 2.2).
+/// Bit 15 of a PDU's length field: another PDU follows (`docs/protocols/ethercat.md` §3.1).
 const MORE_FOLLOWS: u16 = 1 << 15;
 
-/// An EtherCAT command (ethercat_canopen.md 2.2 command table, ETG.1000.4).
+/// An EtherCAT command (`docs/protocols/ethercat.md` §3.1 command table, ETG.1000.4).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Command {
     /// No operation (code 0): no device touches the PDU.
@@ -257,7 +257,7 @@ impl<'a> EcatFrame<'a> {
     }
 
     /// Mutable source MAC address (a real ESC ORs 0x02 into its first byte on port 0,
-    /// ethercat_canopen.md 2.2).
+    /// `docs/protocols/ethercat.md` §3.1).
     pub fn src_mut(&mut self) -> &mut [u8] {
         self.eth.get_mut(6..12).unwrap_or_default()
     }

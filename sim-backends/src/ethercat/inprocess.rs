@@ -1,4 +1,4 @@
-//! The in-process front-end of the emulator (ethercat_canopen.md 2.8 (1)): a thread takes the
+//! The in-process front-end of the emulator (`docs/protocols/ethercat.md` §3.7 (1)): a thread takes the
 //! frames ethercrab wants to send from its `PduTx`, runs them through an [`EmulatedChain`] at
 //! the injected clock's time and hands the replies to its `PduRx`. No socket, no root.
 //!
@@ -36,7 +36,7 @@ impl Wake for Unparker {
 }
 
 /// The in-process front-end: a thread that takes frames from ethercrab's PduTx, runs them
-/// through the chain, hands the replies to PduRx (ethercat_canopen.md 2.8 (1)). Dropping it
+/// through the chain, hands the replies to PduRx (`docs/protocols/ethercat.md` §3.7 (1)). Dropping it
 /// stops and joins the thread.
 #[derive(Debug)]
 pub struct InProcessLink {

@@ -1,5 +1,5 @@
 //! The CoE mailbox of an emulated SubDevice: an SDO server over the EtherCAT mailbox
-//! (ethercat_canopen.md 2.6).
+//! (`docs/protocols/ethercat.md` §3.5).
 //!
 //! A request is the 6-byte mailbox header (`u16 length, u16 address, u8 channel/priority,
 //! u8 type | counter << 4`), the 2-byte CoE header (`number | service << 12`) and the SDO
@@ -16,7 +16,7 @@
 //!
 //! Aborts go out with CoE service 2 (SDO request), as real devices send them (ethercrab's own
 //! capture `error_not_found`); responses with service 3. An Emergency (service 1) is never put
-//! into the mailbox: ethercrab 0.7.1 asserts on it (ethercat_canopen.md 2.6). The response
+//! into the mailbox: ethercrab 0.7.1 asserts on it (`docs/protocols/ethercat.md` §3.5). The response
 //! echoes the request's mailbox counter. Requests that are not CoE SDO (other mailbox types,
 //! SDO information) are counted in [`MailboxStats::unsupported`] and not answered.
 

@@ -1,6 +1,6 @@
 //! The EtherCAT emulator: emulated SubDevices (ESCs) and CiA 402 CSV drives that the real
 //! ethercrab MainDevice brings to OP and exchanges process data with
-//! (ethercat_canopen.md 2.2-2.8, 4).
+//! (`docs/protocols/ethercat.md` §3.1-§3.7, `docs/protocols/cia402.md` §1).
 //!
 //! - [`frame`]: EtherCAT frames parsed in place, and a builder for tests.
 //! - [`esc`]: one ESC: registers, addressing, WKC, AL states and checks, SII reads, FMMUs, SM

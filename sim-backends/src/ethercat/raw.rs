@@ -1,5 +1,5 @@
 //! The AF_PACKET front-end of the EtherCAT emulator: emulated SubDevices answering a real master
-//! over a real (usually veth) interface (ethercat_canopen.md 2.8 (2)).
+//! over a real (usually veth) interface (`docs/protocols/ethercat.md` §3.7 (2)).
 //!
 //! [`RawEthernet`] is a raw layer-2 socket bound to one interface, built on `pnet_datalink` so
 //! that this crate stays free of `unsafe`. [`serve_raw`] loops on it and hands every EtherCAT
@@ -9,14 +9,14 @@
 //! Decisions worth knowing:
 //!
 //! * `pnet_datalink` opens its `AF_PACKET` socket with `ETH_P_ALL`, not with EtherType 0x88A4 as
-//!   ethercrab does (ethercat_canopen.md 1.2), so it receives every frame on the interface, and
+//!   ethercrab does (`docs/protocols/ethercat.md` §2.2), so it receives every frame on the interface, and
 //!   also the frames **other sockets on the same interface send** (outgoing frames are tapped to
 //!   every `ETH_P_ALL` socket but the sender; checked on a veth pair: a socket does not get its
 //!   own transmissions back, a second socket on the same end does). [`RawEthernet::recv`]
 //!   therefore keeps only EtherType 0x88A4 and counts the rest, and [`serve_raw`] additionally
 //!   ignores frames whose source MAC has the locally administered bit (0x02 of the first byte)
 //!   set: those are replies, because an emulator sets exactly that bit when it answers
-//!   (ethercat_canopen.md 0 fact 5, 2.2), and a master (ethercrab sends from
+//!   (`docs/protocols/ethercat.md` §1.3, §3.1), and a master (ethercrab sends from
 //!   `10:10:10:10:10:10`) never sets it. Without that filter two emulators on one interface, or
 //!   an emulator next to any other raw sender of replies, would answer each other's replies
 //!   forever.
@@ -51,7 +51,7 @@ pub const MAX_FILTERED_PER_RECV: u32 = 64;
 const PNET_BUFFER_LEN: usize = 16 * 1024;
 
 /// Bit of the source MAC's first byte that marks a reply (locally administered address,
-/// ethercat_canopen.md 2.2).
+/// `docs/protocols/ethercat.md` §3.1).
 const REPLY_MAC_BIT: u8 = 0x02;
 
 /// Why a raw link operation failed.
@@ -286,7 +286,7 @@ pub struct RawServeStats {
 
 /// Serves frames until `stop` is set: each EtherCAT frame from a master (source MAC bit 0x02
 /// clear, module docs) goes through `process`, which modifies it in place; when it returns true
-/// the modified frame is sent back on the same link (ethercat_canopen.md 2.2). `stop` is checked
+/// the modified frame is sent back on the same link (`docs/protocols/ethercat.md` §3.1). `stop` is checked
 /// after every frame and every receive timeout, so the loop ends within one read timeout of it
 /// being set. A failed send is counted and serving goes on; a failed receive ends the loop with
 /// the error. One frame buffer is allocated up front, none per frame.

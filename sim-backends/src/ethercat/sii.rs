@@ -1,4 +1,4 @@
-//! SII EEPROM images for emulated SubDevices (ethercat_canopen.md 2.5): a builder for the
+//! SII EEPROM images for emulated SubDevices (`docs/protocols/ethercat.md` §3.4): a builder for the
 //! identity, the standard mailbox words and the Strings (10), General (30), FMMU (40) and
 //! SyncManager (41) categories, and a parser that reads the categories back (for tests and
 //! diagnostics).
@@ -36,7 +36,7 @@ pub const FMMU_INPUTS: u8 = 0x02;
 /// FMMU usage byte: SM status.
 pub const FMMU_SM_STATUS: u8 = 0x03;
 
-/// The standard mailbox of words 0x0018..0x001C (ethercat_canopen.md 2.5).
+/// The standard mailbox of words 0x0018..0x001C (`docs/protocols/ethercat.md` §3.4).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct SiiMailbox {
     /// Master -> device (receive) mailbox offset, bytes in the ESC image.
@@ -52,7 +52,7 @@ pub struct SiiMailbox {
 }
 
 impl SiiMailbox {
-    /// SM0 out at 0x1000 and SM1 in at 0x1080, 128 bytes each, CoE (ethercat_canopen.md 2.4).
+    /// SM0 out at 0x1000 and SM1 in at 0x1080, 128 bytes each, CoE (`docs/protocols/ethercat.md` §3.3).
     pub const STANDARD_COE: SiiMailbox = SiiMailbox {
         receive_offset: 0x1000,
         receive_size: 128,
@@ -62,7 +62,7 @@ impl SiiMailbox {
     };
 }
 
-/// One entry of the SyncManager category (8 bytes, ethercat_canopen.md 2.5).
+/// One entry of the SyncManager category (8 bytes, `docs/protocols/ethercat.md` §3.4).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct SiiSyncManager {
     /// Physical start address.
@@ -113,7 +113,7 @@ impl SiiSyncManager {
     ];
 }
 
-/// Builds an SII EEPROM image, words (ethercat_canopen.md 2.5).
+/// Builds an SII EEPROM image, words (`docs/protocols/ethercat.md` §3.4).
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct SiiBuilder {
     identity: [u32; 4],
@@ -205,7 +205,7 @@ impl SiiBuilder {
             set(0x001C, m.protocols);
         }
         set(0x003F, 1);
-        // Word 7: CRC-8 (poly 0x07, init 0xFF) over bytes 0..13 (ethercat_canopen.md 2.5).
+        // Word 7: CRC-8 (poly 0x07, init 0xFF) over bytes 0..13 (`docs/protocols/ethercat.md` §3.4).
         let head: Vec<u8> = words.iter().take(7).flat_map(|w| w.to_le_bytes()).collect();
         if let Some(slot) = words.get_mut(7) {
             *slot = u16::from(crc8(&head));

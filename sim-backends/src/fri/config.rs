@@ -11,10 +11,10 @@ use crate::arm::SimLwrConfig;
 use crate::config::{InvalidConfig, in_range, positive};
 
 /// The KRC's own UDP port by default (CentroEPiaggio's `friSetup(.., 49939, 49939)`,
-/// kuka_fri.md 2.1): one above the remote's 49938, so both fit on one loopback host.
+/// `docs/protocols/fri.md` §2.1): one above the remote's 49938, so both fit on one loopback host.
 pub const KRC_DEFAULT_PORT: u16 = 49939;
 
-/// Shortest FRI cycle, s (kuka_fri.md 2.5: "[1 ... 100] ms").
+/// Shortest FRI cycle, s (`docs/protocols/fri.md` §2.5: "[1 ... 100] ms").
 pub const MIN_CYCLE: f64 = 0.001;
 
 /// Longest FRI cycle, s.
@@ -97,10 +97,10 @@ impl KrcEmulatorConfig {
     }
 }
 
-/// How the emulator rates the link (`intf.quality`, kuka_fri.md 2.5).
+/// How the emulator rates the link (`intf.quality`, `docs/protocols/fri.md` §2.5).
 ///
 /// **This project's model, not KUKA's rule** (the real thresholds are not public). Over the
-/// last `window` measurements (kuka_fri.md 1.5: "average rating over the last 100 packets") a
+/// last `window` measurements (`docs/protocols/fri.md` §1.5: "average rating over the last 100 packets") a
 /// measurement is *missed* when no command reflecting it arrived before the next measurement
 /// was due; the miss rate is missed / window, the latency the mean of (arrival of the answer -
 /// sending of the measurement) over the answered ones. While fewer than `window` measurements

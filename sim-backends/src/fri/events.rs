@@ -1,4 +1,4 @@
-//! What the KRC says: its messages (kuka_fri.md 5), the event log and the errors.
+//! What the KRC says: its messages (`docs/protocols/fri.md` §5), the event log and the errors.
 
 use core::fmt;
 use core::time::Duration;
@@ -19,12 +19,12 @@ fn joint_name(joint: usize) -> &'static str {
 /// A message of the KRC: the result of one of its checks, or why a KRL call was refused.
 ///
 /// [`text`](Self::text) is what a user reads on the KCP. The texts of the command checks are
-/// the KRC's own as users report them (kuka_fri.md 5); the others (refused KRL calls, the
+/// the KRC's own as users report them (`docs/protocols/fri.md` §5); the others (refused KRL calls, the
 /// quality fallback, the impedance fields by analogy) are this project's wording.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[non_exhaustive]
 pub enum KrcMessage {
-    /// In command mode a command's cmdFlags differ from those at `friStart` (kuka_fri.md 1.4:
+    /// In command mode a command's cmdFlags differ from those at `friStart` (`docs/protocols/fri.md` §1.4:
     /// flags may only change in monitor mode).
     CmdFlagsChanged {
         /// The flags at `friStart`.
@@ -32,7 +32,7 @@ pub enum KrcMessage {
         /// The flags received.
         found: CmdFlags,
     },
-    /// A commanded joint moves faster than the LWR 4+ allows (kuka_fri.md 4.2): the step from
+    /// A commanded joint moves faster than the LWR 4+ allows (`docs/protocols/fri.md` §4.2): the step from
     /// the previous setpoint over the cycles between the two commands.
     ExcessiveJointSpeed {
         /// Joint index, 0 = A1.
@@ -58,7 +58,7 @@ pub enum KrcMessage {
         flag: CmdFlags,
     },
     /// At `friStart` the last command's jntPos is not the present setpoint
-    /// (`cmdJntPos + cmdJntPosFriOffset`): the remote did not mirror (kuka_fri.md 2.3).
+    /// (`cmdJntPos + cmdJntPosFriOffset`): the remote did not mirror (`docs/protocols/fri.md` §2.3).
     InterpolationError {
         /// The joint that differs most, 0 = A1.
         joint: usize,
@@ -97,7 +97,7 @@ pub enum KrcMessage {
 }
 
 impl KrcMessage {
-    /// The KRC's text (kuka_fri.md 5 for the command checks).
+    /// The KRC's text (`docs/protocols/fri.md` §5 for the command checks).
     pub fn text(&self) -> &'static str {
         match self {
             KrcMessage::CmdFlagsChanged { .. } => "cmdFlags changed during cmd mode",

@@ -1,5 +1,5 @@
 //! Forward kinematics of the LWR 4+ for msrCartPos / cmdCartPos: the standard DH table of
-//! kuka_fri.md 4.1 (d = 0.3105, 0, 0.40, 0, 0.39, 0, 0.078 m; a = 0; alpha = +-pi/2), zero
+//! `docs/protocols/fri.md` §4.1 (d = 0.3105, 0, 0.40, 0, 0.39, 0, 0.078 m; a = 0; alpha = +-pi/2), zero
 //! pose straight up. This project's model: sign conventions of KUKA's own frames may differ.
 
 use core::f64::consts::FRAC_PI_2;
@@ -10,7 +10,7 @@ const ALPHA: [f64; 7] = [
 ];
 
 /// The flange frame in the robot base, m, as FRI's 3x4 row-major frame
-/// `[r11 r12 r13 px r21 r22 r23 py r31 r32 r33 pz]` (kuka_fri.md 1.5).
+/// `[r11 r12 r13 px r21 r22 r23 py r31 r32 r33 pz]` (`docs/protocols/fri.md` §1.5).
 pub(super) fn flange_frame(q: &[f64; 7]) -> [f32; 12] {
     // Homogeneous transform, rotation r and translation p.
     let mut r = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];

@@ -57,7 +57,7 @@ pub const CART_MIRROR_TOLERANCE: f64 = 1e-3;
 /// through f32 positions is not refused for rounding.
 const SPEED_SLACK: f64 = 1e-3;
 
-/// `robot.power` with all seven drives on (kuka_fri.md 1.5).
+/// `robot.power` with all seven drives on (`docs/protocols/fri.md` §1.5).
 pub const POWER_ON: u16 = 0x7F;
 
 /// Drive temperature reported, degrees C.
@@ -114,8 +114,7 @@ struct Delayed {
     cmd: CmdData,
 }
 
-/// A KUKA KR C2 lr with an LWR 4+, as FRI 1.x shows it to a remote on UDP (kuka_fri.md
-/// sections 1-2), moving a [`SimLwr`], so the real FRI remote can be tested without a robot.
+/// A KUKA KR C2 lr with an LWR 4+, as FRI 1.x shows it to a remote on UDP (`docs/protocols/fri.md` §1-§2), moving a [`SimLwr`], so the real FRI remote can be tested without a robot.
 ///
 /// The KRL side is scripted by calling the KRL functions ([`fri_open`](Self::fri_open),
 /// [`fri_start`](Self::fri_start), [`fri_stop`](Self::fri_stop),
@@ -125,7 +124,7 @@ struct Delayed {
 /// [`pump`](Self::pump) with a manual clock's time in tests, [`run`](Self::run) in real time.
 ///
 /// # The model
-/// - **States** (kuka_fri.md 2.3, 2.4): OFF sends nothing and discards what arrives; MON sends
+/// - **States** (`docs/protocols/fri.md` §2.3, §2.4): OFF sends nothing and discards what arrives; MON sends
 ///   a measurement every cycle and reads the commands (statistics, KRL data) without executing
 ///   them; CMD executes them. `friOpen` OFF -> MON, `friStart` MON -> CMD, `friStop`
 ///   CMD -> MON, `friClose` any -> OFF.
@@ -144,7 +143,7 @@ struct Delayed {
 ///   with the drives on, position and joint impedance move the arm to jntPos (impedance
 ///   parameters and additional torques are accepted but not modelled); Cartesian impedance
 ///   holds the arm (no inverse kinematics). In MON, or with the drives off, the arm holds.
-/// - **The KRC's checks** in CMD, each an error event with the KRC's text (kuka_fri.md 5) and a
+/// - **The KRC's checks** in CMD, each an error event with the KRC's text (`docs/protocols/fri.md` §5) and a
 ///   fallback to MON with the arm held at the last accepted setpoint: cmdFlags other than at
 ///   `friStart` ("cmdFlags changed during cmd mode"); a flag the control mode needs missing
 ///   ("cmd.jntPos / cmd.cartPos / cmd.addJntTrq ... not properly initialized"); a jntPos
@@ -235,8 +234,7 @@ impl core::fmt::Debug for KrcEmulator {
     }
 }
 
-/// The quality the KRC commands at (KUKA's sample remote treats >= OK as good, kuka_fri.md
-/// 2.5; the header would allow BAD).
+/// The quality the KRC commands at (KUKA's sample remote treats >= OK as good, `docs/protocols/fri.md` §2.5; the header would allow BAD).
 fn at_least_ok(q: FriQuality) -> bool {
     q.at_least(FriQuality::Ok)
 }
@@ -355,7 +353,7 @@ impl KrcEmulator {
         self.remote
     }
 
-    // ---- the KRL functions (kuka_fri.md 2.4) ----
+    // ---- the KRL functions (`docs/protocols/fri.md` §2.4) ----
 
     /// `friOpen(cycle)`: OFF -> MON; a measurement is sent at every `cycle` from `now` on (the
     /// first at the first `pump` at or after `now`), the statistics start afresh.
@@ -449,7 +447,7 @@ impl KrcEmulator {
         Ok(self.state)
     }
 
-    /// `$stiffness.strategy = 10 * control; $stiffness.commit = TRUE` (kuka_fri.md 1.4): the
+    /// `$stiffness.strategy = 10 * control; $stiffness.commit = TRUE` (`docs/protocols/fri.md` §1.4): the
     /// control mode, in OFF or MON only.
     ///
     /// # Errors
@@ -554,7 +552,7 @@ impl KrcEmulator {
 
     /// [`run`](Self::run) with a KRL program: `krl(self, now)` is called after every `pump`,
     /// to call the KRL functions as a KRC script would (for example `friStart` once the
-    /// quality is PERFECT, or a handshake on the KRL arrays, kuka_fri.md 2.4).
+    /// quality is PERFECT, or a handshake on the KRL arrays, `docs/protocols/fri.md` §2.4).
     ///
     /// # Errors
     /// As [`run`](Self::run).
@@ -849,7 +847,7 @@ impl KrcEmulator {
         }
     }
 
-    /// The KRC's checks of a command in CMD (kuka_fri.md 5); the new joint target in the
+    /// The KRC's checks of a command in CMD (`docs/protocols/fri.md` §5); the new joint target in the
     /// joint modes.
     fn check(&self, cmd: &CmdData) -> Result<Option<[f64; 7]>, KrcMessage> {
         let flags = cmd.cmd.flags;
@@ -892,7 +890,7 @@ impl KrcEmulator {
         Ok(Some(target))
     }
 
-    /// friStart's check that the remote mirrors the setpoint (kuka_fri.md 2.3).
+    /// friStart's check that the remote mirrors the setpoint (`docs/protocols/fri.md` §2.3).
     fn check_mirrored(&self, last: &CmdData) -> Result<(), KrcMessage> {
         if self.control == FriControl::CartesianImpedance {
             if last.cmd.flags.contains(CmdFlags::CART_POS) {

@@ -1,4 +1,4 @@
-//! The Falcon's normal-mode packet codec (haptics.md 1.2, "Normal-mode packet"): pure, no I/O,
+//! The Falcon's normal-mode packet codec (`docs/protocols/haptics.md` §1.2, "Normal-mode packet"): pure, no I/O,
 //! no allocation.
 //!
 //! Both directions are 16 bytes framed `'<' … '>'`. Every payload byte carries one nibble
@@ -50,7 +50,7 @@ pub enum CodecError {
     },
 }
 
-/// The three LEDs of the Falcon (haptics.md 1.2, byte 13 of the host packet).
+/// The three LEDs of the Falcon (`docs/protocols/haptics.md` §1.2, byte 13 of the host packet).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Leds {
     /// The green LED (info bit 0x2).
@@ -70,7 +70,7 @@ impl Leds {
     };
 }
 
-/// The 4-button grip's buttons, as the bit set of byte 13 of the Falcon packet (haptics.md 1.2,
+/// The 4-button grip's buttons, as the bit set of byte 13 of the Falcon packet (`docs/protocols/haptics.md` §1.2,
 /// `FalconGripFourButton.h`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 pub struct GripButtons(pub u8);
@@ -255,7 +255,7 @@ pub struct ReaderStats {
     pub skipped_bytes: u64,
 }
 
-/// Finds packets in a byte stream and resynchronises after garbage (haptics.md 1.2: malformed
+/// Finds packets in a byte stream and resynchronises after garbage (`docs/protocols/haptics.md` §1.2: malformed
 /// packets are dropped and the unconsumed tail is kept). Fixed-size, allocation-free.
 #[derive(Clone, Debug)]
 pub struct PacketReader<P> {

@@ -20,7 +20,7 @@ pub struct FalconConfig {
     /// The serial port of the Falcon's FTDI chip (default `/dev/tandem-falcon`).
     pub port: String,
     /// The firmware blob the user supplies (default `/etc/tandem/falcon/nvent_firmware.bin`);
-    /// never shipped with tandem (haptics.md 1.2, "Licensing traps").
+    /// never shipped with tandem (`docs/protocols/haptics.md` §1.2, "Licensing traps").
     pub firmware: PathBuf,
     /// The largest force `set_force` accepts, N (default 8.0, CHAI3D's `m_maxLinearForce`;
     /// at most 9.0, the H3D figure).

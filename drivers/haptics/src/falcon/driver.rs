@@ -19,7 +19,7 @@ use super::config::FalconConfig;
 use super::error::{BringUpStep, FalconError};
 use super::session::{FalconSession, FalconStats};
 
-/// The handshake the host sends (haptics.md 1.2, step 6).
+/// The handshake the host sends (`docs/protocols/haptics.md` §1.2, step 6).
 pub const HANDSHAKE: [u8; 3] = [0x0A, 0x43, 0x0D];
 /// The Falcon's answer to [`HANDSHAKE`] (the FTDI status bytes of the libusb path are stripped
 /// by `ftdi_sio`).
@@ -160,7 +160,7 @@ fn tail(bytes: &[u8]) -> Vec<u8> {
         .to_vec()
 }
 
-/// Sets the FTDI latency timer through sysfs, best effort (haptics.md 1.2, option (b)).
+/// Sets the FTDI latency timer through sysfs, best effort (`docs/protocols/haptics.md` §1.2, option (b)).
 fn set_latency_timer(path: &str, ms: u8) -> bool {
     let Ok(real) = std::fs::canonicalize(path) else {
         return false;
@@ -174,7 +174,7 @@ fn set_latency_timer(path: &str, ms: u8) -> bool {
     std::fs::write(sysfs, format!("{ms}\n")).is_ok()
 }
 
-/// One firmware load: haptics.md 1.2 steps 1–10.
+/// One firmware load: `docs/protocols/haptics.md` §1.2 steps 1–10.
 fn load_firmware(
     link: &mut Link,
     config: &FalconConfig,
@@ -291,7 +291,7 @@ fn load_firmware(
     Ok(report)
 }
 
-/// The Novint Falcon on its FTDI serial port (haptics.md 1.2), as a [`HapticDevice`] in `mo`.
+/// The Novint Falcon on its FTDI serial port (`docs/protocols/haptics.md` §1.2), as a [`HapticDevice`] in `mo`.
 ///
 /// [`open`](Falcon::open) runs the bring-up and the firmware upload, blocking (about a second
 /// on the real device). After it nothing blocks: [`pump`](Falcon::pump) reads what has
@@ -317,7 +317,7 @@ impl<C: Clock> core::fmt::Debug for Falcon<C> {
 }
 
 impl<C: Clock> Falcon<C> {
-    /// Reads the firmware, opens the port, runs the bring-up (haptics.md 1.2 steps 1–10,
+    /// Reads the firmware, opens the port, runs the bring-up (`docs/protocols/haptics.md` §1.2 steps 1–10,
     /// the whole load tried up to `firmware_attempts` times) and waits for the first valid
     /// normal-mode packet. Blocks meanwhile; each wait is at most `reply_timeout` real time.
     ///

@@ -1,7 +1,7 @@
 //! A Falcon on a pseudo-terminal, for tests and demos: the driver opens its path like the
 //! real `ttyUSB*`.
 //!
-//! It speaks the bring-up of haptics.md 1.2 (handshake, firmware mode, the upload echoed byte
+//! It speaks the bring-up of `docs/protocols/haptics.md` §1.2 (handshake, firmware mode, the upload echoed byte
 //! by byte and compared with the blob it was given), then answers each host packet with one
 //! status packet. Its physics is a point mass on a spring (the operator's hand holding the
 //! grip at an anchor) moved by the force the motor commands render (`F = J⁻ᵀ τ`, τ from

@@ -7,7 +7,7 @@ use tandem_hal::{CommandError, ErrorKind, InvalidConfig};
 
 use super::kinematics::KinematicsError;
 
-/// A step of the bring-up sequence (haptics.md 1.2, "Bring-up sequence").
+/// A step of the bring-up sequence (`docs/protocols/haptics.md` §1.2, "Bring-up sequence").
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[non_exhaustive]
 pub enum BringUpStep {

@@ -1,4 +1,4 @@
-//! The Falcon's delta kinematics (haptics.md 1.2, "Kinematics and force mapping"): Stamper's
+//! The Falcon's delta kinematics (`docs/protocols/haptics.md` §1.2, "Kinematics and force mapping"): Stamper's
 //! 3-leg parallel manipulator with libnifalcon's geometry, written from the geometry, not
 //! from libnifalcon's code.
 //!
@@ -38,7 +38,7 @@ pub const R: f64 = 0.0400;
 pub const S: f64 = -0.02309;
 
 /// Encoder counts to arm angle: `((0.01425 π)/(320·4)) / ((π·0.110)/360)` degrees per count
-/// (320 slots, quadrature, 14.25 mm shaft on a 110 mm drum; haptics.md 1.2), ≈ 0.0364°.
+/// (320 slots, quadrature, 14.25 mm shaft on a 110 mm drum; `docs/protocols/haptics.md` §1.2), ≈ 0.0364°.
 pub const DEGREES_PER_COUNT: f64 = (0.01425 / (320.0 * 4.0)) / (0.110 / 360.0);
 /// The arm angle at encoder count 0 once homed, degrees.
 pub const ANGLE_AT_ZERO_DEG: f64 = 35.0;
@@ -279,7 +279,7 @@ pub fn force_from_torques(
 
 /// Motor command units for joint torques `tau` (N·m): libnifalcon's `−τ · 10000`, with all
 /// three scaled down together when one exceeds [`MAX_TORQUE`] or would not fit an `i16`
-/// (direction kept), then saturated to `i16` (haptics.md 1.2: libnifalcon does not clamp and
+/// (direction kept), then saturated to `i16` (`docs/protocols/haptics.md` §1.2: libnifalcon does not clamp and
 /// the value wraps).
 pub fn motor_commands(tau: &Vector3<f64>) -> [i16; 3] {
     let limit = MAX_TORQUE.min(f64::from(i16::MAX) / MOTOR_GAIN);

@@ -1,9 +1,9 @@
 //! The Novint Falcon over its FTDI USB-serial port, as a [`tandem_hal::HapticDevice`] in `mo`
-//! (haptics.md 1.2; DESIGN.md section 3).
+//! (`docs/protocols/haptics.md` §1.2; `docs/controller.md` §1).
 //!
 //! The Falcon is a 3-DoF delta with three motors, three encoders, three LEDs and a 4-button
 //! grip behind an FTDI chip (`0403:cb48`). The protocol is libnifalcon's (BSD), implemented
-//! here from the facts in haptics.md 1.2, not from its code.
+//! here from the facts in `docs/protocols/haptics.md` §1.2, not from its code.
 //!
 //! # Layers
 //! - [`codec`]: the 16-byte packets both ways, pure; [`PacketReader`] finds packets in a byte
@@ -17,7 +17,7 @@
 //!   its own thread.
 //! - [`FalconEmulator`]: a Falcon on a pseudo-terminal, for tests.
 //!
-//! # Bring-up (haptics.md 1.2 steps 1–10)
+//! # Bring-up (`docs/protocols/haptics.md` §1.2 steps 1–10)
 //! [`Falcon::open`] reads the firmware file first (a missing one is
 //! [`FalconError::FirmwareMissing`] naming the path), then: purge; latency timer 16 ms
 //! (sysfs, best effort); 9600 baud 8N1; RTS low, DTR low, DTR high (best effort: a
@@ -65,7 +65,7 @@
 //! sample's rotation is the identity. Workspace: ±4 cm about the centre.
 //!
 //! # Linux setup
-//! `ftdi_sio` may not bind `0403:cb48` by itself (haptics.md 1.2, unverified): `echo 0403
+//! `ftdi_sio` may not bind `0403:cb48` by itself (`docs/protocols/haptics.md` §1.2, unverified): `echo 0403
 //! cb48 > /sys/bus/usb-serial/drivers/ftdi_sio/new_id`. A udev rule giving the tty mode
 //! 0666 and a `tandem-falcon` symlink makes the default `port` work; write access to the
 //! `latency_timer` sysfs file lets the driver set 1 ms (otherwise the FTDI's default latency

@@ -14,7 +14,7 @@ use super::kinematics::{self, WORKSPACE_CENTER};
 /// The Falcon's nominal workspace half extents in `mo`, m: a ±4 cm cube about the centre is
 /// reachable (CHAI3D's `m_workspaceRadius` is 0.04 m; H3D quotes a 4-inch cube).
 pub const WORKSPACE_HALF_EXTENT: f64 = 0.04;
-/// The servo rate the driver aims at, Hz: one packet per millisecond (haptics.md 1.2,
+/// The servo rate the driver aims at, Hz: one packet per millisecond (`docs/protocols/haptics.md` §1.2,
 /// "Update rate": no documented number, the 1 ms FTDI latency timer bounds it).
 pub const RATE_HZ: f64 = 1000.0;
 

@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use tandem_hal::config::{self, InvalidConfig};
 use tandem_hal::{HapticInfo, Vector3};
 
-/// The Inverse Service's simulation channel (haptics.md 1.3, "Service and ports").
+/// The Inverse Service's simulation channel (`docs/protocols/haptics.md` §1.3, "Service and ports").
 pub const DEFAULT_URL: &str = "ws://localhost:10001";
 
 /// One axis of the service's basis with a sign, as written in a rig file: `"+x"`, `"-y"`, ...
@@ -71,13 +71,13 @@ pub struct HaplyConfig {
     /// none; with neither key the first one is driven.
     pub device_index: Option<usize>,
     /// The largest force accepted by `set_force`, N. Default 5.0: the spec found no Inverse3
-    /// force rating (haptics.md 1.3, "Verdict"), so this is a conservative limit; raise it for
+    /// force rating (`docs/protocols/haptics.md` §1.3, "Verdict"), so this is a conservative limit; raise it for
     /// your unit.
     pub max_force: f64,
     /// Which service axis, with sign, gives each `mo` axis (X, Y, Z). Default
     /// `["-y", "+x", "+z"]`: with the service's default basis (+X right, +Y forward, +Z up)
     /// and the operator in front of the device, `mo` X (toward the operator) is service -Y,
-    /// `mo` Y (operator's right) is service +X, `mo` Z (up) is service +Z (DESIGN.md 3). Must
+    /// `mo` Y (operator's right) is service +X, `mo` Z (up) is service +Z (`docs/controller.md` §1). Must
     /// be a proper rotation (each axis once, determinant +1).
     pub axes: [DeviceAxis; 3],
     /// The `mo` origin in the service's frame, m. Default `[0.0, -0.12, 0.15]`, the cursor
@@ -88,13 +88,13 @@ pub struct HaplyConfig {
     /// 0.10 m each, the workspace radius Haply's tutorials clamp the Inverse3 to.
     pub workspace_half_extents: [f64; 3],
     /// The nominal tick rate reported by `info()`, Hz. Default 1000: the service ticks as fast
-    /// as the client replies (haptics.md 1.3, "Loop semantics").
+    /// as the client replies (`docs/protocols/haptics.md` §1.3, "Loop semantics").
     pub rate_hz: f64,
     /// Data older than this on the injected clock makes `sample()` return `Timeout`, s.
     /// Default 0.02.
     pub stale_after_s: f64,
     /// No frame for this long on the injected clock makes `sample()` return `Disconnected`,
-    /// s. Default 0.1 (MoveIt Servo's `incoming_command_timeout`, haptics.md 4.6). Must be at
+    /// s. Default 0.1 (MoveIt Servo's `incoming_command_timeout`, `docs/protocols/haptics.md` §4.6). Must be at
     /// least `stale_after_s`.
     pub disconnect_after_s: f64,
     /// How long `connect` waits for the socket and the inventory frame, s (wall time: it paces

@@ -101,7 +101,7 @@ struct Inventory {
     session_id: Option<u64>,
 }
 
-/// Converts service-frame measurements into `mo` (DESIGN.md 3).
+/// Converts service-frame measurements into `mo` (`docs/controller.md` §1).
 #[derive(Clone, Copy, Debug)]
 struct Converter {
     axes: AxisMap,
@@ -127,12 +127,12 @@ impl Converter {
 }
 
 /// A Haply Inverse3 driven through the Inverse Service's simulation WebSocket
-/// (haptics.md 1.3).
+/// (`docs/protocols/haptics.md` §1.3).
 ///
 /// A dedicated thread runs a current-thread tokio runtime that owns the socket. Each frame
 /// from the service is stamped on the injected clock, converted into `mo` and stored; the
 /// thread answers every frame with `set_cursor_force` carrying the newest force, which is
-/// what keeps the service ticking ("one state update per message", haptics.md 1.3).
+/// what keeps the service ticking ("one state update per message", `docs/protocols/haptics.md` §1.3).
 /// [`sample`](HapticDevice::sample) and [`set_force`](HapticDevice::set_force) only touch
 /// that shared memory: they never block on I/O and do not allocate.
 ///
@@ -431,7 +431,7 @@ impl<C: Clock> Link<C> {
         if ready.send(Ok(inventory)).is_err() {
             return;
         }
-        // The first reply carries the one-shot session profile (haptics.md 1.3); every
+        // The first reply carries the one-shot session profile (`docs/protocols/haptics.md` §1.3); every
         // later frame, valid or not, gets the newest force so the service keeps ticking.
         let first = self.reply(&mut ws, &device_id, Some(&self.config.profile_name));
         let end = match first.await {

@@ -140,7 +140,7 @@ enum Control {
 ///
 /// It serves one client at a time (the next after a drop). On connect it sends the inventory
 /// (`session_id`, `inverse3[]` with `config`, `state`, `status`), then one state frame per
-/// client message (haptics.md 1.3), paced to at most `rate_hz`. Each frame steps every
+/// client message (`docs/protocols/haptics.md` §1.3), paced to at most `rate_hz`. Each frame steps every
 /// cursor by `1/rate_hz` s of simulated time as a mass-damper driven by the force of the
 /// latest `set_cursor_force` for it; a force is used for one tick and forgotten, as the
 /// service does.

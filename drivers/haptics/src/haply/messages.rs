@@ -1,4 +1,4 @@
-//! The Inverse Service's simulation-channel JSON (haptics.md 1.3): pure serde types, no I/O.
+//! The Inverse Service's simulation-channel JSON (`docs/protocols/haptics.md` §1.3): pure serde types, no I/O.
 //!
 //! Both directions are JSON text frames on one WebSocket. The service speaks first with a full
 //! inventory (`session_id`, `inverse3[]` with `config`, `state`, `status`); afterwards it sends
@@ -66,7 +66,7 @@ pub struct Quat {
 }
 
 /// One frame from the service: the first (inventory, with `config` and `status`) or any later
-/// state update (haptics.md 1.3, "Loop semantics").
+/// state update (`docs/protocols/haptics.md` §1.3, "Loop semantics").
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct ServiceFrame {
     /// The session number the service gave this connection (inventory frame).
@@ -174,7 +174,7 @@ pub struct Inverse3Status {
 }
 
 /// One message from the client: optional session part (first message only) and per-device
-/// commands (haptics.md 1.3: "The client replies with a per-device `set_cursor_force`").
+/// commands (`docs/protocols/haptics.md` §1.3: "The client replies with a per-device `set_cursor_force`").
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct ClientMessage {
     /// The one-shot session handshake; sent on the first message and stripped afterwards.

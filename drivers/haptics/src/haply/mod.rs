@@ -1,4 +1,4 @@
-//! Haply Inverse3 through the Inverse Service's WebSocket (haptics.md 1.3, 1.6 item 3).
+//! Haply Inverse3 through the Inverse Service's WebSocket (`docs/protocols/haptics.md` §1.3, §1.6 item 3).
 //!
 //! The Inverse3's own serial protocol is not public; Haply's closed *Inverse Service* daemon
 //! owns the USB device and serves a documented JSON protocol on a local WebSocket, the
@@ -17,7 +17,7 @@
 //!   the socket; `sample()` and `set_force()` only read and write shared memory.
 //! - [`HaplyServiceEmulator`]: an emulated service on `127.0.0.1:0` for tests.
 //!
-//! # The loop (haptics.md 1.3, "Loop semantics")
+//! # The loop (`docs/protocols/haptics.md` §1.3, "Loop semantics")
 //! The service speaks first with an inventory (`session_id`, `inverse3[]` with `config`,
 //! `state`, `status`), then sends exactly one state frame per client message. The driver
 //! selects its Inverse3 from the inventory, then answers **every** frame (valid or not) with
@@ -28,7 +28,7 @@
 //! # Frames and units
 //! The service reports the cursor (handle tip, centre of the ball) relative to the device
 //! base in its basis, default `XYZ`: +X right, +Y forward (away from the operator), +Z up;
-//! metres, m/s, N. `mo` (DESIGN.md 3) is X toward the operator, Y to the operator's right,
+//! metres, m/s, N. `mo` (`docs/controller.md` §1) is X toward the operator, Y to the operator's right,
 //! Z up. With the default [`HaplyConfig::axes`] `["-y", "+x", "+z"]`:
 //!
 //! | `mo` | service |
@@ -44,7 +44,7 @@
 //! no handle orientation (a VerseGrip would; not read here): the pose's rotation is the
 //! identity, the angular velocity zero and no buttons are reported.
 //!
-//! # Disconnection and staleness (haptics.md 4.6, "Input timeout")
+//! # Disconnection and staleness (`docs/protocols/haptics.md` §4.6, "Input timeout")
 //! - The socket closed or failed: the next `sample()` returns [`HaplyError::LinkEnded`]
 //!   (`Disconnected`), at once.
 //! - No state for the selected device for `disconnect_after_s` (default 0.1 s) on the
@@ -73,7 +73,7 @@
 //!   service's navigation (bubble) module, VerseGrip buttons and orientation, HTTP and the
 //!   events channel are not used.
 //! - `max_force` defaults to a conservative 5 N and the workspace to 0.1 m half extents: the
-//!   spec found no Inverse3 ratings (haptics.md 1.3, "Verdict"); set yours.
+//!   spec found no Inverse3 ratings (`docs/protocols/haptics.md` §1.3, "Verdict"); set yours.
 //! - Connecting waits on wall time (`connect_timeout_s`), since it paces a socket; every
 //!   deadline of a running link is on the injected clock.
 //! - The I/O thread allocates per tick (JSON text); the controller's calls do not.

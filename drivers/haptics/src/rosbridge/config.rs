@@ -7,9 +7,9 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use serde::Deserialize;
 use tandem_hal::config::{InvalidConfig, finite, in_range, positive};
 
-/// The rosbridge server's default address (`rosbridge_websocket` port 9090, haptics.md 2.2).
+/// The rosbridge server's default address (`rosbridge_websocket` port 9090, `docs/protocols/haptics.md` §2.2).
 pub const DEFAULT_URL: &str = "ws://localhost:9090";
-/// The ROS 2 `omni_common` node's pose topic (prefix `phantom`, haptics.md 2.1).
+/// The ROS 2 `omni_common` node's pose topic (prefix `phantom`, `docs/protocols/haptics.md` §2.1).
 pub const DEFAULT_POSE_TOPIC: &str = "/phantom/pose";
 /// The pose topic's type.
 pub const DEFAULT_POSE_TYPE: &str = "geometry_msgs/msg/PoseStamped";
@@ -23,7 +23,7 @@ pub const DEFAULT_FORCE_TOPIC: &str = "/phantom/force_feedback";
 pub const DEFAULT_FORCE_TYPE: &str = "omni_msgs/msg/OmniFeedback";
 /// The twist topic's type when one is configured.
 pub const DEFAULT_TWIST_TYPE: &str = "geometry_msgs/msg/TwistStamped";
-/// The Omni's and the Touch's nominal maximum force, N (CHAI3D, haptics.md 3).
+/// The Omni's and the Touch's nominal maximum force, N (CHAI3D, `docs/protocols/haptics.md` §3).
 pub const OMNI_MAX_FORCE: f64 = 3.3;
 
 /// A rigid transform `T_mo^ros`: the ROS driver's base frame expressed in `mo`. Translation in
@@ -67,7 +67,7 @@ impl FrameTransform {
 
 /// Configuration of [`RosbridgeOmni`](super::RosbridgeOmni) (`[haptic.rosbridge]`).
 ///
-/// Topic names and types default to the ROS 2 `omni_common` node (haptics.md 2.1): it
+/// Topic names and types default to the ROS 2 `omni_common` node (`docs/protocols/haptics.md` §2.1): it
 /// publishes `/phantom/pose` (metres) and `/phantom/button` and subscribes to
 /// `/phantom/force_feedback`. For ROS 1 `phantom_omni` use `omni1_*` topics with ROS 1 type
 /// names (`phantom_omni/OmniFeedback`, ...).
@@ -75,7 +75,7 @@ impl FrameTransform {
 /// The default `transform` is the ROS 2 node's axes: it publishes HD positions re-ordered as
 /// `(x_hd, -z_hd, y_hd)`, that is X to the operator's right, Y into the screen, Z up, and takes
 /// forces in the same axes (it renders `(f_x, f_z, -f_y)` in HD). `mo` has X toward the
-/// operator, Y right, Z up (DESIGN 3), so `T_mo^ros` is a yaw of +90 degrees.
+/// operator, Y right, Z up (`docs/controller.md` §1), so `T_mo^ros` is a yaw of +90 degrees.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 #[non_exhaustive]
@@ -110,7 +110,7 @@ pub struct RosbridgeOmniConfig {
     /// `phantom/pose` is in metres with its default `units = mm`).
     pub position_scale: f64,
     /// The largest force sent, N, at most 3.3 (default 3.3, the Omni's and Touch's nominal
-    /// maximum, haptics.md 3).
+    /// maximum, `docs/protocols/haptics.md` §3).
     pub max_force: f64,
     /// The rate poses are asked for and reported as [`HapticInfo::rate_hz`], Hz (default 100):
     /// the subscription's `throttle_rate` is `1000 / rate_hz` ms. In [1, 1000].
@@ -121,7 +121,7 @@ pub struct RosbridgeOmniConfig {
     /// not yet sent. In [1, 1000].
     pub force_rate_hz: f64,
     /// No pose for this long makes `sample()` fail with `Timeout`, s (default 0.1, MoveIt
-    /// Servo's `incoming_command_timeout`, haptics.md 4.1).
+    /// Servo's `incoming_command_timeout`, `docs/protocols/haptics.md` §4.1).
     pub stale_after: f64,
     /// No pose for this long (or none since connecting) makes `sample()` fail with
     /// `Disconnected`, s (default 1.0); at least `stale_after`.

@@ -1,5 +1,5 @@
 //! A mock rosbridge server with a simulated stylus: for tests and for running the driver
-//! without ROS (haptics.md 2.3, "For CI").
+//! without ROS (`docs/protocols/haptics.md` §2.3, "For CI").
 //!
 //! It listens on `127.0.0.1`, port 0 (the system picks), speaks the ops a topic server needs
 //! (`advertise`, `unadvertise`, `subscribe`, `unsubscribe`, `publish`), answers a `publish` on

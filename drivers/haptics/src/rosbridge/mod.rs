@@ -5,9 +5,9 @@
 //! a ROS machine drives (with OpenHaptics, or the open FireWire driver): it connects to that
 //! machine's `rosbridge_server` over a WebSocket (`tokio-tungstenite`), subscribes to the
 //! stylus pose and button topics, and advertises and publishes the force topic. The suite then
-//! needs no proprietary code (haptics.md 1.6, priority 4).
+//! needs no proprietary code (`docs/protocols/haptics.md` §1.6, priority 4).
 //!
-//! Defaults follow the ROS 2 `omni_common` node (haptics.md 2.1): `/phantom/pose`
+//! Defaults follow the ROS 2 `omni_common` node (`docs/protocols/haptics.md` §2.1): `/phantom/pose`
 //! (`geometry_msgs/msg/PoseStamped`, metres), `/phantom/button`
 //! (`omni_msgs/msg/OmniButtonEvent`, on change), `/phantom/force_feedback`
 //! (`omni_msgs/msg/OmniFeedback`, N). Every name and type is configurable
@@ -21,12 +21,12 @@
 //! text over TCP, through a Python server, to a ROS topic and on to the device's servo thread:
 //! expect tens to a few hundred messages per second each way, milliseconds to tens of
 //! milliseconds of latency, and jitter from TCP, Nagle-style batching and the Python GIL
-//! (haptics.md 2.2, "Do not close the 1 kHz force loop over rosbridge"). The ROS node renders the
+//! (`docs/protocols/haptics.md` §2.2, "Do not close the 1 kHz force loop over rosbridge"). The ROS node renders the
 //! newest force it has received at its own ~1 kHz (zero-order hold).
 //!
 //! What that means for force feedback:
 //! - A stiffness closed through this link sees a delay of several samples. A spring that is
-//!   stable at 1 kHz (the Omni renders up to ~700 N/m locally, haptics.md 3) becomes active and
+//!   stable at 1 kHz (the Omni renders up to ~700 N/m locally, `docs/protocols/haptics.md` §3) becomes active and
 //!   oscillates at these rates; keep rendered stiffness low (tens to ~100 N/m), add damping on
 //!   the device side, and prefer slowly varying forces (the bubble boundary, guidance, alerts)
 //!   over contact rendering.
@@ -42,7 +42,7 @@
 //!
 //! # Frames and units
 //! The ROS 2 node publishes positions in HD axes re-ordered as X right, Y into the screen, Z up
-//! and takes forces in the same axes. `mo` (DESIGN 3) is X toward the operator, Y right, Z up.
+//! and takes forces in the same axes. `mo` (`docs/controller.md` §1) is X toward the operator, Y right, Z up.
 //! The configurable `transform` is `T_mo^ros` (default yaw +90 degrees, no offset): a sample's
 //! pose is `T_mo^ros T_ros^tip R_tip`, its velocity `R_mo^ros v_ros`, and a force `f_mo` goes
 //! out as `R_mo^ros^T f_mo`. Metres, m/s, rad/s, newtons throughout; `position_scale` converts

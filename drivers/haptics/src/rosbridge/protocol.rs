@@ -1,8 +1,8 @@
 //! The rosbridge v2 protocol and the ROS messages the Omni / Touch drivers speak: pure serde
-//! types, no I/O (haptics.md 2.1, 2.2).
+//! types, no I/O (`docs/protocols/haptics.md` §2.1, §2.2).
 //!
 //! Every rosbridge message is one JSON object in a WebSocket text frame, with a string `"op"`
-//! (haptics.md 2.2, `ROSBRIDGE_PROTOCOL.md`). [`Op`] covers the ops a topic client and a topic
+//! (`docs/protocols/haptics.md` §2.2, `ROSBRIDGE_PROTOCOL.md`). [`Op`] covers the ops a topic client and a topic
 //! server exchange; [`decode`] turns a text frame into an [`Op`] and names what was wrong with
 //! a malformed one ([`ProtocolError`]) so that the caller can count it and carry on.
 //! [`FragmentAssembler`] joins `fragment` ops back into the message they split.
@@ -16,7 +16,7 @@
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-/// An `id` of a rosbridge op: the protocol allows a string or an integer (haptics.md 2.2).
+/// An `id` of a rosbridge op: the protocol allows a string or an integer (`docs/protocols/haptics.md` §2.2).
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(untagged)]
 pub enum Id {
@@ -32,7 +32,7 @@ impl From<&str> for Id {
     }
 }
 
-/// One rosbridge v2 operation (haptics.md 2.2 "Main ops"), in either direction: the server
+/// One rosbridge v2 operation (`docs/protocols/haptics.md` §2.2 "Main ops"), in either direction: the server
 /// delivers subscribed messages with the same `publish` op a client publishes with.
 ///
 /// Optional fields that are `None` are left out of the JSON, so the encoding of the spec's
@@ -297,7 +297,7 @@ pub const MAX_FRAGMENTS: u32 = 1024;
 /// The longest message reassembled from fragments, bytes.
 pub const MAX_FRAGMENTED_LEN: usize = 4 << 20;
 
-/// Joins `fragment` ops into the message they split (haptics.md 2.2, `fragment`).
+/// Joins `fragment` ops into the message they split (`docs/protocols/haptics.md` §2.2, `fragment`).
 ///
 /// One message is assembled at a time, as the server sends the pieces of a message in a row; a
 /// piece of another message, a repeated or out-of-range index, or a total beyond
@@ -491,7 +491,7 @@ pub struct Pose {
 }
 
 /// `geometry_msgs/PoseStamped`: the ROS 2 Omni node's `phantom/pose`, in metres with its
-/// default `units = mm` (haptics.md 2.1).
+/// default `units = mm` (`docs/protocols/haptics.md` §2.1).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct PoseStamped {
     /// Stamp and frame.
@@ -543,7 +543,7 @@ impl AnyTwist {
 
 /// `omni_msgs/OmniButtonEvent` (ROS 2 `omni_common`; the same fields as ROS 1
 /// `phantom_omni/PhantomButtonEvent`): 1 while a button is held, published on change
-/// (haptics.md 2.1).
+/// (`docs/protocols/haptics.md` §2.1).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct OmniButtonEvent {
     /// The grey (first) stylus button: the deadman.
@@ -554,7 +554,7 @@ pub struct OmniButtonEvent {
 
 /// `omni_msgs/OmniFeedback`: the force the ROS node renders at the tip (N, in the node's
 /// frame) and a lock target position (m; unused by the ROS 2 node, whose lock code is
-/// commented out) (haptics.md 2.1).
+/// commented out) (`docs/protocols/haptics.md` §2.1).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct OmniFeedback {
     /// Force, N, in the ROS node's frame.

@@ -147,7 +147,7 @@ impl Session {
 
     /// What to send once the WebSocket is open: advertise the force topic, subscribe to the
     /// pose (throttled to `rate_hz`, newest only), the buttons (every event) and the twist if
-    /// configured (haptics.md 2.2).
+    /// configured (`docs/protocols/haptics.md` §2.2).
     pub fn opening(&self) -> Vec<Op> {
         let mut ops = vec![
             Op::Advertise {
