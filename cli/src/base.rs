@@ -130,10 +130,10 @@ fn positive(value: f64, flag: &str) -> anyhow::Result<f64> {
     }
 }
 
-fn rig(args: &JogArgs) -> anyhow::Result<tandem_cli::config::RigConfig> {
+fn rig(args: &JogArgs) -> anyhow::Result<tandem_rig::RigConfig> {
     match &args.config {
-        Some(path) => Ok(tandem_cli::config::RigConfig::load(path)?),
-        None => Ok(tandem_cli::config::RigConfig::default()),
+        Some(path) => Ok(tandem_rig::RigConfig::load(path)?),
+        None => Ok(tandem_rig::RigConfig::default()),
     }
 }
 

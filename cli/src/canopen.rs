@@ -8,9 +8,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use tandem_canopen::{
-    CanBus, CanOpenDriveEmulator, DriveEmulatorConfig, MemBus, NodeId, NodeInfo, SocketCanBus,
-    UdpBus, read_object, scan, write_object,
+    CanBus, MemBus, NodeId, NodeInfo, SocketCanBus, UdpBus, read_object, scan, write_object,
 };
+use tandem_canopen_emulator::{CanOpenDriveEmulator, DriveEmulatorConfig};
 use tandem_cli::sdo_value::{ObjectAddress, SdoCommand, hex, show_read};
 use tandem_hal::{Clock, MonotonicClock};
 

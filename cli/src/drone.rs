@@ -14,9 +14,9 @@ use serde_json::json;
 use tandem_ardrone::navdata::{self, DroneStateFlags};
 use tandem_ardrone::pave;
 use tandem_ardrone::{ArDrone, ArDroneConfig, ArDroneHandle, LinkPhase};
+use tandem_ardrone_emulator::{ArDroneEmulator, ArDroneEmulatorConfig};
 use tandem_hal::camera::yaw_of;
 use tandem_hal::{FlightState, FlyingCamera, MonotonicClock};
-use tandem_sim::{ArDroneEmulator, ArDroneEmulatorConfig};
 
 /// How often the CLI looks at the driver while it waits.
 const POLL: Duration = Duration::from_millis(20);
@@ -134,7 +134,7 @@ impl LinkArgs {
     /// the flags.
     fn driver_config(&self) -> anyhow::Result<ArDroneConfig> {
         let mut config = match &self.config {
-            Some(path) => tandem_cli::config::RigConfig::load(path)?.drone.ardrone,
+            Some(path) => tandem_rig::RigConfig::load(path)?.drone.ardrone,
             None => ArDroneConfig::default(),
         };
         if let Some(address) = self.addr {

@@ -12,8 +12,8 @@ use tandem_cli::sdo_value::{ObjectAddress, SdoCommand, hex, show_read};
 use tandem_ethercat::{
     EthercatBaseConfig, SubDeviceInfo, Transport, scan, sdo_download, sdo_upload,
 };
+use tandem_ethercat_emulator::{CsvDriveConfig, EmulatedChain, RawEthernet, serve_raw};
 use tandem_hal::{Clock, MonotonicClock};
-use tandem_sim::ethercat::{CsvDriveConfig, EmulatedChain, RawEthernet, serve_raw};
 
 use crate::drone::interrupt_flag;
 

@@ -14,7 +14,7 @@ use serde_json::json;
 use tandem_fri::codec::{FriControl, FriQuality};
 use tandem_fri::{FriRemote, FriRemoteConfig, FriRemoteHandle};
 use tandem_hal::{Clock, JointArm, LinkMode, LinkQuality, MonotonicClock};
-use tandem_sim::{KrcEmulator, KrcEmulatorConfig};
+use tandem_krc_emulator::{KrcEmulator, KrcEmulatorConfig};
 
 use crate::drone::interrupt_flag;
 
@@ -263,7 +263,7 @@ fn emulate(args: &EmulateArgs) -> anyhow::Result<()> {
 impl RemoteArgs {
     fn remote_config(&self) -> anyhow::Result<FriRemoteConfig> {
         let mut config = match &self.config {
-            Some(path) => tandem_cli::config::RigConfig::load(path)?.arm.fri,
+            Some(path) => tandem_rig::RigConfig::load(path)?.arm.fri,
             None => FriRemoteConfig::default(),
         };
         if let Some(port) = self.port {

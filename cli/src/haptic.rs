@@ -8,11 +8,12 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use tandem_hal::{HapticDevice, MonotonicClock, Vector3};
-use tandem_haptics::falcon::{Falcon, FalconConfig, FalconEmulator, FalconEmulatorConfig};
-use tandem_haptics::haply::{Haply, HaplyConfig, HaplyEmulatorConfig, HaplyServiceEmulator};
-use tandem_haptics::rosbridge::{
-    MockRosbridge, MockRosbridgeConfig, RosbridgeOmni, RosbridgeOmniConfig,
-};
+use tandem_haptics::falcon::{Falcon, FalconConfig};
+use tandem_haptics::haply::{Haply, HaplyConfig};
+use tandem_haptics::rosbridge::{RosbridgeOmni, RosbridgeOmniConfig};
+use tandem_haptics_emulator::falcon::{FalconEmulator, FalconEmulatorConfig};
+use tandem_haptics_emulator::haply::{HaplyEmulatorConfig, HaplyServiceEmulator};
+use tandem_haptics_emulator::rosbridge::{MockRosbridge, MockRosbridgeConfig};
 
 use crate::drone::interrupt_flag;
 
@@ -214,10 +215,10 @@ struct CheckOptions {
     json: bool,
 }
 
-fn rig_haptic(path: Option<&std::path::Path>) -> anyhow::Result<tandem_cli::config::HapticSection> {
+fn rig_haptic(path: Option<&std::path::Path>) -> anyhow::Result<tandem_rig::HapticSection> {
     Ok(match path {
-        Some(path) => tandem_cli::config::RigConfig::load(path)?.haptic,
-        None => tandem_cli::config::RigConfig::default().haptic,
+        Some(path) => tandem_rig::RigConfig::load(path)?.haptic,
+        None => tandem_rig::RigConfig::default().haptic,
     })
 }
 

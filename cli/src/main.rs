@@ -5,9 +5,9 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use tandem_cli::config::{DEFAULT_RIG, RigConfig};
 use tandem_cli::kin;
 use tandem_controller::clik::Pseudoinverse;
+use tandem_rig::{DEFAULT_RIG, RigConfig};
 
 mod base;
 mod canopen;

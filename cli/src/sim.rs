@@ -7,9 +7,9 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use tandem_cli::config::RigConfig;
-use tandem_cli::report::{CsvRecorder, StudyReport};
-use tandem_cli::study::{OperatorKind, Sample, SimRig, TrialObserver};
+use tandem_rig::RigConfig;
+use tandem_study::report::{CsvRecorder, StudyReport};
+use tandem_study::{OperatorKind, Sample, SimRig, TrialObserver};
 
 /// `tandem sim` arguments.
 #[derive(Debug, clap::Args)]
@@ -82,7 +82,7 @@ pub fn run(args: &SimArgs) -> anyhow::Result<()> {
             recorder: recorder.as_mut(),
             settled_at: 0.0,
         };
-        let summary = SimRig::new(&config, operator, seed)
+        let summary = SimRig::new(&config.study_rig(), operator, seed)
             .and_then(|mut rig| rig.run_trial(&mut observer))
             .with_context(|| format!("trial {} (seed {seed})", i + 1))?;
         if let Some(progress) = observer.progress.as_mut() {

@@ -8,7 +8,6 @@ pub mod config;
 pub mod contract;
 pub mod error;
 pub mod haptic;
-pub mod periodic;
 pub mod time;
 pub mod types;
 pub mod wheels;

@@ -17,13 +17,13 @@ use std::rc::Rc;
 
 use tandem_ardrone::navdata::{self, ControlState, Demo, DroneStateFlags, Navdata};
 use tandem_ardrone::{ArDrone, ArDroneConfig, ArDroneError, LinkPhase};
+use tandem_ardrone_emulator::{ArDroneEmulator, ArDroneEmulatorConfig};
 use tandem_hal::camera::yaw_of;
 use tandem_hal::contract::{self, CameraOptions};
 use tandem_hal::{
     CameraLimits, Clock, DroneState, DroneVelocity, ErrorKind, ErrorType, FlightState,
     FlyingCamera, ManualClock,
 };
-use tandem_sim::{ArDroneEmulator, ArDroneEmulatorConfig};
 
 const LOCALHOST: IpAddr = IpAddr::V4(Ipv4Addr::LOCALHOST);
 const STEP: Duration = Duration::from_millis(5);
@@ -501,7 +501,7 @@ fn the_driver_passes_the_flying_camera_contract_against_the_emulator() {
 struct EmulatorThread {
     stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
     thread: Option<std::thread::JoinHandle<()>>,
-    addresses: tandem_sim::EmulatorAddresses,
+    addresses: tandem_ardrone_emulator::EmulatorAddresses,
 }
 
 impl EmulatorThread {
@@ -649,7 +649,7 @@ fn the_driver_on_its_own_thread_flies_the_emulator_in_real_time() {
 struct EmulatorThreadRealtime {
     stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
     thread: Option<std::thread::JoinHandle<()>>,
-    addresses: tandem_sim::EmulatorAddresses,
+    addresses: tandem_ardrone_emulator::EmulatorAddresses,
 }
 
 impl EmulatorThreadRealtime {

@@ -4,9 +4,9 @@
 
 use core::time::Duration;
 
-use tandem_cli::config::RigConfig;
 use tandem_hal::contract::{self, ArmOptions, BaseOptions, CameraOptions, HapticOptions};
 use tandem_hal::{Clock, FlightState, FlyingCamera, HapticDevice, JointArm, OmniBase};
+use tandem_rig::RigConfig;
 
 #[test]
 fn every_device_of_the_default_rig_passes_the_contract_suite() {

@@ -22,7 +22,7 @@ use tandem_hal::{
     ArmState, Clock, ErrorKind, ErrorType, JointArm, JointLimits, LinkMode, LinkQuality,
     ManualClock,
 };
-use tandem_sim::{KrcEmulator, KrcEmulatorConfig};
+use tandem_krc_emulator::{KrcEmulator, KrcEmulatorConfig};
 
 const LOCALHOST: IpAddr = IpAddr::V4(Ipv4Addr::LOCALHOST);
 const CYCLE: Duration = Duration::from_millis(1);

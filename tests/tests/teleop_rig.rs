@@ -6,11 +6,11 @@
 use core::time::Duration;
 use std::path::Path;
 
-use tandem_cli::config::RigConfig;
 use tandem_controller::mapping::MappingMode;
 use tandem_controller::runtime::{Devices, Runtime};
 use tandem_controller::supervisor::Mode;
 use tandem_hal::camera::yaw_of;
+use tandem_rig::RigConfig;
 
 #[test]
 fn the_recorded_example_rig_drives_the_base_and_yaws_the_camera() {

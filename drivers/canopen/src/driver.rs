@@ -6,10 +6,10 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::thread::JoinHandle;
 
 use parking_lot::Mutex;
-use tandem_hal::periodic::{Schedule, StopSignal};
 use tandem_hal::{
     BaseLimits, BaseState, Clock, ErrorType, MonoTime, MonotonicClock, OmniBase, Twist2,
 };
+use tandem_io::periodic::{Schedule, StopSignal};
 
 use crate::bus::CanBus;
 use crate::config::CanOpenBaseConfig;

@@ -6,7 +6,6 @@ pub mod cob;
 mod config;
 mod driver;
 pub mod emcy;
-pub mod emulator;
 mod error;
 pub mod frame;
 pub mod master;
@@ -19,7 +18,6 @@ pub use bus::{BusError, BusStats, CanBus, MemBus, MemEndpoint, SocketCanBus, Udp
 pub use config::{CanOpenBaseConfig, WheelConfig};
 pub use driver::{CanOpenBase, CanOpenBaseHandle, MAX_FRAMES_PER_POLL};
 pub use emcy::Emcy;
-pub use emulator::{CanOpenDriveEmulator, DriveEmulatorConfig, DriveNode};
 pub use error::CanOpenError;
 pub use frame::{CanFrame, FrameError, NodeId};
 pub use master::{DriveInfo, Master, MasterStats, NodePhase};

@@ -14,9 +14,9 @@ use std::cell::RefCell;
 use std::rc::Rc;
 
 use tandem_canopen::{
-    CanOpenBase, CanOpenBaseConfig, CanOpenDriveEmulator, CanOpenError, DriveEmulatorConfig,
-    MemBus, MemEndpoint, NmtState, NodePhase,
+    CanOpenBase, CanOpenBaseConfig, CanOpenError, MemBus, MemEndpoint, NmtState, NodePhase,
 };
+use tandem_canopen_emulator::{CanOpenDriveEmulator, DriveEmulatorConfig};
 use tandem_cia402::{DriveState, Scaling};
 use tandem_hal::contract::{self, BaseOptions};
 use tandem_hal::{

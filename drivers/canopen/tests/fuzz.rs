@@ -12,11 +12,11 @@ use core::time::Duration;
 
 use proptest::prelude::*;
 use proptest::test_runner::RngSeed;
-use tandem_canopen::emulator::{DriveEmulatorConfig, DriveNode};
 use tandem_canopen::{
-    CanBus, CanFrame, CanOpenBase, CanOpenBaseConfig, CanOpenDriveEmulator, Master, MemBus, NodeId,
-    SdoClient,
+    CanBus, CanFrame, CanOpenBase, CanOpenBaseConfig, Master, MemBus, NodeId, SdoClient,
 };
+use tandem_canopen_emulator::CanOpenDriveEmulator;
+use tandem_canopen_emulator::{DriveEmulatorConfig, DriveNode};
 use tandem_hal::{Clock, ManualClock, MonoTime, OmniBase, Twist2};
 
 fn t(ms: u64) -> MonoTime {

@@ -8,7 +8,8 @@
 
 use core::time::Duration;
 
-use tandem_canopen::{CanBus, CanOpenDriveEmulator, DriveEmulatorConfig, MemBus, Scanner};
+use tandem_canopen::{CanBus, MemBus, Scanner};
+use tandem_canopen_emulator::{CanOpenDriveEmulator, DriveEmulatorConfig};
 use tandem_hal::{Clock, ManualClock};
 
 #[test]

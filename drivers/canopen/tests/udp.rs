@@ -10,9 +10,8 @@
 use core::time::Duration;
 use std::net::SocketAddr;
 
-use tandem_canopen::{
-    CanOpenBase, CanOpenBaseConfig, CanOpenDriveEmulator, DriveEmulatorConfig, UdpBus,
-};
+use tandem_canopen::{CanOpenBase, CanOpenBaseConfig, UdpBus};
+use tandem_canopen_emulator::{CanOpenDriveEmulator, DriveEmulatorConfig};
 use tandem_cia402::DriveState;
 use tandem_hal::{Clock, ManualClock, OmniBase, Twist2};
 

@@ -13,8 +13,8 @@ use std::sync::Arc;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use parking_lot::Mutex;
 use tandem_ethercat::{EthercatBase, EthercatBaseConfig, Transport};
+use tandem_ethercat_emulator::{EmulatedChain, InProcessLink};
 use tandem_hal::{ManualClock, OmniBase, Twist2};
-use tandem_sim::ethercat::{EmulatedChain, InProcessLink};
 
 fn in_process(c: &mut Criterion) {
     let clock = ManualClock::new();
@@ -60,7 +60,7 @@ fn in_process(c: &mut Criterion) {
                 .process(&mut frame, tandem_hal::Clock::now(&clock))
         );
         let wkc = {
-            let mut parsed = tandem_sim::ethercat::EcatFrame::parse(&mut frame).unwrap();
+            let mut parsed = tandem_ethercat_emulator::EcatFrame::parse(&mut frame).unwrap();
             let mut pdus = parsed.pdus();
             pdus.next().unwrap().wkc()
         };
@@ -84,9 +84,9 @@ fn lrw_frame(_chain: &Arc<Mutex<EmulatedChain>>) -> Vec<u8> {
     let mut buf = vec![0u8; 128];
     let len = {
         let mut builder =
-            tandem_sim::ethercat::FrameBuilder::new(&mut buf, [0xff; 6], [0x10; 6]).unwrap();
+            tandem_ethercat_emulator::FrameBuilder::new(&mut buf, [0xff; 6], [0x10; 6]).unwrap();
         builder
-            .push(tandem_sim::ethercat::Command::Lrw, 0, 0, &[0u8; 48])
+            .push(tandem_ethercat_emulator::Command::Lrw, 0, 0, &[0u8; 48])
             .unwrap();
         builder.finish()
     };

@@ -25,8 +25,8 @@ use std::time::{Duration, Instant};
 
 use parking_lot::Mutex;
 use tandem_ethercat::{EthercatBase, EthercatBaseConfig, Transport};
+use tandem_ethercat_emulator::{EmulatedChain, RawEthernet, serve_raw};
 use tandem_hal::{Clock, MonotonicClock, OmniBase, Twist2};
-use tandem_sim::ethercat::{EmulatedChain, RawEthernet, serve_raw};
 use tandem_test_support::netns::VethNamespace;
 use tandem_test_support::timing::{percentile, us, wait_until};
 

@@ -16,8 +16,8 @@ use parking_lot::Mutex;
 use tandem_cia402::objects as obj;
 use tandem_cia402::{CsvRxPdo, CsvTxPdo, ModeOfOperation};
 use tandem_hal::base::MAX_WHEELS;
-use tandem_hal::periodic::{Schedule, StopSignal};
 use tandem_hal::{BaseLimits, BaseState, Clock, ErrorType, MonotonicClock, OmniBase, Twist2};
+use tandem_io::periodic::{Schedule, StopSignal};
 
 use crate::config::{EthercatBaseConfig, Settings, SyncMode};
 use crate::cyclic::{CycleStats, Cyclic};

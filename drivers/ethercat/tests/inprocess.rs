@@ -17,12 +17,12 @@ use tandem_cia402::DriveState;
 use tandem_ethercat::{
     EthercatBase, EthercatBaseConfig, EthercatError, ExpectedDrive, SyncMode, Transport,
 };
+use tandem_ethercat_emulator::esc::{REG_DC_START_TIME, REG_DC_SYNC0_CYCLE};
+use tandem_ethercat_emulator::{CsvDriveConfig, EmulatedChain, InProcessLink};
 use tandem_hal::contract::{self, BaseOptions};
 use tandem_hal::{
     BaseLimits, BaseState, Error as _, ErrorKind, ErrorType, ManualClock, OmniBase, Twist2,
 };
-use tandem_sim::ethercat::esc::{REG_DC_START_TIME, REG_DC_SYNC0_CYCLE};
-use tandem_sim::ethercat::{CsvDriveConfig, EmulatedChain, InProcessLink};
 
 mod common;
 use common::{assert_twist_reached, assert_wheels_follow, test_config};

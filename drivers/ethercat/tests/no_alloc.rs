@@ -13,8 +13,8 @@ use std::sync::Arc;
 
 use parking_lot::Mutex;
 use tandem_ethercat::{EthercatBase, EthercatBaseConfig, Transport};
+use tandem_ethercat_emulator::{EmulatedChain, InProcessLink};
 use tandem_hal::{ManualClock, OmniBase, Twist2};
-use tandem_sim::ethercat::{EmulatedChain, InProcessLink};
 use tandem_test_support::{CountingAllocator, counted};
 
 #[global_allocator]

@@ -17,8 +17,8 @@ use std::sync::mpsc;
 use parking_lot::Mutex;
 use tandem_cia402::DriveState;
 use tandem_ethercat::{EthercatBase, EthercatError, Transport};
+use tandem_ethercat_emulator::{EmulatedChain, RawEthernet, RawServeStats, serve_raw};
 use tandem_hal::{Clock, ManualClock, OmniBase, Twist2};
-use tandem_sim::ethercat::{EmulatedChain, RawEthernet, RawServeStats, serve_raw};
 use tandem_test_support::netns::{VethNamespace, serial, veth_or_loud};
 
 mod common;

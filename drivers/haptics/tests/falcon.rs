@@ -20,9 +20,10 @@ use tandem_hal::{
 };
 use tandem_haptics::falcon::kinematics::{self, WORKSPACE_CENTER};
 use tandem_haptics::falcon::{
-    BringUpStep, EmulatorPhase, Falcon, FalconCommand, FalconConfig, FalconEmulator,
-    FalconEmulatorConfig, FalconError, FalconStatus, GripButtons, Leds, PacketReader,
+    BringUpStep, Falcon, FalconCommand, FalconConfig, FalconError, FalconStatus, GripButtons, Leds,
+    PacketReader,
 };
+use tandem_haptics_emulator::falcon::{EmulatorPhase, FalconEmulator, FalconEmulatorConfig};
 
 const MS: Duration = Duration::from_millis(1);
 /// A failsafe for blocking reads, never a synchronisation.

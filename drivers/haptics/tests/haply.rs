@@ -16,10 +16,8 @@ use tandem_hal::{Clock, Error as _, ErrorKind, HapticDevice, ManualClock, MonoTi
 use tandem_haptics::haply::messages::{
     self, ClientMessage, FrameError, Vec3, parse_client_message, parse_service_frame,
 };
-use tandem_haptics::haply::{
-    AxisMap, DeviceAxis, EmulatedInverse3, Haply, HaplyConfig, HaplyEmulatorConfig, HaplyError,
-    HaplyServiceEmulator,
-};
+use tandem_haptics::haply::{AxisMap, DeviceAxis, Haply, HaplyConfig, HaplyError};
+use tandem_haptics_emulator::haply::{EmulatedInverse3, HaplyEmulatorConfig, HaplyServiceEmulator};
 
 /// A failsafe for waits on conditions (wall time without progress), never a synchronisation.
 const IDLE: Duration = Duration::from_secs(5);

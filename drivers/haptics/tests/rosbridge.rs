@@ -17,9 +17,9 @@ use tandem_haptics::rosbridge::protocol::{
     self, AnyTwist, Id, OmniButtonEvent, OmniFeedback, Op, PoseStamped, ProtocolError, Time,
 };
 use tandem_haptics::rosbridge::{
-    CloseCause, MockRosbridge, MockRosbridgeConfig, RosbridgeError, RosbridgeOmni,
-    RosbridgeOmniConfig, Session, StylusState,
+    CloseCause, RosbridgeError, RosbridgeOmni, RosbridgeOmniConfig, Session,
 };
+use tandem_haptics_emulator::rosbridge::{MockRosbridge, MockRosbridgeConfig, StylusState};
 
 /// A guard against a hung test, never a synchronisation: waits end as soon as their
 /// condition holds.

@@ -3,8 +3,8 @@
 #![allow(dead_code, clippy::unwrap_used, clippy::panic)]
 
 use tandem_ethercat::EthercatBaseConfig;
+use tandem_ethercat_emulator::EmulatedChain;
 use tandem_hal::{BaseState, Twist2};
-use tandem_sim::ethercat::EmulatedChain;
 
 /// The default configuration on `interface`, with timeouts generous enough for the shared,
 /// stalling test machines (a reply later than the PDU timeout is fatal to ethercrab's raw-socket

@@ -15,7 +15,8 @@
 //! - [`FalconSession`]: the logic without I/O (what to send, what a packet means, the sample).
 //! - [`Falcon`]: the bring-up and the loop on a `serialport` tty; [`FalconHandle`] runs it on
 //!   its own thread.
-//! - [`FalconEmulator`]: a Falcon on a pseudo-terminal, for tests.
+//! - `tandem_haptics_emulator::falcon::FalconEmulator` (`sim-backends/haptics`): a Falcon on a
+//!   pseudo-terminal, for tests.
 //!
 //! # Bring-up (`docs/protocols/haptics.md` §1.2 steps 1–10)
 //! [`Falcon::open`] reads the firmware file first (a missing one is
@@ -95,14 +96,12 @@
 pub mod codec;
 mod config;
 mod driver;
-mod emulator;
 mod error;
 pub mod kinematics;
 mod session;
 
 pub use codec::{CodecError, FalconCommand, FalconStatus, GripButtons, Leds, PacketReader};
 pub use config::{DEFAULT_FIRMWARE, DEFAULT_PORT, FalconConfig};
-pub use driver::{BringUpReport, Falcon, FalconHandle};
-pub use emulator::{EmulatorPhase, EmulatorState, FalconEmulator, FalconEmulatorConfig};
+pub use driver::{BringUpReport, FIRMWARE_MODE, Falcon, FalconHandle, HANDSHAKE, HANDSHAKE_REPLY};
 pub use error::{BringUpStep, FalconError};
 pub use session::{FalconSession, FalconStats, RATE_HZ, WORKSPACE_HALF_EXTENT};

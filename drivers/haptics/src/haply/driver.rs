@@ -79,7 +79,7 @@ impl HaplyMonitor {
     /// Blocks until `done(stats)` holds; returns `false` if nothing changed for `idle`
     /// (wall time). For tests and tools, never for the control cycle.
     pub fn wait_until(&self, idle: Duration, mut done: impl FnMut(&HaplyStats) -> bool) -> bool {
-        crate::wait::wait_until(&self.shared.state, &self.shared.changed, idle, |state| {
+        tandem_io::wait::wait_until(&self.shared.state, &self.shared.changed, idle, |state| {
             done(&state.stats)
         })
     }

@@ -92,21 +92,3 @@ impl tandem_hal::Error for HaplyError {
         }
     }
 }
-
-/// An error of [`HaplyServiceEmulator`](super::HaplyServiceEmulator).
-#[derive(Debug, thiserror::Error)]
-#[non_exhaustive]
-pub enum EmulatorError {
-    /// The emulator's configuration is unusable.
-    #[error("invalid emulator configuration: {0}")]
-    Config(#[from] InvalidConfig),
-    /// Binding 127.0.0.1:0 or starting the thread failed.
-    #[error("cannot start the Inverse Service emulator")]
-    Io(#[from] std::io::Error),
-}
-
-impl tandem_hal::Error for EmulatorError {
-    fn kind(&self) -> ErrorKind {
-        ErrorKind::Other
-    }
-}

@@ -15,7 +15,8 @@
 //!   `device_id` or `device_index`, `max_force`, axis mapping, origin, timeouts).
 //! - [`Haply`]: the driver. A dedicated thread runs a current-thread tokio runtime that owns
 //!   the socket; `sample()` and `set_force()` only read and write shared memory.
-//! - [`HaplyServiceEmulator`]: an emulated service on `127.0.0.1:0` for tests.
+//! - `tandem_haptics_emulator::haply::HaplyServiceEmulator` (`sim-backends/haptics`): an
+//!   emulated service on `127.0.0.1:0` for tests.
 //!
 //! # The loop (`docs/protocols/haptics.md` §1.3, "Loop semantics")
 //! The service speaks first with an inventory (`session_id`, `inverse3[]` with `config`,
@@ -80,13 +81,9 @@
 
 mod config;
 mod driver;
-mod emulator;
 mod error;
 pub mod messages;
 
 pub use config::{AxisMap, DEFAULT_URL, DeviceAxis, HaplyConfig};
 pub use driver::{Haply, HaplyMonitor, HaplyStats};
-pub use emulator::{
-    EmulatedCursor, EmulatedInverse3, EmulatorStats, HaplyEmulatorConfig, HaplyServiceEmulator,
-};
-pub use error::{EmulatorError, HaplyError, LinkEnd};
+pub use error::{HaplyError, LinkEnd};

@@ -216,7 +216,7 @@ impl<C: Clock + 'static> RosbridgeWatch<C> {
         idle: Duration,
         mut done: impl FnMut(&RosbridgeStats) -> bool,
     ) -> bool {
-        crate::wait::wait_until(
+        tandem_io::wait::wait_until(
             &self.shared.session,
             &self.shared.changed,
             idle,

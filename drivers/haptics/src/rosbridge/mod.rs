@@ -74,7 +74,8 @@
 //! - [`session`]: what to send, how to read what arrives, the state in `mo`; no I/O.
 //! - [`RosbridgeOmni`]: a dedicated thread with a current-thread tokio runtime owning the
 //!   WebSocket.
-//! - [`MockRosbridge`]: a mock server with a simulated stylus, for tests and demos.
+//! - `tandem_haptics_emulator::rosbridge::MockRosbridge` (`sim-backends/haptics`): a mock
+//!   server with a simulated stylus, for tests and demos.
 //!
 //! # Use
 //! ```no_run
@@ -93,7 +94,6 @@
 mod config;
 mod driver;
 mod error;
-pub mod mock;
 pub mod protocol;
 pub mod session;
 
@@ -104,8 +104,4 @@ pub use config::{
 };
 pub use driver::{MODEL, RosbridgeOmni, RosbridgeWatch};
 pub use error::{CloseCause, RosbridgeError};
-pub use mock::{
-    MockError, MockRecord, MockRosbridge, MockRosbridgeConfig, MockSubscription, RecordedForce,
-    StylusState,
-};
 pub use session::{RosbridgeStats, Session};

@@ -1,0 +1,8 @@
+#![doc = include_str!("../README.md")]
+#![deny(missing_docs)]
+
+pub mod net;
+pub mod periodic;
+pub mod wait;
+
+pub use periodic::{Pace, Schedule, StopSignal};

@@ -1,0 +1,549 @@
+//! The paper's virtual user study (paper Sect. IV, `docs/controller.md` §8): a rig of simulated devices,
+//! the controller, the moving sphere and a simulated operator, stepped in lockstep on the
+//! manual clock, scored with the index of Eq. 8.
+//!
+//! A trial has two parts. While the rig *settles*, the operator takes the stylus and presses
+//! the deadman, the controller engages and the drone takes off and flies its camera to the
+//! pose of Eq. 2; the sphere waits. The *scored* part starts once the camera is in place: the
+//! sphere moves, the operator pursues its spot, and every control cycle is one sample of the
+//! index. Nothing here reads the wall clock; [`SimRig::run_trial`] runs as fast as the
+//! machine allows, and a [`TrialObserver`] can pace it (the CLI's `--realtime`).
+
+use core::time::Duration;
+
+use crate::operator::{OperatorHandle, OperatorProfile, OperatorSetup, SimOperator, View};
+use crate::scenario::{
+    IndexConfig, Scenario, ScenarioConfig, ScoreAccumulator, Sphere, TaskIndex, task_index,
+};
+use nalgebra::{Isometry3, Vector3};
+use serde::{Deserialize, Serialize};
+use tandem_controller::config::ControllerConfig;
+use tandem_controller::mapping::{MappingMode, MappingOutput};
+use tandem_controller::runtime::{DeviceCallError, Devices, Runtime};
+use tandem_controller::supervisor::{FaultCause, Mode};
+use tandem_hal::ManualClock;
+use tandem_hal::camera::yaw_of;
+use tandem_hal::config::{InvalidConfig, positive};
+use tandem_hal::types::wrap_angle;
+use tandem_sim::{
+    SimBaseConfig, SimDrone, SimDroneConfig, SimHaptic, SimHapticConfig, SimLwr, SimLwrConfig,
+    SimOmniBase, SimWorld,
+};
+
+/// Which simulated operator runs a trial.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OperatorKind {
+    /// `[study.novice]`.
+    Novice,
+    /// `[study.expert]` (the default).
+    #[default]
+    Expert,
+}
+
+impl OperatorKind {
+    /// The name as written in files and on the command line.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            OperatorKind::Novice => "novice",
+            OperatorKind::Expert => "expert",
+        }
+    }
+}
+
+impl core::str::FromStr for OperatorKind {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "novice" => Ok(OperatorKind::Novice),
+            "expert" => Ok(OperatorKind::Expert),
+            other => Err(format!("unknown operator `{other}` (novice or expert)")),
+        }
+    }
+}
+
+/// `[study]`: the virtual user study. In a study the simulated operator holds the stylus, so
+/// the rig's `[haptic.sim.input]` is not used; the rest of the rig file is.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+#[non_exhaustive]
+pub struct StudyConfig {
+    /// Scored length of a trial, s (default 60).
+    pub duration: f64,
+    /// The operator of a trial unless the command line says otherwise.
+    pub operator: OperatorKind,
+    /// Longest the rig may take to engage and bring the camera to its pose, s.
+    pub settle_timeout: f64,
+    /// The camera is in place once it is this close to its pose of Eq. 2, m.
+    pub settle_distance: f64,
+    /// ... and its heading this close, rad.
+    pub settle_heading: f64,
+    /// `[study.index]`: the constants of Eq. 8.
+    pub index: IndexConfig,
+    /// `[study.scenario]`: the arena and the moving sphere.
+    pub scenario: ScenarioConfig,
+    /// `[study.novice]`: the novice operator.
+    pub novice: OperatorProfile,
+    /// `[study.expert]`: the expert operator.
+    pub expert: OperatorProfile,
+}
+
+impl Default for StudyConfig {
+    fn default() -> Self {
+        StudyConfig {
+            duration: 60.0,
+            operator: OperatorKind::Expert,
+            settle_timeout: 40.0,
+            settle_distance: 0.3,
+            settle_heading: 0.1,
+            index: IndexConfig::default(),
+            scenario: ScenarioConfig::default(),
+            novice: OperatorProfile::novice(),
+            expert: OperatorProfile::expert(),
+        }
+    }
+}
+
+impl StudyConfig {
+    /// Checks every value.
+    ///
+    /// # Errors
+    /// [`InvalidConfig`] naming the key, relative to `[study]`.
+    pub fn validate(&self) -> Result<(), InvalidConfig> {
+        positive("duration", self.duration)?;
+        positive("settle_timeout", self.settle_timeout)?;
+        positive("settle_distance", self.settle_distance)?;
+        positive("settle_heading", self.settle_heading)?;
+        self.index.validate().map_err(|e| e.within("index"))?;
+        self.scenario.validate().map_err(|e| e.within("scenario"))?;
+        self.novice.validate().map_err(|e| e.within("novice"))?;
+        self.expert.validate().map_err(|e| e.within("expert"))
+    }
+
+    /// The profile of `kind`.
+    pub fn profile(&self, kind: OperatorKind) -> &OperatorProfile {
+        match kind {
+            OperatorKind::Novice => &self.novice,
+            OperatorKind::Expert => &self.expert,
+        }
+    }
+}
+
+/// Why a trial could not be run or scored.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum TrialError {
+    /// The configuration cannot be used.
+    #[error("invalid configuration: {0}")]
+    Config(#[from] InvalidConfig),
+    /// A simulated device refused to start.
+    #[error("a simulated device did not start: {0}")]
+    Start(#[from] DeviceCallError),
+    /// The camera did not reach its pose in time.
+    #[error(
+        "the camera was not in place after {timeout} s (engaged: {engaged}; last distance {distance:.3} m, heading error {heading:.3} rad)"
+    )]
+    NotSettled {
+        /// The timeout, s.
+        timeout: f64,
+        /// Whether the controller had engaged.
+        engaged: bool,
+        /// Camera position error at the timeout, m.
+        distance: f64,
+        /// Camera heading error at the timeout, rad.
+        heading: f64,
+    },
+    /// The controller latched a fault.
+    #[error("the controller faulted at {time:.3} s of the trial: {cause:?}")]
+    Fault {
+        /// Seconds since the start of the scored part (negative while settling).
+        time: f64,
+        /// The supervisor's cause.
+        cause: Option<FaultCause>,
+    },
+}
+
+/// One control cycle of the scored part of a trial.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Sample {
+    /// Seconds since the scored part began.
+    pub time: f64,
+    /// The tool centre point, m in the world frame `s` (ground truth).
+    pub tcp: Vector3<f64>,
+    /// The sphere and its spot, in `s`.
+    pub sphere: Sphere,
+    /// The real camera pose `T_c^s`.
+    pub camera: Isometry3<f64>,
+    /// The Eq. 8 index of this sample.
+    pub index: TaskIndex,
+    /// The supervisor's mode.
+    pub mode: Mode,
+    /// The mapping of this cycle while engaged: its mode, the TCP target, `so`, the stylus.
+    pub mapping: Option<MappingOutput>,
+}
+
+/// The result of one trial.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[non_exhaustive]
+pub struct TrialSummary {
+    /// The seed of the rig, the scenario and the operator.
+    pub seed: u64,
+    /// The operator.
+    pub operator: OperatorKind,
+    /// Scored time, s.
+    pub duration: f64,
+    /// Samples scored (control cycles).
+    pub samples: u64,
+    /// The trial's score, 100 x the mean index of Eq. 8.
+    pub score: f64,
+    /// Mean distance `D` from the TCP to the sphere's centre, m.
+    pub mean_distance: f64,
+    /// Mean angle `alpha` between the spot's normal and the TCP, rad.
+    pub mean_alpha: f64,
+    /// Share of the samples in position control (inside the bubble).
+    pub position_share: f64,
+    /// Share of the samples in rate control (beyond the bubble's wall).
+    pub rate_share: f64,
+    /// Distance the base travelled in the scored part, m (ground truth).
+    pub base_distance: f64,
+    /// Yaw the camera turned through in the scored part, rad (the sum of its changes).
+    pub camera_yaw_travel: f64,
+    /// Simulated time the rig took to settle before scoring, s.
+    pub settle_time: f64,
+}
+
+/// Watches a trial as it runs: progress, recording, pacing.
+pub trait TrialObserver {
+    /// Called every cycle while the rig settles, with the simulated time since the start (s).
+    fn settling(&mut self, _elapsed: f64) {}
+    /// Called with every scored sample.
+    fn sample(&mut self, _sample: &Sample) {}
+}
+
+impl TrialObserver for () {}
+
+type SimRuntime = Runtime<SimHaptic, SimOmniBase, SimLwr, SimDrone, ManualClock>;
+
+/// The part of a rig file a simulated trial uses: the simulated devices (the `sim` table of each
+/// device section), the controller and `[study]`. `tandem_rig::RigConfig::study_rig` takes it
+/// from a rig file; a library user can also fill it in directly.
+#[derive(Clone, Debug, Default)]
+#[non_exhaustive]
+pub struct StudyRigConfig {
+    /// The simulated haptic device (`[haptic.sim]`); its tip is moved by the simulated operator.
+    pub haptic: SimHapticConfig,
+    /// The simulated base (`[base.sim]`).
+    pub base: SimBaseConfig,
+    /// The simulated arm (`[arm.sim]`).
+    pub arm: SimLwrConfig,
+    /// The simulated drone (`[drone.sim]`).
+    pub drone: SimDroneConfig,
+    /// The controller (`[controller]`).
+    pub controller: ControllerConfig,
+    /// The scenario, the index and the operator profiles (`[study]`).
+    pub study: StudyConfig,
+}
+
+impl StudyRigConfig {
+    /// Checks every value, naming each bad one by its key in the rig file.
+    ///
+    /// # Errors
+    /// The first [`InvalidConfig`], with its full dotted key (`haptic.sim.…`, `study.…`).
+    pub fn validate(&self) -> Result<(), InvalidConfig> {
+        self.haptic.validate().map_err(|e| e.within("haptic.sim"))?;
+        self.base.validate().map_err(|e| e.within("base.sim"))?;
+        self.arm.validate().map_err(|e| e.within("arm.sim"))?;
+        self.drone.validate().map_err(|e| e.within("drone.sim"))?;
+        self.controller
+            .validate()
+            .map_err(|e| e.within("controller"))?;
+        self.study.validate().map_err(|e| e.within("study"))
+    }
+}
+
+/// The whole system on simulated devices, with the scenario and a simulated operator.
+pub struct SimRig {
+    world: SimWorld,
+    runtime: SimRuntime,
+    scenario: Scenario,
+    operator: OperatorHandle,
+    base: SimOmniBase,
+    arm: SimLwr,
+    drone: SimDrone,
+    study: StudyConfig,
+    kind: OperatorKind,
+    seed: u64,
+    dt: Duration,
+}
+
+impl core::fmt::Debug for SimRig {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("SimRig")
+            .field("now", &self.world.now())
+            .field("seed", &self.seed)
+            .field("operator", &self.kind)
+            .finish_non_exhaustive()
+    }
+}
+
+impl SimRig {
+    /// Builds the rig of `config` (its `[study]` section included) for one trial of `kind`,
+    /// with `seed` for the devices' noise, the scenario and the operator.
+    ///
+    /// # Errors
+    /// [`TrialError::Config`] naming the key, or [`TrialError::Start`].
+    pub fn new(config: &StudyRigConfig, kind: OperatorKind, seed: u64) -> Result<Self, TrialError> {
+        config.validate()?;
+        let study = config.study.clone();
+        let mut world = SimWorld::new(seed);
+        let mapping = &config.controller.mapping;
+        let setup = OperatorSetup {
+            camera_in_workspace: mapping
+                .camera
+                .to_isometry()
+                .map_err(|e| e.within("controller.mapping.camera"))?,
+            scale: Vector3::from(mapping.scale),
+            workspace_half_extents: Vector3::from(config.haptic.workspace_half_extents),
+            yaw_deadband: mapping.yaw_deadband,
+        };
+        let operator = SimOperator::new(study.profile(kind), &setup, seed)
+            .map_err(|e| e.within(&format!("study.{}", kind.as_str())))?
+            .into_handle();
+        let haptic = world
+            .add_haptic(&config.haptic, operator.clone())
+            .map_err(|e| e.within("haptic.sim"))?;
+        let base = world
+            .add_base(&config.base)
+            .map_err(|e| e.within("base.sim"))?;
+        let arm = world
+            .add_lwr(&config.arm)
+            .map_err(|e| e.within("arm.sim"))?;
+        let drone = world
+            .add_drone(&config.drone)
+            .map_err(|e| e.within("drone.sim"))?;
+        let scenario =
+            Scenario::new(&study.scenario, seed).map_err(|e| e.within("study.scenario"))?;
+        let devices = Devices {
+            haptic,
+            base: base.clone(),
+            arm: arm.clone(),
+            drone: drone.clone(),
+        };
+        let dt = Duration::from_secs_f64(config.controller.period());
+        let mut runtime = Runtime::new(config.controller, devices, world.clock().clone())
+            .map_err(|e| e.within("controller"))?;
+        runtime.start()?;
+        Ok(SimRig {
+            world,
+            runtime,
+            scenario,
+            operator,
+            base,
+            arm,
+            drone,
+            study,
+            kind,
+            seed,
+            dt,
+        })
+    }
+
+    /// The simulated world.
+    pub fn world(&self) -> &SimWorld {
+        &self.world
+    }
+
+    /// The scenario.
+    pub fn scenario(&self) -> &Scenario {
+        &self.scenario
+    }
+
+    /// The controller's runtime.
+    pub fn runtime(&self) -> &SimRuntime {
+        &self.runtime
+    }
+
+    /// The TCP the base and the arm really have, in `s`.
+    pub fn true_tcp(&self) -> Isometry3<f64> {
+        let pose = self.base.true_pose();
+        let mut q = [0.0; 10];
+        let (base, arm) = q.split_at_mut(3);
+        base.copy_from_slice(&[pose.x, pose.y, pose.theta]);
+        arm.copy_from_slice(&self.arm.true_positions());
+        self.runtime.teleop().body().tcp(&q)
+    }
+
+    /// One lockstep cycle: the devices advance one period, the controller runs, the sphere
+    /// moves (once scoring), and the operator looks at the camera image.
+    fn cycle(&mut self, scoring: bool) -> (Mode, Option<MappingOutput>, View) {
+        self.world.step(self.dt);
+        let outputs = self.runtime.cycle(false, false);
+        let mode = outputs.mode;
+        let mapping = outputs.diagnostics.mapping;
+        if scoring {
+            self.scenario.step(self.dt.as_secs_f64());
+        }
+        let view = View {
+            camera: self.drone.true_camera_pose(),
+            tcp: self.true_tcp().translation.vector,
+            sphere: self.scenario.sphere(),
+        };
+        let now = self.world.now().as_secs_f64();
+        self.operator.with(|o| o.observe(now, &view));
+        (mode, mapping, view)
+    }
+
+    /// Runs until the controller has engaged and the camera is at its pose of Eq. 2.
+    fn settle(&mut self, observer: &mut impl TrialObserver) -> Result<f64, TrialError> {
+        let start = self.world.now();
+        let mut last = (false, f64::INFINITY, f64::INFINITY);
+        loop {
+            let elapsed = self
+                .world
+                .now()
+                .saturating_duration_since(start)
+                .as_secs_f64();
+            if elapsed > self.study.settle_timeout {
+                return Err(TrialError::NotSettled {
+                    timeout: self.study.settle_timeout,
+                    engaged: last.0,
+                    distance: last.1,
+                    heading: last.2,
+                });
+            }
+            let (mode, mapping, _) = self.cycle(false);
+            observer.settling(elapsed);
+            if mode == Mode::Fault {
+                return Err(TrialError::Fault {
+                    time: -elapsed,
+                    cause: self
+                        .runtime
+                        .last_outputs()
+                        .and_then(|o| o.diagnostics.fault),
+                });
+            }
+            last.0 = mode == Mode::Engaged;
+            if let Some(target) = mapping.map(|m| m.camera) {
+                let camera = self.drone.true_camera_pose();
+                let distance = (camera.translation.vector - target.translation.vector).norm();
+                let heading = wrap_angle(yaw_of(&camera) - yaw_of(&target)).abs();
+                last.1 = distance;
+                last.2 = heading;
+                if distance <= self.study.settle_distance && heading <= self.study.settle_heading {
+                    return Ok(elapsed);
+                }
+            }
+        }
+    }
+
+    /// Runs one trial: settles, then scores `[study] duration` of pursuit.
+    ///
+    /// # Errors
+    /// [`TrialError::NotSettled`] or [`TrialError::Fault`].
+    pub fn run_trial(
+        &mut self,
+        observer: &mut impl TrialObserver,
+    ) -> Result<TrialSummary, TrialError> {
+        let settle_time = self.settle(observer)?;
+        self.operator.with(SimOperator::begin_task);
+        let dt = self.dt.as_secs_f64();
+        let cycles = (self.study.duration / dt).round() as u64;
+        let mut score = ScoreAccumulator::default();
+        let mut position = 0_u64;
+        let mut rate = 0_u64;
+        let mut base_distance = 0.0;
+        let mut camera_yaw_travel = 0.0;
+        let mut base_before = self.base.true_pose();
+        let mut yaw_before = yaw_of(&self.drone.true_camera_pose());
+        for n in 1..=cycles {
+            let (mode, mapping, view) = self.cycle(true);
+            let time = n as f64 * dt;
+            if mode == Mode::Fault {
+                return Err(TrialError::Fault {
+                    time,
+                    cause: self
+                        .runtime
+                        .last_outputs()
+                        .and_then(|o| o.diagnostics.fault),
+                });
+            }
+            let View {
+                camera,
+                tcp,
+                sphere,
+            } = view;
+            let index = task_index(&self.study.index, &tcp, &sphere);
+            score.add(&index);
+            match mapping.map(|m| m.mode) {
+                Some(MappingMode::Position) => position += 1,
+                Some(MappingMode::Rate) => rate += 1,
+                None => {}
+            }
+            let base_now = self.base.true_pose();
+            base_distance += (base_now.x - base_before.x).hypot(base_now.y - base_before.y);
+            base_before = base_now;
+            let yaw_now = yaw_of(&camera);
+            camera_yaw_travel += wrap_angle(yaw_now - yaw_before).abs();
+            yaw_before = yaw_now;
+            observer.sample(&Sample {
+                time,
+                tcp,
+                sphere,
+                camera,
+                index,
+                mode,
+                mapping,
+            });
+        }
+        let share = |n: u64| {
+            if cycles == 0 {
+                0.0
+            } else {
+                n as f64 / cycles as f64
+            }
+        };
+        Ok(TrialSummary {
+            seed: self.seed,
+            operator: self.kind,
+            duration: cycles as f64 * dt,
+            samples: score.samples(),
+            score: score.score(),
+            mean_distance: score.mean_distance(),
+            mean_alpha: score.mean_alpha(),
+            position_share: share(position),
+            rate_share: share(rate),
+            base_distance,
+            camera_yaw_travel,
+            settle_time,
+        })
+    }
+}
+
+/// Runs one trial of `kind` with `seed` on the rig of `config`.
+///
+/// # Errors
+/// As [`SimRig::new`] and [`SimRig::run_trial`].
+pub fn run_trial(
+    config: &StudyRigConfig,
+    kind: OperatorKind,
+    seed: u64,
+    observer: &mut impl TrialObserver,
+) -> Result<TrialSummary, TrialError> {
+    SimRig::new(config, kind, seed)?.run_trial(observer)
+}
+
+/// The mean and the sample standard deviation of the trials' scores (0 for fewer than two).
+pub fn score_statistics(trials: &[TrialSummary]) -> (f64, f64) {
+    let n = trials.len() as f64;
+    if trials.is_empty() {
+        return (0.0, 0.0);
+    }
+    let mean = trials.iter().map(|t| t.score).sum::<f64>() / n;
+    let std = if trials.len() < 2 {
+        0.0
+    } else {
+        (trials.iter().map(|t| (t.score - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
+    };
+    (mean, std)
+}
