@@ -1,6 +1,30 @@
 //! The two-level error scheme: every driver has its own precise error enum, and each
 //! of its values reports a generic [`ErrorKind`] that the controller acts on without knowing
 //! the driver.
+//!
+//! # One table for every driver
+//!
+//! The same condition maps to the same kind in every driver and emulator
+//! (`tests/tests/error_kinds.rs` checks the first three rows for each of them):
+//!
+//! | condition | kind | why |
+//! |---|---|---|
+//! | bad configuration: a value out of range or malformed ([`InvalidConfig`](crate::InvalidConfig)), or a file it names that cannot be read (firmware, capture) | [`Rejected`](ErrorKind::Rejected) | Nothing was applied and trying again cannot help: the input must change, as for a refused command. Not `Disconnected`: no link was lost, and reconnecting would fail the same way. Not `Other`: the cause is known. |
+//! | I/O failure: a socket, serial port, network interface or I/O thread cannot be opened or used; a stream closed; a device unplugged; a peer silent past the driver's separate disconnect limit (`disconnect_timeout`, a lost CANopen heartbeat) | [`Disconnected`](ErrorKind::Disconnected) | The link is gone until it is opened again; tools give up on it (`tandem haptic` stops). |
+//! | timeout: an awaited answer, handshake or sample later than its deadline, on the driver's clock (stale state, an unanswered SDO or bring-up step, a connect or first frame not in time) | [`Timeout`](ErrorKind::Timeout) | The link is kept (or re-opened by the driver itself) and a later call may succeed. |
+//! | protocol violation or malformed data: a bad frame, checksum or id, an unexpected device on the bus | [`Protocol`](ErrorKind::Protocol) | The peer is not speaking what the driver expects; retrying the same exchange gives the same answer. |
+//! | device fault: the device reports a fault of its own (drive fault that does not reset, motor cut-out) | [`Fault`](ErrorKind::Fault) | Only the device, or the operator, can clear it. |
+//! | refused command: not valid in the device's state, or not a finite value | [`Rejected`](ErrorKind::Rejected) | Nothing was applied; the device keeps its previous command. |
+//! | limit exceeded: a command beyond the device's documented limits | [`LimitExceeded`](ErrorKind::LimitExceeded) | Nothing was applied; the device keeps its previous command. |
+//! | emergency stop active | [`EStop`](ErrorKind::EStop) | The supervisor latches its emergency stop. |
+//!
+//! The supervisor (`tandem_controller::supervisor`, `docs/controller.md` §6) latches
+//! `Mode::Fault` on every kind but `EStop`, which latches `Mode::EStop`; the kind then tells
+//! the operator, in the fault cause, what to do about it: fix the input (`Rejected`,
+//! `LimitExceeded`), restore the link (`Disconnected`), wait or look at the link's load
+//! (`Timeout`), or look at the device (`Protocol`, `Fault`). That is why a bad configuration
+//! is `Rejected`: it must never latch an emergency stop, and only a change of the input clears
+//! it.
 
 use core::fmt;
 
@@ -14,21 +38,24 @@ pub trait Error: std::error::Error + Send + Sync + 'static {
     fn kind(&self) -> ErrorKind;
 }
 
-/// What went wrong, in terms a controller can act on.
+/// What went wrong, in terms a controller can act on; the module documentation's table says
+/// which condition maps to which kind.
 ///
-/// The supervisor's policy, for reference: `Timeout` and `Disconnected` hold the system and
-/// raise a fault; `Rejected` and `LimitExceeded` mean the command was not applied (a bug in the
-/// caller or a device not ready); `EStop` latches the emergency stop; `Protocol` and `Fault`
-/// latch a fault.
+/// The supervisor's policy, for reference: `EStop` latches the emergency stop; every other
+/// kind holds the system and latches a fault. `Rejected` and `LimitExceeded` also mean the
+/// command was not applied (a bug in the caller, a bad configuration or a device not ready).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 #[non_exhaustive]
 pub enum ErrorKind {
-    /// A device did not answer or produce data within its deadline.
+    /// A device did not answer or produce data within its deadline; the link is kept and a
+    /// later call may succeed.
     Timeout,
-    /// The link to the device is gone (socket closed, USB unplugged, navdata stopped).
+    /// The link to the device is gone: an I/O failure (socket closed or not bindable, USB
+    /// unplugged), or silence past the driver's disconnect limit.
     Disconnected,
     /// The device refused the command in its current state (not enabled, not in command mode,
-    /// in emergency), or the command was not a valid value (NaN, infinite). Nothing was applied.
+    /// in emergency), the command was not a valid value (NaN, infinite), or the configuration
+    /// is unusable. Nothing was applied.
     Rejected,
     /// The command lies beyond the device's documented limits. Nothing was applied; the
     /// device keeps its previous command.
