@@ -1020,7 +1020,7 @@ fn the_configuration_is_validated_and_deserialised_with_named_keys() {
     bad.video = Some("/nonexistent/capture.bin".into());
     let error = ArDroneEmulator::bind(&bad, MonoTime::ZERO).unwrap_err();
     assert!(matches!(error, EmulatorError::VideoRead { .. }), "{error}");
-    assert_eq!(error.kind(), tandem_hal::ErrorKind::Other);
+    assert_eq!(error.kind(), tandem_hal::ErrorKind::Rejected);
 
     let parsed: ArDroneEmulatorConfig = toml::from_str(
         "bind = \"127.0.0.1\"\nat_port = 0\ntilt_drag = 2.0\n[drone]\nmax_altitude = 12.0\n",

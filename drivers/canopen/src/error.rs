@@ -111,7 +111,7 @@ impl tandem_hal::Error for CanOpenError {
             CanOpenError::Command(source) => tandem_hal::Error::kind(source),
             CanOpenError::NodeLost { .. } | CanOpenError::Stopped { .. } => ErrorKind::Disconnected,
             CanOpenError::Configuration { source, .. } => match source {
-                SdoError::Timeout { .. } => ErrorKind::Disconnected,
+                SdoError::Timeout { .. } => ErrorKind::Timeout,
                 _ => ErrorKind::Protocol,
             },
             CanOpenError::NotADrive { .. } => ErrorKind::Protocol,

@@ -503,7 +503,8 @@ fn a_missing_drive_fails_its_configuration_and_is_retried() {
         ),
         "{err}"
     );
-    assert_eq!(err.kind(), ErrorKind::Disconnected);
+    // The master retries the configuration by itself: late, not gone.
+    assert_eq!(err.kind(), ErrorKind::Timeout);
     rig.drives[1].node_mut().set_offline(false);
     rig.until(
         "retried and operational",

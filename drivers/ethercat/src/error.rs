@@ -177,7 +177,10 @@ impl tandem_hal::Error for EthercatError {
             }
             EthercatError::Bus { source, .. } => match source {
                 ethercrab::error::Error::Timeout(_) => ErrorKind::Timeout,
-                ethercrab::error::Error::WorkingCounter { .. } => ErrorKind::Disconnected,
+                ethercrab::error::Error::WorkingCounter { .. }
+                | ethercrab::error::Error::SendFrame
+                | ethercrab::error::Error::ReceiveFrame
+                | ethercrab::error::Error::PartialSend { .. } => ErrorKind::Disconnected,
                 _ => ErrorKind::Protocol,
             },
             EthercatError::DriveCount { .. }

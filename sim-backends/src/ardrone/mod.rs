@@ -160,9 +160,9 @@ pub enum EmulatorError {
 impl tandem_hal::Error for EmulatorError {
     fn kind(&self) -> ErrorKind {
         match self {
-            EmulatorError::Config(_) => ErrorKind::Rejected,
-            EmulatorError::Bind { .. } | EmulatorError::VideoRead { .. } => ErrorKind::Other,
-            EmulatorError::Io { .. } => ErrorKind::Disconnected,
+            // The capture is a file the configuration names: a setting to fix, not a link.
+            EmulatorError::Config(_) | EmulatorError::VideoRead { .. } => ErrorKind::Rejected,
+            EmulatorError::Bind { .. } | EmulatorError::Io { .. } => ErrorKind::Disconnected,
             EmulatorError::VideoEmpty { .. } => ErrorKind::Protocol,
         }
     }

@@ -367,8 +367,7 @@ impl tandem_hal::Error for KrcError {
     fn kind(&self) -> ErrorKind {
         match self {
             KrcError::Config(_) | KrcError::Refused { .. } => ErrorKind::Rejected,
-            KrcError::Bind { .. } => ErrorKind::Other,
-            KrcError::Io { .. } => ErrorKind::Disconnected,
+            KrcError::Bind { .. } | KrcError::Io { .. } => ErrorKind::Disconnected,
         }
     }
 }

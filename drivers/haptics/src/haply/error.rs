@@ -81,13 +81,13 @@ pub enum HaplyError {
 impl tandem_hal::Error for HaplyError {
     fn kind(&self) -> ErrorKind {
         match self {
-            HaplyError::Config(_) | HaplyError::Thread(_) => ErrorKind::Other,
-            HaplyError::Connect { .. }
-            | HaplyError::NoInventory { .. }
+            HaplyError::Config(_) => ErrorKind::Rejected,
+            HaplyError::Thread(_)
+            | HaplyError::Connect { .. }
             | HaplyError::DeviceNotFound { .. }
             | HaplyError::LinkEnded { .. }
             | HaplyError::Silent { .. } => ErrorKind::Disconnected,
-            HaplyError::Stale { .. } => ErrorKind::Timeout,
+            HaplyError::NoInventory { .. } | HaplyError::Stale { .. } => ErrorKind::Timeout,
             HaplyError::Command(e) => tandem_hal::Error::kind(e),
         }
     }
@@ -107,6 +107,9 @@ pub enum EmulatorError {
 
 impl tandem_hal::Error for EmulatorError {
     fn kind(&self) -> ErrorKind {
-        ErrorKind::Other
+        match self {
+            EmulatorError::Config(_) => ErrorKind::Rejected,
+            EmulatorError::Io(_) => ErrorKind::Disconnected,
+        }
     }
 }

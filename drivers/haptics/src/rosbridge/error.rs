@@ -94,12 +94,13 @@ impl tandem_hal::Error for RosbridgeError {
     fn kind(&self) -> ErrorKind {
         match self {
             RosbridgeError::Config(_) => ErrorKind::Rejected,
-            RosbridgeError::Io { .. } => ErrorKind::Other,
-            RosbridgeError::Connect { .. }
-            | RosbridgeError::ConnectTimeout { .. }
+            RosbridgeError::Io { .. }
+            | RosbridgeError::Connect { .. }
             | RosbridgeError::Silent { .. }
             | RosbridgeError::Closed { .. } => ErrorKind::Disconnected,
-            RosbridgeError::NoPose { .. } | RosbridgeError::Stale { .. } => ErrorKind::Timeout,
+            RosbridgeError::ConnectTimeout { .. }
+            | RosbridgeError::NoPose { .. }
+            | RosbridgeError::Stale { .. } => ErrorKind::Timeout,
             RosbridgeError::Command(source) => tandem_hal::Error::kind(source),
         }
     }
