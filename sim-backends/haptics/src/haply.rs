@@ -515,6 +515,9 @@ pub enum EmulatorError {
 
 impl tandem_hal::Error for EmulatorError {
     fn kind(&self) -> ErrorKind {
-        ErrorKind::Other
+        match self {
+            EmulatorError::Config(_) => ErrorKind::Rejected,
+            EmulatorError::Io(_) => ErrorKind::Disconnected,
+        }
     }
 }
