@@ -6,8 +6,9 @@ use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3, Vector6};
-use tandem_controller::clik::{Clik, ClikConfig, ClikLimits, ClikTarget, JacobiSvd, Pseudoinverse};
+use tandem_controller::clik::{Clik, ClikConfig, ClikLimits, ClikTarget, Pseudoinverse};
 use tandem_controller::kinematics::{WHOLE_BODY_DOF, WholeBody, WholeBodyConfig, join};
+use tandem_controller::svd::JacobiSvd;
 use tandem_hal::BaseLimits;
 
 const BASE_LIMITS: BaseLimits = BaseLimits {

@@ -8,6 +8,7 @@ pub mod kinematics;
 pub mod mapping;
 pub mod runtime;
 pub mod supervisor;
+pub mod svd;
 pub mod teleop;
 pub mod tracking;
 pub mod transform;

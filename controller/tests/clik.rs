@@ -15,12 +15,12 @@ use proptest::prelude::*;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tandem_controller::clik::{
-    Clik, ClikConfig, ClikLimits, ClikTarget, JacobiSvd, MAX_SOLVES, Pseudoinverse,
-    orientation_error, pseudo_inverse_solve,
+    Clik, ClikConfig, ClikLimits, ClikTarget, MAX_SOLVES, Pseudoinverse, orientation_error,
 };
 use tandem_controller::kinematics::{
     ARM_DOF, WHOLE_BODY_DOF, WholeBody, WholeBodyConfig, base_twist, join,
 };
+use tandem_controller::svd::{JacobiSvd, pseudo_inverse_solve};
 use tandem_hal::{BaseLimits, LWR4_LIMITS, Twist2};
 
 const DT: f64 = 1e-3;
