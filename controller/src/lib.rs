@@ -5,6 +5,7 @@ pub mod clik;
 pub mod config;
 pub mod feedback;
 pub mod kinematics;
+pub mod limits;
 pub mod mapping;
 pub mod runtime;
 pub mod supervisor;

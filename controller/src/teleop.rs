@@ -25,10 +25,11 @@ use crate::clik::{Clik, ClikLimits, ClikSolution, ClikTarget};
 use crate::config::ControllerConfig;
 use crate::feedback::boundary_force;
 use crate::kinematics::{WHOLE_BODY_DOF, WholeBody, base_twist};
+use crate::limits::{limit_arm_step, limit_base_twist};
 use crate::mapping::{MappingOutput, WorkspaceMapping};
 use crate::supervisor::{
     FaultCause, Health, Mode, OperatorRequests, Readings, Refusal, Supervisor, Transition,
-    arm_commandable, assess, limit_arm_step, limit_base_twist,
+    arm_commandable, assess,
 };
 use crate::tracking::CameraTracker;
 
