@@ -80,6 +80,61 @@ impl BaseLimits {
                 .clamp(-self.max_angular_speed, self.max_angular_speed),
         }
     }
+
+    /// The twist one step of `dt` seconds takes from `from` toward `toward` within these
+    /// acceleration limits; all three twists in the base frame `b` (m/s, m/s, rad/s).
+    ///
+    /// The planar velocity moves along the straight line to the target by at most
+    /// `max_linear_acceleration * dt` (m/s^2 times s): the planar acceleration is bounded as a
+    /// vector, so the path keeps its direction and a diagonal change is not faster than one
+    /// along an axis. The yaw rate moves by at most `max_angular_acceleration * dt` (rad/s^2
+    /// times s), independently. Each part lands exactly on the target once it is within one
+    /// step. Speeds are not bounded here; compose with [`clamp`](Self::clamp).
+    ///
+    /// The result is finite whatever the input:
+    /// - a `toward` with a non-finite component is no target at all: the twist brakes toward
+    ///   zero, within the same limits;
+    /// - a non-finite `from` restarts from rest (zero);
+    /// - a `dt` that is not positive and finite changes nothing;
+    /// - a negative or NaN acceleration limit allows no change (an infinite one, any change).
+    pub fn ramp(&self, from: Twist2, toward: Twist2, dt: f64) -> Twist2 {
+        let from = if from.is_finite() { from } else { Twist2::ZERO };
+        if !(dt.is_finite() && dt > 0.0) {
+            return from;
+        }
+        let toward = if toward.is_finite() {
+            toward
+        } else {
+            Twist2::ZERO
+        };
+        // `max(0.0)` also maps a NaN bound to zero.
+        let max_dv = (self.max_linear_acceleration * dt).max(0.0);
+        let max_dw = (self.max_angular_acceleration * dt).max(0.0);
+
+        let (dvx, dvy) = (toward.vx - from.vx, toward.vy - from.vy);
+        let dv = dvx.hypot(dvy);
+        let (vx, vy) = if dv <= max_dv {
+            (toward.vx, toward.vy)
+        } else {
+            let k = max_dv / dv;
+            let (vx, vy) = (from.vx + k * dvx, from.vy + k * dvy);
+            // Only a difference that overflowed to infinity gets here non-finite.
+            if vx.is_finite() && vy.is_finite() {
+                (vx, vy)
+            } else {
+                (from.vx, from.vy)
+            }
+        };
+
+        let dw = toward.wz - from.wz;
+        let wz = if dw.abs() <= max_dw {
+            toward.wz
+        } else {
+            let wz = from.wz + max_dw.copysign(dw);
+            if wz.is_finite() { wz } else { from.wz }
+        };
+        Twist2::new(vx, vy, wz)
+    }
 }
 
 /// One wheel's measured state.
@@ -250,6 +305,7 @@ forward_omni_base!(&mut T, Box<T>);
 mod tests {
     use super::*;
     use crate::Error;
+    use proptest::prelude::*;
 
     const LIMITS: BaseLimits = BaseLimits {
         max_linear_speed: 1.0,
@@ -274,6 +330,185 @@ mod tests {
             LIMITS.check(&nan).unwrap_err().kind(),
             crate::ErrorKind::Rejected
         );
+    }
+
+    /// Acceleration limits with a planar bound different from the yaw bound, so a mix-up shows.
+    const RAMP: BaseLimits = BaseLimits {
+        max_linear_speed: 1.0,
+        max_angular_speed: 1.0,
+        max_linear_acceleration: 1.0,
+        max_angular_acceleration: 2.0,
+    };
+
+    #[test]
+    fn ramp_keeps_the_direction_and_the_rate() {
+        let next = RAMP.ramp(Twist2::ZERO, Twist2::new(0.3, 0.4, 0.0), 0.1);
+        assert!((next.vx - 0.06).abs() < 1e-12 && (next.vy - 0.08).abs() < 1e-12);
+        assert_eq!(next.wz, 0.0);
+        let w = RAMP.ramp(Twist2::ZERO, Twist2::new(0.0, 0.0, -1.0), 0.1);
+        assert!((w.wz + 0.2).abs() < 1e-12);
+        assert_eq!((w.vx, w.vy), (0.0, 0.0));
+    }
+
+    #[test]
+    fn ramp_lands_on_the_target() {
+        let target = Twist2::new(0.05, -0.02, 0.1);
+        assert_eq!(RAMP.ramp(Twist2::ZERO, target, 0.1), target);
+        // Each part lands on its own: the yaw rate is reached while the planar part still ramps.
+        let far = Twist2::new(1.0, 0.0, 0.1);
+        let next = RAMP.ramp(Twist2::ZERO, far, 0.1);
+        assert_eq!(next.wz, far.wz);
+        assert!((next.vx - 0.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn ramp_bounds_the_planar_acceleration_as_a_vector() {
+        // Per axis, a diagonal change would be sqrt(2) times too fast.
+        let next = RAMP.ramp(Twist2::ZERO, Twist2::new(1.0, 1.0, 0.0), 0.1);
+        assert!((next.linear_speed() - 0.1).abs() < 1e-12);
+        assert!((next.vx - next.vy).abs() < 1e-15);
+    }
+
+    #[test]
+    fn ramp_without_a_usable_target_brakes() {
+        let moving = Twist2::new(0.5, 0.0, -0.5);
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            let next = RAMP.ramp(moving, Twist2::new(0.1, bad, 0.2), 0.1);
+            assert!((next.vx - 0.4).abs() < 1e-12, "{next:?}");
+            assert_eq!(next.vy, 0.0);
+            assert!((next.wz + 0.3).abs() < 1e-12, "{next:?}");
+        }
+    }
+
+    #[test]
+    fn ramp_from_a_non_finite_twist_restarts_from_rest() {
+        let next = RAMP.ramp(
+            Twist2::new(f64::NAN, 0.0, 0.0),
+            Twist2::new(1.0, 0.0, 1.0),
+            0.1,
+        );
+        assert!((next.vx - 0.1).abs() < 1e-12 && (next.wz - 0.2).abs() < 1e-12);
+        let held = RAMP.ramp(Twist2::new(0.0, f64::INFINITY, 0.0), Twist2::ZERO, 0.0);
+        assert_eq!(held, Twist2::ZERO);
+    }
+
+    #[test]
+    fn ramp_without_time_changes_nothing() {
+        let from = Twist2::new(0.2, -0.1, 0.3);
+        let toward = Twist2::new(-1.0, 1.0, -1.0);
+        for dt in [0.0, -0.1, f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            assert_eq!(RAMP.ramp(from, toward, dt), from, "dt = {dt}");
+        }
+    }
+
+    #[test]
+    fn ramp_with_bad_acceleration_limits_holds_or_jumps() {
+        let from = Twist2::new(0.2, -0.1, 0.3);
+        let toward = Twist2::new(-1.0, 1.0, -1.0);
+        for bad in [f64::NAN, -1.0, 0.0] {
+            let limits = BaseLimits {
+                max_linear_acceleration: bad,
+                max_angular_acceleration: bad,
+                ..RAMP
+            };
+            assert_eq!(limits.ramp(from, toward, 0.1), from, "limit {bad}");
+        }
+        let unlimited = BaseLimits {
+            max_linear_acceleration: f64::INFINITY,
+            max_angular_acceleration: f64::INFINITY,
+            ..RAMP
+        };
+        assert_eq!(unlimited.ramp(from, toward, 0.1), toward);
+    }
+
+    fn twist() -> impl Strategy<Value = Twist2> {
+        (-5.0..5.0_f64, -5.0..5.0_f64, -5.0..5.0_f64)
+            .prop_map(|(vx, vy, wz)| Twist2::new(vx, vy, wz))
+    }
+
+    fn component() -> impl Strategy<Value = f64> {
+        prop_oneof![
+            4 => -5.0..5.0_f64,
+            1 => Just(f64::NAN),
+            1 => Just(f64::INFINITY),
+            1 => Just(f64::NEG_INFINITY),
+        ]
+    }
+
+    fn limits() -> impl Strategy<Value = BaseLimits> {
+        (1e-3..10.0_f64, 1e-3..10.0_f64).prop_map(|(linear, angular)| BaseLimits {
+            max_linear_acceleration: linear,
+            max_angular_acceleration: angular,
+            ..RAMP
+        })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig {
+            rng_seed: proptest::test_runner::RngSeed::Fixed(2),
+            ..ProptestConfig::default()
+        })]
+
+        #[test]
+        fn ramp_never_exceeds_the_acceleration_bounds(
+            limits in limits(), from in twist(), toward in twist(), dt in 1e-4..0.5_f64,
+        ) {
+            let next = limits.ramp(from, toward, dt);
+            let dv = (next.vx - from.vx).hypot(next.vy - from.vy);
+            let max_dv = limits.max_linear_acceleration * dt;
+            let max_dw = limits.max_angular_acceleration * dt;
+            prop_assert!(dv <= max_dv * (1.0 + 1e-12) + 1e-15, "{dv} > {max_dv}");
+            prop_assert!((next.wz - from.wz).abs() <= max_dw * (1.0 + 1e-12) + 1e-15);
+            // Never past the target: the step is along the straight line toward it.
+            let left = (toward.vx - next.vx).hypot(toward.vy - next.vy);
+            let before = (toward.vx - from.vx).hypot(toward.vy - from.vy);
+            prop_assert!((left - (before - dv).max(0.0)).abs() <= 1e-9 * (1.0 + before));
+            prop_assert!((toward.wz - next.wz).abs() <= (toward.wz - from.wz).abs());
+        }
+
+        #[test]
+        fn ramp_reaches_a_target_within_one_step(
+            limits in limits(), from in twist(), dt in 1e-4..0.5_f64,
+            direction in 0.0..core::f64::consts::TAU, fraction in 0.0..=1.0_f64, yaw_fraction in -1.0..=1.0_f64,
+        ) {
+            let reach = fraction * limits.max_linear_acceleration * dt;
+            let toward = Twist2::new(
+                from.vx + reach * direction.cos(),
+                from.vy + reach * direction.sin(),
+                from.wz + yaw_fraction * limits.max_angular_acceleration * dt,
+            );
+            let next = limits.ramp(from, toward, dt);
+            // Rounding of `from + reach` may land a hair beyond one step; then the ramp stops
+            // that hair short.
+            prop_assert!((next.vx - toward.vx).abs() <= 1e-12 && (next.vy - toward.vy).abs() <= 1e-12);
+            prop_assert!((next.wz - toward.wz).abs() <= 1e-12);
+            if fraction < 0.999 && yaw_fraction.abs() < 0.999 {
+                prop_assert_eq!(next, toward);
+            }
+        }
+
+        #[test]
+        fn ramp_output_is_always_finite(
+            limits in limits(),
+            from in (component(), component(), component()),
+            toward in (component(), component(), component()),
+            dt in prop_oneof![4 => 1e-4..0.5_f64, 1 => Just(0.0), 1 => Just(f64::NAN), 1 => Just(-1.0)],
+        ) {
+            let next = limits.ramp(
+                Twist2::new(from.0, from.1, from.2),
+                Twist2::new(toward.0, toward.1, toward.2),
+                dt,
+            );
+            prop_assert!(next.is_finite(), "{next:?}");
+        }
+
+        #[test]
+        fn ramp_without_time_is_a_no_op(
+            limits in limits(), from in twist(), toward in twist(),
+            dt in prop_oneof![Just(0.0), -1.0..0.0_f64, Just(f64::NAN), Just(f64::INFINITY)],
+        ) {
+            prop_assert_eq!(limits.ramp(from, toward, dt), from);
+        }
     }
 
     #[test]

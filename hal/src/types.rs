@@ -44,6 +44,11 @@ impl Twist2 {
         self.vx == 0.0 && self.vy == 0.0 && self.wz == 0.0
     }
 
+    /// Whether every component is finite.
+    pub fn is_finite(&self) -> bool {
+        self.vx.is_finite() && self.vy.is_finite() && self.wz.is_finite()
+    }
+
     /// Checks every component is finite.
     ///
     /// # Errors
