@@ -6,32 +6,20 @@
 
 use tandem_hal::{BaseLimits, JointLimits, Twist2};
 
-/// Limits a base twist command to the speed caps and to the acceleration caps relative to the
-/// previous command (`dt` in s). Speeds scale as a vector so the direction is kept; accelerations
-/// limit each component's change.
+/// Limits a base twist command (base frame `b`, m/s and rad/s) to the speed caps of `limits`
+/// and to its acceleration caps relative to the previous command over `dt` s: the planar speed
+/// scaled as a vector (direction kept, see [`BaseLimits::clamp`]), the change toward it bounded
+/// as in [`BaseLimits::ramp`] (planar acceleration in m/s^2 as a vector, yaw acceleration in
+/// rad/s^2 on its own). A non-finite command is a stop: zero at once, as the hold path sends,
+/// and the base brakes on its own ramp.
 pub fn limit_base_twist(command: Twist2, previous: Twist2, limits: &BaseLimits, dt: f64) -> Twist2 {
-    if !(command.vx.is_finite() && command.vy.is_finite() && command.wz.is_finite()) {
+    if !command.is_finite() {
         return Twist2::ZERO;
     }
-    let speed = limits.clamp(command);
-    let dv_max = limits.max_linear_acceleration * dt;
-    let dw_max = limits.max_angular_acceleration * dt;
-    let dvx = speed.vx - previous.vx;
-    let dvy = speed.vy - previous.vy;
-    let dv = dvx.hypot(dvy);
-    let scale = if dv > dv_max && dv > 0.0 {
-        dv_max / dv
-    } else {
-        1.0
-    };
-    let limited = Twist2::new(
-        previous.vx + dvx * scale,
-        previous.vy + dvy * scale,
-        previous.wz + (speed.wz - previous.wz).clamp(-dw_max, dw_max),
-    );
+    let ramped = limits.ramp(previous, limits.clamp(command), dt);
     // The previous command may itself have been faster than the current caps (caps lowered):
     // never return more than the caps.
-    limits.clamp(limited)
+    limits.clamp(ramped)
 }
 
 /// Limits an arm position command: each joint inside its position bounds and moved from the

@@ -162,11 +162,6 @@ struct BaseModel {
     published: BaseState,
 }
 
-/// Moves `value` toward `target` by at most `max_step`.
-fn approach(value: f64, target: f64, max_step: f64) -> f64 {
-    value + (target - value).clamp(-max_step, max_step)
-}
-
 /// Integrates a planar pose by a body twist held over `dt` (midpoint heading).
 fn integrate(pose: &Pose2, twist: &Twist2, dt: f64) -> Pose2 {
     let mid = pose.theta + 0.5 * twist.wz * dt;
@@ -260,31 +255,17 @@ impl Model for BaseModel {
             } else {
                 Twist2::ZERO
             };
-            let (lin_rate, ang_rate) = if stopping {
-                (
-                    self.quick_stop_deceleration,
-                    self.quick_stop_angular_deceleration,
-                )
+            let rates = if stopping {
+                BaseLimits {
+                    max_linear_acceleration: self.quick_stop_deceleration,
+                    max_angular_acceleration: self.quick_stop_angular_deceleration,
+                    ..self.limits
+                }
             } else {
-                (
-                    self.limits.max_linear_acceleration,
-                    self.limits.max_angular_acceleration,
-                )
+                self.limits
             };
             let old = self.twist;
-            // Planar acceleration limited as a vector, so the path keeps its direction.
-            let (dvx, dvy) = (target.vx - old.vx, target.vy - old.vy);
-            let dv = dvx.hypot(dvy);
-            let scale = if dv > lin_rate * dt {
-                lin_rate * dt / dv
-            } else {
-                1.0
-            };
-            let new = Twist2::new(
-                old.vx + dvx * scale,
-                old.vy + dvy * scale,
-                approach(old.wz, target.wz, ang_rate * dt),
-            );
+            let new = rates.ramp(old, target, dt);
             self.twist = new;
             let mean = Twist2::new(
                 0.5 * (old.vx + new.vx),

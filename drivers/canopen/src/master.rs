@@ -26,7 +26,7 @@
 
 use core::time::Duration;
 
-use tandem_cia402::motion::{integrate_odometry, ramp_twist};
+use tandem_cia402::motion::integrate_odometry;
 use tandem_cia402::objects as obj;
 use tandem_cia402::{DriveSequencer, DriveState, Goal, ModeOfOperation};
 use tandem_hal::base::MAX_WHEELS;
@@ -1110,7 +1110,7 @@ impl Master {
             self.setpoint = Twist2::ZERO;
             return;
         }
-        self.setpoint = ramp_twist(self.setpoint, target, &self.s.limits, dt);
+        self.setpoint = self.s.limits.ramp(self.setpoint, target, dt);
     }
 }
 

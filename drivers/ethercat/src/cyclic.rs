@@ -17,7 +17,7 @@
 //!   other drives stay enabled at zero speed, and the faulted one is left in fault until
 //!   `enable`, whose fault reset is one rising edge of bit 7 per attempt.
 
-use tandem_cia402::motion::{integrate_odometry, ramp_twist};
+use tandem_cia402::motion::integrate_odometry;
 use tandem_cia402::{CsvRxPdo, CsvTxPdo, DriveSequencer, DriveState, Goal};
 use tandem_hal::base::MAX_WHEELS;
 use tandem_hal::{
@@ -270,7 +270,7 @@ impl Cyclic {
         }
         let motion = self.goal == BaseGoal::Enabled && !self.held;
         self.setpoint = if motion {
-            ramp_twist(self.setpoint, self.command, &self.s.limits, dt)
+            self.s.limits.ramp(self.setpoint, self.command, dt)
         } else {
             Twist2::ZERO
         };
