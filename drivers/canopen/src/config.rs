@@ -5,7 +5,7 @@ use core::time::Duration;
 
 use serde::Deserialize;
 use tandem_cia402::Scaling;
-use tandem_cia402::drivetrain::DriveTrainSpec;
+use tandem_drivetrain::DriveTrainSpec;
 use tandem_hal::BaseLimits;
 use tandem_hal::config::{InvalidConfig, positive};
 use tandem_hal::wheels::WheelLayout;
@@ -129,7 +129,7 @@ impl CanOpenBaseConfig {
     }
 
     fn drive_train_spec(&self) -> DriveTrainSpec<'_> {
-        tandem_cia402::drive_train_spec!(self, "nodes", self.nodes.len())
+        tandem_drivetrain::drive_train_spec!(self, "nodes", self.nodes.len())
     }
 
     pub(crate) fn settings(&self) -> Result<Settings, InvalidConfig> {

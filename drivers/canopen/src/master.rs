@@ -26,9 +26,9 @@
 
 use core::time::Duration;
 
-use tandem_cia402::motion::{integrate_odometry, ramp_twist};
 use tandem_cia402::objects as obj;
 use tandem_cia402::{DriveSequencer, DriveState, Goal, ModeOfOperation};
+use tandem_drivetrain::motion::{integrate_odometry, ramp_twist};
 use tandem_hal::base::MAX_WHEELS;
 use tandem_hal::{
     BaseLimits, BaseState, DriveFault, DriveStatus, MonoTime, Pose2, Twist2, WheelState, Wheels,

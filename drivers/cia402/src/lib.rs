@@ -2,8 +2,6 @@
 #![deny(missing_docs)]
 
 mod drive;
-pub mod drivetrain;
-pub mod motion;
 pub mod objects;
 mod pdo;
 mod sequencer;

@@ -17,8 +17,8 @@
 //!   other drives stay enabled at zero speed, and the faulted one is left in fault until
 //!   `enable`, whose fault reset is one rising edge of bit 7 per attempt.
 
-use tandem_cia402::motion::{integrate_odometry, ramp_twist};
 use tandem_cia402::{CsvRxPdo, CsvTxPdo, DriveSequencer, DriveState, Goal};
+use tandem_drivetrain::motion::{integrate_odometry, ramp_twist};
 use tandem_hal::base::MAX_WHEELS;
 use tandem_hal::{
     BaseLimits, BaseState, DriveFault, DriveStatus, MonoTime, Pose2, Twist2, WheelState, Wheels,

@@ -8,7 +8,7 @@ use tandem_hal::base::MAX_WHEELS;
 use tandem_hal::config::{InvalidConfig, positive};
 use tandem_hal::wheels::{Wheel, WheelLayout};
 
-use crate::Scaling;
+use tandem_cia402::Scaling;
 
 /// The drive-train keys of a base configuration, borrowed from it.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -1,6 +1,5 @@
 //! Base-level motion shared by the field-bus masters of the omni base (CANopen, EtherCAT):
-//! the commanded twist's ramp and the odometry integration (`docs/protocols/cia402.md` §2, the
-//! implementation notes).
+//! the commanded twist's ramp and the odometry integration (`docs/protocols/cia402.md` §2.5).
 
 use tandem_hal::types::wrap_angle;
 use tandem_hal::{BaseLimits, Pose2, Twist2};
@@ -42,6 +41,15 @@ pub fn integrate_odometry(pose: Pose2, twist: Twist2, dt: f64) -> Pose2 {
         pose.y + (twist.vx * s + twist.vy * c) * dt,
         wrap_angle(pose.theta + twist.wz * dt),
     )
+}
+
+/// Odometry from travel: `pose` (the base frame `b` in `odom`, m, m, rad) moved by `travel`,
+/// the base's displacement in its own frame (m, m, rad) since the previous step, as the
+/// pseudo-inverse gives it from the wheels' travel. Rotated into `odom` at the midpoint
+/// heading; no time step enters, so a late or irregular sample loses nothing.
+pub fn advance_odometry(pose: Pose2, travel: Twist2) -> Pose2 {
+    // The travel is the twist held for one unit of time.
+    integrate_odometry(pose, travel, 1.0)
 }
 
 #[cfg(test)]

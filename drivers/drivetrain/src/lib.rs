@@ -1,0 +1,12 @@
+#![doc = include_str!("../README.md")]
+#![deny(missing_docs)]
+
+pub mod drivetrain;
+pub mod motion;
+mod omni;
+
+pub use drivetrain::{DriveTrain, DriveTrainSpec};
+pub use omni::{
+    BaseGoal, DISABLE_TIMEOUT, DriveCommand, DriveFeedback, DriveInput, DriveTrainCore, DriveView,
+    GENERIC_ERROR, MAX_FAULT_RESETS, QUICK_STOP_TIMEOUT, Refused, STOP_SPEED,
+};
