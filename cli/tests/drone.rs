@@ -19,7 +19,8 @@ fn tandem(args: &[&str]) -> Output {
 }
 
 fn fixture(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(format!("../drivers/ardrone/tests/fixtures/{name}"))
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join(format!("../drivers/ardrone/tests/fixtures/{name}"))
 }
 
 fn json_of(out: &Output) -> serde_json::Value {

@@ -15,11 +15,7 @@ use tandem_hal::{Error as _, ErrorKind};
 
 macro_rules! fixture {
     ($name:literal) => {
-        concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/tests/fixtures/",
-            $name
-        )
+        concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/", $name)
     };
 }
 
