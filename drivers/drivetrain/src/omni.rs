@@ -647,6 +647,11 @@ impl DriveTrainCore {
         self.drives.get(wheel).map(|d| d.command)
     }
 
+    /// When the last [`cycle`](Self::cycle) ran.
+    pub fn last_cycle(&self) -> Option<MonoTime> {
+        self.last_cycle
+    }
+
     /// What the base is asked to be.
     pub fn goal(&self) -> BaseGoal {
         match self.phase {
