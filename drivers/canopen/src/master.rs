@@ -11,28 +11,22 @@
 //!   the drive's configuration again.
 //! - 5.2 every `sync_period`: one RPDO1 per drive (controlword, target velocity), then SYNC;
 //!   the drives answer with TPDO1 and TPDO2.
-//! - 4.2: one [`DriveSequencer`] per drive walks it to the base's goal (fault reset and the
-//!   enable sequence, quick stop, disable).
-//! - 6: the commanded twist, ramped within the acceleration limits, becomes wheel speeds by
-//!   [`WheelLayout::wheel_speeds`](tandem_hal::WheelLayout::wheel_speeds) and increments/s by
-//!   [`Scaling`](tandem_cia402::Scaling); measured wheel speeds (0x606C) become the measured
-//!   twist by the pseudo-inverse, integrated into odometry on the injected clock (midpoint
-//!   heading).
+//! - The omni base itself, once per SYNC cycle on the newest TPDOs, is the
+//!   [`DriveTrainCore`] the EtherCAT master runs too (`docs/protocols/cia402.md` §1.2, §2.5):
+//!   sequencing, the ramp, wheel speeds, odometry from the encoders' travel (0x6064 deltas),
+//!   wheel positions from 0, the controlled disable, faults and their resets, the state.
 //! - Faults: a drive whose statusword reports fault, or that sends an EMCY with an error
-//!   code, holds the base: the command drops to zero, the other drives stay enabled at zero
-//!   speed and the faulted one is left in fault until `enable` resets it (0x603F, else the
-//!   EMCY code, is the fault's code). A drive whose heartbeat stops for `heartbeat_timeout`
-//!   is lost: the base holds the same way and reports `Disconnected`.
-
-use core::time::Duration;
+//!   code, holds the base until `enable` resets it (0x603F, else the EMCY code, is the
+//!   fault's code). A drive whose heartbeat stops for `heartbeat_timeout` is lost: it is
+//!   offline to the core, the base holds the same way and reports `Disconnected`.
 
 use tandem_cia402::objects as obj;
-use tandem_cia402::{DriveSequencer, DriveState, Goal, ModeOfOperation};
-use tandem_drivetrain::motion::{integrate_odometry, ramp_twist};
-use tandem_hal::base::MAX_WHEELS;
-use tandem_hal::{
-    BaseLimits, BaseState, DriveFault, DriveStatus, MonoTime, Pose2, Twist2, WheelState, Wheels,
+use tandem_cia402::{DriveState, ModeOfOperation};
+use tandem_drivetrain::{
+    DriveCommand, DriveFeedback, DriveInput, DriveTrain, DriveTrainCore, Refused,
 };
+use tandem_hal::base::MAX_WHEELS;
+use tandem_hal::{BaseLimits, BaseState, DriveStatus, MonoTime, Twist2};
 
 use crate::cob::{self, Cob};
 use crate::config::{CanOpenBaseConfig, Settings};
@@ -45,17 +39,6 @@ use crate::sdo::{SdoClient, SdoError, SdoOutcome, SdoStep};
 
 /// 0x1008 Manufacturer device name (CiA 301, visible string).
 const DEVICE_NAME: u16 = 0x1008;
-/// Wheel speed below which a wheel counts as at rest when disabling, rad/s.
-const STOP_SPEED: f64 = 0.01;
-/// Longest a controlled stop before disabling may take.
-const DISABLE_TIMEOUT: Duration = Duration::from_secs(5);
-/// The longest interval odometry integrates over: a longer gap between polls is a stall, not
-/// motion to extrapolate.
-const MAX_INTEGRATION_STEP: f64 = 0.2;
-/// Fault resets `enable` waits for before it reports a fault that does not reset.
-const MAX_FAULT_RESETS: u32 = 3;
-/// The error code reported for a fault statusword with no code in 0x603F or an EMCY.
-const GENERIC_ERROR: u16 = 0x1000;
 
 /// Where a drive's node is in its life, as the master sees it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -107,7 +90,8 @@ pub struct DriveInfo {
     pub target_velocity: i32,
     /// The last velocity actual 0x606C, increments/s.
     pub velocity_actual: i32,
-    /// The position actual 0x6064, unwrapped, increments.
+    /// The encoder's travel since the master started (0x6064 deltas, unwrapped), increments:
+    /// 0 at start whatever the counter reads.
     pub position_actual: i64,
     /// The error code 0x603F of its last TPDO2.
     pub error_code: u16,
@@ -143,16 +127,6 @@ pub struct MasterStats {
     pub nodes_lost: u64,
 }
 
-/// What the base is asked to do.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum BaseGoal {
-    Disabled,
-    Enabled,
-    /// Braking to rest under control, then disabled.
-    Disabling,
-    QuickStop,
-}
-
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Step {
     ReadDeviceType,
@@ -176,26 +150,19 @@ impl Step {
 struct Drive {
     wheel: usize,
     node: NodeId,
-    sign: f64,
     phase: NodePhase,
     steps: Vec<Step>,
     step: usize,
     sdo: SdoClient,
     heartbeat: HeartbeatConsumer,
-    sequencer: DriveSequencer,
     failure: Option<CanOpenError>,
     failed_at: MonoTime,
+    /// The newest TPDO1 and TPDO2 values, for the next cycle.
     statusword: Option<u16>,
-    controlword: u16,
-    target: i32,
     velocity: i32,
-    position: i64,
-    last_raw_position: Option<i32>,
+    raw_position: Option<i32>,
     error_code: u16,
     last_emcy: Option<Emcy>,
-    emcy_fault: Option<u16>,
-    fault_seen: bool,
-    resets_at_enable: u32,
     device_name: Option<String>,
     configurations: u32,
     /// A user transfer waiting for the SDO client.
@@ -214,19 +181,19 @@ enum UserSdo {
 }
 
 impl Drive {
-    fn faulted(&self) -> bool {
-        self.emcy_fault.is_some()
-            || self
-                .statusword
-                .and_then(DriveState::from_statusword)
-                .is_some_and(DriveState::is_fault)
-    }
-
-    fn fault_code(&self) -> u16 {
-        if self.error_code != 0 {
-            self.error_code
-        } else {
-            self.emcy_fault.unwrap_or(GENERIC_ERROR)
+    /// What the next cycle hands the core: the newest TPDOs once both have arrived.
+    fn input(&self) -> DriveInput {
+        if !self.exchanging() {
+            return DriveInput::Offline;
+        }
+        match (self.statusword, self.raw_position) {
+            (Some(statusword), Some(position)) => DriveInput::Fresh(DriveFeedback {
+                statusword,
+                position,
+                velocity: self.velocity,
+                error_code: Some(self.error_code),
+            }),
+            _ => DriveInput::Stale,
         }
     }
 
@@ -241,22 +208,44 @@ pub struct Master {
     s: Settings,
     drives: Vec<Drive>,
     sync: SyncProducer,
-    goal: BaseGoal,
-    held: bool,
-    quick_stop: bool,
-    command: Twist2,
-    setpoint: Twist2,
-    measured: Twist2,
-    odometry: Pose2,
+    core: DriveTrainCore,
     last_poll: Option<MonoTime>,
-    last_cycle: Option<MonoTime>,
-    disabling_since: MonoTime,
     started: bool,
     stats: MasterStats,
 }
 
 fn frame_or_default(id: u16, data: &[u8]) -> CanFrame {
     CanFrame::new(id, data).unwrap_or_default()
+}
+
+impl Master {
+    fn refused(&self, refused: Refused) -> CanOpenError {
+        match refused {
+            Refused::Command(source) => CanOpenError::Command(source),
+            Refused::NotReady { command, reason } => CanOpenError::NotReady { command, reason },
+            Refused::FaultNotReset {
+                wheel,
+                code,
+                attempts,
+            } => match self.drives.get(wheel) {
+                Some(d) => CanOpenError::FaultNotReset {
+                    wheel,
+                    node: d.node,
+                    code,
+                    attempts,
+                },
+                None => CanOpenError::NotReady {
+                    command: "enable",
+                    reason: "a fault does not reset",
+                },
+            },
+            // `Refused` may grow; whatever it adds is a refusal.
+            _ => CanOpenError::NotReady {
+                command: "base",
+                reason: "refused",
+            },
+        }
+    }
 }
 
 impl Master {
@@ -272,26 +261,18 @@ impl Master {
             drives.push(Drive {
                 wheel,
                 node,
-                sign: s.signs.get(wheel).copied().unwrap_or(1.0),
                 phase: NodePhase::Configuring,
                 steps: configuration_steps(&s, node, quick_stop)?,
                 step: 0,
                 sdo: SdoClient::new(node, s.sdo_timeout),
                 heartbeat: HeartbeatConsumer::new(node, s.heartbeat_timeout),
-                sequencer: DriveSequencer::new(),
                 failure: None,
                 failed_at: MonoTime::ZERO,
                 statusword: None,
-                controlword: 0,
-                target: 0,
                 velocity: 0,
-                position: 0,
-                last_raw_position: None,
+                raw_position: None,
                 error_code: 0,
                 last_emcy: None,
-                emcy_fault: None,
-                fault_seen: false,
-                resets_at_enable: 0,
                 device_name: None,
                 configurations: 0,
                 user_request: None,
@@ -299,20 +280,19 @@ impl Master {
                 user_result: None,
             });
         }
+        let train = DriveTrain {
+            layout: s.layout,
+            signs: s.signs.clone(),
+            scaling: s.scaling,
+            limits: s.limits,
+            quick_stop_counts: s.quick_stop_counts.clone(),
+        };
         Ok(Master {
             sync: SyncProducer::new(s.sync_period),
+            core: DriveTrainCore::new(train, s.sync_period),
             s,
             drives,
-            goal: BaseGoal::Disabled,
-            held: false,
-            quick_stop: false,
-            command: Twist2::ZERO,
-            setpoint: Twist2::ZERO,
-            measured: Twist2::ZERO,
-            odometry: Pose2::IDENTITY,
             last_poll: None,
-            last_cycle: None,
-            disabling_since: MonoTime::ZERO,
             started: false,
             stats: MasterStats::default(),
         })
@@ -344,20 +324,15 @@ impl Master {
                 let step = d.sdo.handle(frame, now);
                 self.on_sdo_step(i, step, now, out);
             }
-            Incoming::Tpdo1 | Incoming::Tpdo2 => {
-                self.on_tpdo(i, kind, frame);
-                self.check_faults();
-            }
-            Incoming::Emcy => {
-                self.on_emcy(i, frame);
-                self.check_faults();
-            }
+            Incoming::Tpdo1 | Incoming::Tpdo2 => self.on_tpdo(i, kind, frame),
+            Incoming::Emcy => self.on_emcy(i, frame),
         }
     }
 
     /// Runs the master at `now`: starts the configuration on the first call, checks SDO and
     /// heartbeat timeouts, retries failed configurations, and every `sync_period` sends the
-    /// RPDOs and the SYNC. Integrates odometry. Frames to send go to `out`.
+    /// RPDOs and the SYNC, after running the drive-train core on the newest TPDOs. Frames to
+    /// send go to `out`.
     pub fn poll(&mut self, now: MonoTime, out: &mut impl FnMut(CanFrame)) {
         if !self.started {
             self.started = true;
@@ -369,8 +344,6 @@ impl Master {
             self.check_drive(i, now, out);
             self.issue_user_sdo(i, now, out);
         }
-        self.measure();
-        self.integrate(now);
         if self.drives.iter().any(Drive::exchanging)
             && let Some(sync) = self.sync.poll(now)
         {
@@ -391,18 +364,13 @@ impl Master {
     /// for a non-zero twist while the base is not enabled.
     pub fn set_twist(&mut self, twist: Twist2) -> Result<(), CanOpenError> {
         self.s.limits.check(&twist).map_err(CanOpenError::Command)?;
-        if twist.vx == 0.0 && twist.vy == 0.0 && twist.wz == 0.0 {
-            self.command = Twist2::ZERO;
-            return Ok(());
-        }
-        if let Some(reason) = self.not_ready_reason() {
+        if twist != Twist2::ZERO && self.drives.iter().any(|d| d.phase == NodePhase::Lost) {
             return Err(CanOpenError::NotReady {
                 command: "set_twist",
-                reason,
+                reason: "a drive is lost",
             });
         }
-        self.command = twist;
-        Ok(())
+        self.core.set_twist(twist).map_err(|e| self.refused(e))
     }
 
     /// Requests operation: clears a quick stop and the hold of a fault or a lost drive, and
@@ -413,48 +381,20 @@ impl Master {
     /// there (the request stands), [`CanOpenError::FaultNotReset`] when a drive stayed in
     /// fault through the resets since the previous `enable`.
     pub fn enable(&mut self) -> Result<(), CanOpenError> {
-        let mut stuck = None;
-        for d in &mut self.drives {
-            let resets = d.sequencer.fault_resets();
-            let attempts = resets.saturating_sub(d.resets_at_enable);
-            if self.goal == BaseGoal::Enabled
-                && d.faulted()
-                && attempts >= MAX_FAULT_RESETS
-                && stuck.is_none()
-            {
-                stuck = Some(CanOpenError::FaultNotReset {
-                    wheel: d.wheel,
-                    node: d.node,
-                    code: d.fault_code(),
-                    attempts,
-                });
-            }
-            d.resets_at_enable = resets;
-            d.emcy_fault = None;
-        }
-        self.goal = BaseGoal::Enabled;
-        self.held = false;
-        self.quick_stop = false;
-        self.command = Twist2::ZERO;
+        let result = self.core.enable();
         self.presence()?;
-        stuck.map_or(Ok(()), Err)
+        result.map_err(|e| self.refused(e))
     }
 
-    /// Requests the drives to leave operation after a controlled stop (the command ramps to
-    /// zero within the acceleration limits, then the drives are disabled).
+    /// Requests the drives to leave operation after a controlled stop at `now` (the setpoint
+    /// ramps to zero within the acceleration limits, then a quick stop holds the wheels, then
+    /// the drives are disabled).
     ///
     /// # Errors
     /// [`CanOpenError::NodeLost`] or [`CanOpenError::Configuration`] when a drive is not
     /// there (the request stands).
     pub fn disable(&mut self, now: MonoTime) -> Result<(), CanOpenError> {
-        self.command = Twist2::ZERO;
-        let moving = self.drives.iter().any(|d| d.sequencer.enabled());
-        self.goal = if matches!(self.goal, BaseGoal::Enabled | BaseGoal::Disabling) && moving {
-            self.disabling_since = now;
-            BaseGoal::Disabling
-        } else {
-            BaseGoal::Disabled
-        };
+        self.core.disable(now);
         self.presence()
     }
 
@@ -465,14 +405,11 @@ impl Master {
     /// [`CanOpenError::NodeLost`] or [`CanOpenError::Configuration`] when a drive is not
     /// there (the others stop all the same).
     pub fn quick_stop(&mut self) -> Result<(), CanOpenError> {
-        self.quick_stop = true;
-        self.goal = BaseGoal::QuickStop;
-        self.command = Twist2::ZERO;
-        self.setpoint = Twist2::ZERO;
+        self.core.quick_stop();
         self.presence()
     }
 
-    /// The newest state, stamped with the time of the last [`poll`](Master::poll).
+    /// The newest state, stamped with the time of the last SYNC cycle.
     ///
     /// # Errors
     /// [`CanOpenError::NodeLost`] when a drive's heartbeat stopped;
@@ -480,40 +417,17 @@ impl Master {
     /// configuration has failed.
     pub fn state(&self) -> Result<BaseState, CanOpenError> {
         self.presence()?;
-        let mut wheels = Wheels::from_slice(&[WheelState::default(); MAX_WHEELS]);
-        for (slot, d) in wheels.as_mut_slice().iter_mut().zip(&self.drives) {
-            *slot = WheelState {
-                position: self.s.scaling.counts_to_rad(d.position) * d.sign,
-                velocity: self.s.scaling.counts_s_to_rad_s(d.velocity) * d.sign,
-                torque: 0.0,
-                fault_code: d.faulted().then(|| d.fault_code()),
-            };
-        }
-        let wheels = Wheels::from_slice(wheels.as_slice().get(..self.drives.len()).unwrap_or(&[]));
-        Ok(BaseState {
-            stamp: self.last_poll.unwrap_or(MonoTime::ZERO),
-            odometry: self.odometry,
-            twist: self.measured,
-            commanded: self.command,
-            wheels,
-            drive: self.drive_status(),
-        })
+        Ok(self.core.state())
     }
 
     /// The drives' state as the HAL reports it.
     pub fn drive_status(&self) -> DriveStatus {
-        DriveStatus {
-            enabled: self.enabled(),
-            quick_stop: self.quick_stop,
-            fault: self
-                .drives
-                .iter()
-                .find(|d| d.faulted())
-                .map(|d| DriveFault {
-                    wheel: d.wheel,
-                    code: d.fault_code(),
-                }),
-        }
+        self.core.drive_status()
+    }
+
+    /// The omni-base core (the drives as it sees them, the goal, the setpoint).
+    pub fn core(&self) -> &DriveTrainCore {
+        &self.core
     }
 
     /// The base's limits.
@@ -524,6 +438,7 @@ impl Master {
     /// What the master knows of the drive of `wheel`.
     pub fn drive(&self, wheel: usize) -> Option<DriveInfo> {
         let d = self.drives.get(wheel)?;
+        let core = self.core.drive(wheel)?;
         Some(DriveInfo {
             wheel: d.wheel,
             node: d.node,
@@ -531,14 +446,14 @@ impl Master {
             nmt: d.heartbeat.state(),
             drive_state: d.statusword.and_then(DriveState::from_statusword),
             statusword: d.statusword,
-            controlword: d.controlword,
-            target_velocity: d.target,
+            controlword: core.command.controlword,
+            target_velocity: core.command.target_velocity,
             velocity_actual: d.velocity,
-            position_actual: d.position,
+            position_actual: core.position,
             error_code: d.error_code,
             last_emcy: d.last_emcy,
             device_name: d.device_name.clone(),
-            fault_resets: d.sequencer.fault_resets(),
+            fault_resets: core.fault_resets,
             configurations: d.configurations,
         })
     }
@@ -638,39 +553,11 @@ impl Master {
 
     /// The twist setpoint after the acceleration ramp, base frame (m/s, rad/s).
     pub fn setpoint(&self) -> Twist2 {
-        self.setpoint
+        self.core.setpoint()
     }
 
     // -----------------------------------------------------------------------------------
     // State
-
-    fn enabled(&self) -> bool {
-        self.goal == BaseGoal::Enabled
-            && !self.held
-            && !self.quick_stop
-            && self
-                .drives
-                .iter()
-                .all(|d| d.phase == NodePhase::Operational && d.sequencer.enabled() && !d.faulted())
-    }
-
-    fn not_ready_reason(&self) -> Option<&'static str> {
-        if self.quick_stop {
-            Some("quick stop latched (enable to clear)")
-        } else if self.drives.iter().any(|d| d.phase == NodePhase::Lost) {
-            Some("a drive is lost")
-        } else if self.drives.iter().any(Drive::faulted) {
-            Some("drive fault (enable to reset)")
-        } else if self.held {
-            Some("held after a fault or a lost drive (enable to resume)")
-        } else if self.goal != BaseGoal::Enabled {
-            Some("not enabled")
-        } else if !self.enabled() {
-            Some("drives not yet in operation")
-        } else {
-            None
-        }
-    }
 
     /// The first drive that is not there, as an error.
     fn presence(&self) -> Result<(), CanOpenError> {
@@ -711,15 +598,15 @@ impl Master {
         d.step = 0;
         d.sdo.reset();
         d.heartbeat.disarm();
-        d.sequencer = DriveSequencer::new();
-        d.resets_at_enable = 0;
         d.statusword = None;
         d.velocity = 0;
-        d.last_raw_position = None;
+        d.raw_position = None;
         d.failure = None;
         d.configurations += 1;
         d.user_in_flight = false;
-        out(NmtCommand::EnterPreOperational.frame(Some(d.node)));
+        let node = d.node;
+        self.core.reset_drive(i);
+        out(NmtCommand::EnterPreOperational.frame(Some(node)));
         self.issue(i, now, out);
     }
 
@@ -876,19 +763,10 @@ impl Master {
                     d.phase = NodePhase::Lost;
                     d.sdo.reset();
                     self.stats.nodes_lost += 1;
-                    self.hold();
+                    self.core.hold();
                 }
             }
         }
-    }
-
-    /// A fault or a lost drive: the command drops to zero, and motion waits for `enable`.
-    fn hold(&mut self) {
-        if matches!(self.goal, BaseGoal::Enabled | BaseGoal::Disabling) {
-            self.held = true;
-        }
-        self.command = Twist2::ZERO;
-        self.setpoint = Twist2::ZERO;
     }
 
     // -----------------------------------------------------------------------------------
@@ -963,13 +841,7 @@ impl Master {
                 d.velocity = i32::from_le_bytes([c, e, f, g]);
             }
             _ => {
-                let raw = i32::from_le_bytes([a, b, c, e]);
-                d.position = match d.last_raw_position {
-                    // 0x6064 wraps like a 32-bit counter: accumulate the wrapped difference.
-                    Some(last) => d.position + i64::from(raw.wrapping_sub(last)),
-                    None => i64::from(raw),
-                };
-                d.last_raw_position = Some(raw);
+                d.raw_position = Some(i32::from_le_bytes([a, b, c, e]));
                 d.error_code = u16::from_le_bytes([f, g]);
             }
         }
@@ -985,132 +857,39 @@ impl Master {
         };
         self.stats.emcys += 1;
         d.last_emcy = Some(emcy);
-        d.emcy_fault = emcy.is_error().then_some(emcy.code);
+        self.core
+            .report_fault(i, emcy.is_error().then_some(emcy.code));
     }
 
     // -----------------------------------------------------------------------------------
     // The cycle
 
-    /// A drive that has newly gone into fault (statusword or EMCY) holds the base at once.
-    fn check_faults(&mut self) {
-        let mut new_fault = false;
-        for d in &mut self.drives {
-            let faulted = d.faulted();
-            if faulted && !d.fault_seen {
-                new_fault = true;
-            }
-            d.fault_seen = faulted;
-        }
-        if new_fault {
-            self.hold();
-        }
-    }
-
-    fn measure(&mut self) {
-        let mut speeds = [0.0; MAX_WHEELS];
-        for (speed, d) in speeds.iter_mut().zip(&self.drives) {
-            *speed = self.s.scaling.counts_s_to_rad_s(d.velocity) * d.sign;
-        }
-        self.measured = self
-            .s
-            .layout
-            .twist_from_wheel_speeds(speeds.get(..self.drives.len()).unwrap_or(&[]));
-    }
-
-    fn integrate(&mut self, now: MonoTime) {
-        let Some(last) = self.last_poll else {
-            return;
-        };
-        let dt = now
-            .saturating_duration_since(last)
-            .as_secs_f64()
-            .min(MAX_INTEGRATION_STEP);
-        if dt <= 0.0 {
-            return;
-        }
-        self.odometry = integrate_odometry(self.odometry, self.measured, dt);
-    }
-
     fn cycle(&mut self, now: MonoTime, out: &mut impl FnMut(CanFrame)) {
         self.stats.cycles += 1;
-        let dt = self
-            .last_cycle
-            .map_or(self.s.sync_period, |last| {
-                now.saturating_duration_since(last)
-            })
-            .min(self.s.sync_period * 4)
-            .as_secs_f64();
-        self.last_cycle = Some(now);
-
-        self.check_faults();
-        if self.goal == BaseGoal::Disabling {
-            let at_rest = self.setpoint == Twist2::ZERO
-                && self.drives.iter().all(|d| {
-                    !d.sequencer.enabled()
-                        || self.s.scaling.counts_s_to_rad_s(d.velocity).abs() < STOP_SPEED
-                });
-            if at_rest || now.saturating_duration_since(self.disabling_since) > DISABLE_TIMEOUT {
-                self.goal = BaseGoal::Disabled;
-            }
+        let mut inputs = [DriveInput::Offline; MAX_WHEELS];
+        for (input, d) in inputs.iter_mut().zip(&self.drives) {
+            *input = d.input();
         }
-        if self.goal == BaseGoal::Enabled && !self.held && !self.quick_stop && !self.enabled() {
-            // A drive dropped out of operation: no motion until it is back.
-            self.command = Twist2::ZERO;
-        }
-        self.ramp(dt);
-
-        let mut speeds = [0.0; MAX_WHEELS];
-        self.s.layout.wheel_speeds(&self.setpoint, &mut speeds);
-        for (d, speed) in self.drives.iter_mut().zip(speeds) {
+        let mut commands = [DriveCommand::default(); MAX_WHEELS];
+        let n = self.drives.len().min(MAX_WHEELS);
+        self.core.cycle(
+            now,
+            inputs.get(..n).unwrap_or(&[]),
+            commands.get_mut(..n).unwrap_or(&mut []),
+        );
+        for (d, command) in self.drives.iter().zip(commands) {
             if !d.exchanging() {
                 continue;
             }
-            let goal = match self.goal {
-                BaseGoal::Disabled => Goal::SwitchedOff,
-                BaseGoal::QuickStop => Goal::QuickStop,
-                BaseGoal::Enabled | BaseGoal::Disabling => {
-                    let operating = !d.faulted()
-                        && d.statusword.and_then(DriveState::from_statusword)
-                            == Some(DriveState::OperationEnabled);
-                    if self.held && !operating {
-                        // Leave a faulted or restarted drive alone until `enable`.
-                        Goal::SwitchedOff
-                    } else {
-                        Goal::OperationEnabled
-                    }
-                }
-            };
-            d.sequencer.set_goal(goal);
-            d.controlword = match d.statusword {
-                Some(sw) => d.sequencer.next(sw).bits(),
-                None => 0,
-            };
-            d.target = if d.sequencer.enabled() {
-                self.s.scaling.rad_s_to_counts(speed * d.sign)
-            } else {
-                0
-            };
             let mut data = [0u8; tandem_cia402::CsvRxPdo::LEN];
             let pdo = tandem_cia402::CsvRxPdo {
-                controlword: d.controlword,
-                target_velocity: d.target,
+                controlword: command.controlword,
+                target_velocity: command.target_velocity,
             };
             if pdo.encode(&mut data).is_ok() {
                 out(frame_or_default(d.node.cob(cob::RPDO[0]), &data));
             }
         }
-    }
-
-    /// Moves the setpoint toward the command within the acceleration limits (a quick stop, a
-    /// hold and a disabled base drop it at once: the drives brake on their own ramps).
-    fn ramp(&mut self, dt: f64) {
-        let motion = self.goal == BaseGoal::Enabled && !self.held && !self.quick_stop;
-        let target = if motion { self.command } else { Twist2::ZERO };
-        if !matches!(self.goal, BaseGoal::Enabled | BaseGoal::Disabling) || self.held {
-            self.setpoint = Twist2::ZERO;
-            return;
-        }
-        self.setpoint = ramp_twist(self.setpoint, target, &self.s.limits, dt);
     }
 }
 
