@@ -28,17 +28,19 @@ use tandem_drivetrain::{
 use tandem_hal::base::MAX_WHEELS;
 use tandem_hal::{BaseLimits, BaseState, DriveStatus, MonoTime, Twist2};
 
+mod steps;
+mod user_sdo;
+
+use steps::{DEVICE_NAME, Step, configuration_steps};
+use user_sdo::UserSdo;
+
 use crate::cob::{self, Cob};
 use crate::config::{CanOpenBaseConfig, Settings};
 use crate::emcy::Emcy;
 use crate::error::CanOpenError;
 use crate::frame::{CanFrame, NodeId};
 use crate::nmt::{HeartbeatConsumer, Liveness, NmtCommand, NmtState, SyncProducer};
-use crate::pdo::{PdoConfig, PdoDirection, SdoWrite, TRANSMISSION_SYNC, mapping_entry};
 use crate::sdo::{SdoClient, SdoError, SdoOutcome, SdoStep};
-
-/// 0x1008 Manufacturer device name (CiA 301, visible string).
-const DEVICE_NAME: u16 = 0x1008;
 
 /// Where a drive's node is in its life, as the master sees it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -127,25 +129,6 @@ pub struct MasterStats {
     pub nodes_lost: u64,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Step {
-    ReadDeviceType,
-    ReadDeviceName,
-    ReadModeDisplay,
-    Write(SdoWrite, &'static str),
-}
-
-impl Step {
-    fn what(&self) -> &'static str {
-        match self {
-            Step::ReadDeviceType => "read 0x1000 device type",
-            Step::ReadDeviceName => "read 0x1008 device name",
-            Step::ReadModeDisplay => "read 0x6061 mode display",
-            Step::Write(_, what) => what,
-        }
-    }
-}
-
 #[derive(Debug)]
 struct Drive {
     wheel: usize,
@@ -171,13 +154,6 @@ struct Drive {
     user_in_flight: bool,
     /// The user's finished transfer.
     user_result: Option<Result<SdoOutcome, SdoError>>,
-}
-
-/// An SDO transfer asked for through [`Master::sdo_upload`] or [`Master::sdo_download`].
-#[derive(Clone, Debug, PartialEq, Eq)]
-enum UserSdo {
-    Upload(u16, u8),
-    Download(u16, u8, Vec<u8>),
 }
 
 impl Drive {
@@ -456,77 +432,6 @@ impl Master {
             fault_resets: core.fault_resets,
             configurations: d.configurations,
         })
-    }
-
-    /// Queues an SDO read of `index:sub` from the drive of `wheel`; it runs once the drive is
-    /// started and its SDO client is free, and [`take_sdo_result`](Master::take_sdo_result)
-    /// hands out the outcome.
-    ///
-    /// # Errors
-    /// [`CanOpenError::NotReady`] for an unknown wheel or while another user transfer of
-    /// that wheel is queued or running.
-    pub fn sdo_upload(&mut self, wheel: usize, index: u16, sub: u8) -> Result<(), CanOpenError> {
-        self.queue_user_sdo(wheel, UserSdo::Upload(index, sub))
-    }
-
-    /// Queues an SDO write of `data` (little-endian for numbers; segmented beyond 4 bytes) to
-    /// `index:sub` of the drive of `wheel`, as [`sdo_upload`](Master::sdo_upload).
-    ///
-    /// # Errors
-    /// As [`sdo_upload`](Master::sdo_upload).
-    pub fn sdo_download(
-        &mut self,
-        wheel: usize,
-        index: u16,
-        sub: u8,
-        data: &[u8],
-    ) -> Result<(), CanOpenError> {
-        self.queue_user_sdo(wheel, UserSdo::Download(index, sub, data.to_vec()))
-    }
-
-    /// The outcome of the user transfer of `wheel`, once it has ended.
-    pub fn take_sdo_result(&mut self, wheel: usize) -> Option<Result<SdoOutcome, SdoError>> {
-        self.drives.get_mut(wheel)?.user_result.take()
-    }
-
-    fn queue_user_sdo(&mut self, wheel: usize, request: UserSdo) -> Result<(), CanOpenError> {
-        let d = self.drives.get_mut(wheel).ok_or(CanOpenError::NotReady {
-            command: "sdo",
-            reason: "no such wheel",
-        })?;
-        if d.user_request.is_some() || d.user_in_flight {
-            return Err(CanOpenError::NotReady {
-                command: "sdo",
-                reason: "a transfer of this wheel is queued or running",
-            });
-        }
-        d.user_request = Some(request);
-        d.user_result = None;
-        Ok(())
-    }
-
-    /// Starts a queued user transfer when the drive is started and its client is free.
-    fn issue_user_sdo(&mut self, i: usize, now: MonoTime, out: &mut impl FnMut(CanFrame)) {
-        let Some(d) = self.drives.get_mut(i) else {
-            return;
-        };
-        if !d.exchanging() || !d.sdo.is_idle() {
-            return;
-        }
-        let Some(request) = d.user_request.take() else {
-            return;
-        };
-        let started = match &request {
-            UserSdo::Upload(index, sub) => d.sdo.upload(*index, *sub, now),
-            UserSdo::Download(index, sub, data) => d.sdo.download(*index, *sub, data, now),
-        };
-        match started {
-            Ok(frame) => {
-                d.user_in_flight = true;
-                out(frame);
-            }
-            Err(e) => d.user_result = Some(Err(e)),
-        }
     }
 
     /// How many drives.
@@ -900,67 +805,4 @@ enum Incoming {
     Tpdo1,
     Tpdo2,
     Emcy,
-}
-
-/// The configuration of one drive, in order (see the module documentation).
-fn configuration_steps(
-    s: &Settings,
-    node: NodeId,
-    quick_stop: u32,
-) -> Result<Vec<Step>, CanOpenError> {
-    let pdo = |direction, n, entries: &[u32]| {
-        PdoConfig::new(direction, n, node, TRANSMISSION_SYNC, entries)
-            .map_err(|e| CanOpenError::Config(tandem_hal::InvalidConfig::new("nodes", e)))
-    };
-    let rpdo1 = pdo(PdoDirection::Receive, 1, &tandem_cia402::CsvRxPdo::MAPPING)?;
-    let tpdo1 = pdo(
-        PdoDirection::Transmit,
-        1,
-        &[
-            mapping_entry(obj::STATUSWORD, 0, 16),
-            mapping_entry(obj::VELOCITY_ACTUAL, 0, 32),
-        ],
-    )?;
-    let tpdo2 = pdo(
-        PdoDirection::Transmit,
-        2,
-        &[
-            mapping_entry(obj::POSITION_ACTUAL, 0, 32),
-            mapping_entry(obj::ERROR_CODE, 0, 16),
-        ],
-    )?;
-    let mut steps = vec![
-        Step::ReadDeviceType,
-        Step::ReadDeviceName,
-        Step::Write(
-            SdoWrite::u16(obj::HEARTBEAT_PRODUCER, 0, s.heartbeat_ms),
-            "write 0x1017 heartbeat period",
-        ),
-        Step::Write(
-            SdoWrite::i8(
-                obj::MODES_OF_OPERATION,
-                0,
-                ModeOfOperation::CyclicSynchronousVelocity.raw(),
-            ),
-            "write 0x6060 mode 9 (CSV)",
-        ),
-        Step::ReadModeDisplay,
-        Step::Write(
-            SdoWrite::u32(obj::QUICK_STOP_DECELERATION, 0, quick_stop),
-            "write 0x6085 quick-stop deceleration",
-        ),
-    ];
-    for (config, what) in [
-        (rpdo1, "map RPDO1 {0x6040, 0x60FF}"),
-        (tpdo1, "map TPDO1 {0x6041, 0x606C}"),
-        (tpdo2, "map TPDO2 {0x6064, 0x603F}"),
-    ] {
-        steps.extend(
-            config
-                .remap_writes()
-                .into_iter()
-                .map(|w| Step::Write(w, what)),
-        );
-    }
-    Ok(steps)
 }
