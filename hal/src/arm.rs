@@ -13,7 +13,7 @@
 //! # For implementors
 //! A target outside [`JointLimits`] is refused with `LimitExceeded`; a target far from the
 //! present position is approached at no more than `max_velocity` per joint (the driver or the
-//! device limits the step). Run [`contract::joint_arm`](crate::contract::joint_arm).
+//! device limits the step). Run `contract::joint_arm` (feature `contract`).
 //!
 //! # For users
 //! ```

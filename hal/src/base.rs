@@ -16,7 +16,7 @@
 //! # For implementors
 //! A twist beyond [`BaseLimits`] is refused with `LimitExceeded` and the previous command stays.
 //! Accelerations are limited by the device: the measured twist never changes faster than
-//! [`BaseLimits`] allow. Run [`contract::omni_base`](crate::contract::omni_base).
+//! [`BaseLimits`] allow. Run `contract::omni_base` (feature `contract`).
 //!
 //! # For users
 //! ```

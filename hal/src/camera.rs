@@ -17,7 +17,7 @@
 //! # For implementors
 //! A velocity beyond [`CameraLimits`] is refused with `LimitExceeded`, a non-finite one with
 //! `Rejected`; the previous command stays. Each driver runs its own keep-alive (the AR.Drone
-//! needs commands at 30 Hz). Run [`contract::flying_camera`](crate::contract::flying_camera).
+//! needs commands at 30 Hz). Run `contract::flying_camera` (feature `contract`).
 //!
 //! # For users
 //! ```

@@ -10,7 +10,7 @@
 //! force not yet sent. A force beyond [`HapticInfo::max_force`] is refused with
 //! [`ErrorKind::LimitExceeded`](crate::ErrorKind::LimitExceeded) and a non-finite one with
 //! [`ErrorKind::Rejected`](crate::ErrorKind::Rejected); in both cases the previous force stays.
-//! Run [`contract::haptic_device`](crate::contract::haptic_device) against the driver.
+//! Run `contract::haptic_device` (feature `contract`) against the driver.
 //!
 //! # For users
 //! ```

@@ -5,6 +5,7 @@ pub mod arm;
 pub mod base;
 pub mod camera;
 pub mod config;
+#[cfg(feature = "contract")]
 pub mod contract;
 pub mod error;
 pub mod haptic;
