@@ -1,4 +1,4 @@
-//! The AR.Drone driver against the emulator over loopback UDP and TCP (issue 5): both on one
+//! The AR.Drone driver against the emulator over loopback UDP and TCP: both on one
 //! manual clock, pumped in lockstep, so watchdogs and timeouts are exact and nothing waits on
 //! the wall clock.
 #![allow(

@@ -1,4 +1,4 @@
-//! The FRI remote against the KRC emulator over loopback UDP (issue 6), both on one manual
+//! The FRI remote against the KRC emulator over loopback UDP, both on one manual
 //! clock at a 1 ms cycle: the KRC sends a measurement, the remote answers it, the KRC reads
 //! the answer at its next cycle, as on the wire, with no wall clock anywhere.
 #![allow(
