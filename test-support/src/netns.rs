@@ -130,7 +130,11 @@ impl NetnsError {
     pub fn is_unavailable(&self) -> bool {
         match self {
             NetnsError::Forbidden { .. } => true,
-            NetnsError::Spawn { source, .. } => source.kind() == io::ErrorKind::NotFound,
+            // Not installed, or not runnable by this user.
+            NetnsError::Spawn { source, .. } => matches!(
+                source.kind(),
+                io::ErrorKind::NotFound | io::ErrorKind::PermissionDenied
+            ),
             NetnsError::Command { .. }
             | NetnsError::NotUp { .. }
             | NetnsError::NamesExhausted { .. } => false,
