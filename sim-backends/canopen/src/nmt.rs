@@ -1,0 +1,82 @@
+//! The NMT slave and the heartbeat producer (`docs/protocols/canopen.md` §2.2).
+
+use core::time::Duration;
+
+use tandem_hal::MonoTime;
+
+use tandem_canopen::frame::CanFrame;
+use tandem_canopen::nmt::{NmtCommand, NmtRequest, NmtState};
+
+use crate::node::DriveNode;
+
+impl DriveNode {
+    pub(crate) fn boot(&mut self, now: MonoTime) {
+        self.nmt = Some(NmtState::PreOperational);
+        self.push(NmtState::BootUp.heartbeat(self.node));
+        self.stats.boot_ups += 1;
+        self.next_heartbeat = self.heartbeat_period().map(|p| now + p);
+    }
+
+    fn heartbeat_period(&self) -> Option<Duration> {
+        (self.heartbeat_ms > 0).then(|| Duration::from_millis(u64::from(self.heartbeat_ms)))
+    }
+
+    pub(crate) fn produce_heartbeat(&mut self, now: MonoTime) {
+        let (Some(state), Some(period)) = (self.nmt, self.heartbeat_period()) else {
+            return;
+        };
+        let next = *self.next_heartbeat.get_or_insert(now + period);
+        if now < next {
+            return;
+        }
+        // Late steps do not produce a burst: the schedule restarts from now.
+        self.next_heartbeat = Some(if now.saturating_duration_since(next) < period {
+            next + period
+        } else {
+            now + period
+        });
+        if !self.heartbeat_paused {
+            self.push(state.heartbeat(self.node));
+            self.stats.heartbeats += 1;
+        }
+    }
+
+    pub(crate) fn on_nmt(&mut self, frame: &CanFrame, now: MonoTime) {
+        let Some(req) = NmtRequest::decode(frame.data()) else {
+            self.stats.malformed += 1;
+            return;
+        };
+        if !req.addresses(self.node) {
+            return;
+        }
+        let before = self.nmt;
+        match req.command {
+            NmtCommand::Start => self.nmt = Some(NmtState::Operational),
+            NmtCommand::Stop => self.nmt = Some(NmtState::Stopped),
+            NmtCommand::EnterPreOperational => self.nmt = Some(NmtState::PreOperational),
+            NmtCommand::ResetNode => {
+                self.reset_application();
+                self.boot(now);
+            }
+            NmtCommand::ResetCommunication => {
+                self.reset_communication();
+                self.boot(now);
+            }
+        }
+        if before == Some(NmtState::Operational)
+            && self.nmt != Some(NmtState::Operational)
+            && self.sm.operation_enabled()
+            && self.abort_connection_option == 2
+        {
+            // 0x6007 = 2: disable voltage.
+            self.controlword = 0;
+            self.sm.apply(0);
+        }
+        if self.nmt == Some(NmtState::Operational) && before != self.nmt {
+            for slot in &mut self.tpdo {
+                slot.syncs = 0;
+                slot.next_event = None;
+            }
+        }
+    }
+}

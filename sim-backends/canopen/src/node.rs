@@ -1,0 +1,373 @@
+//! The drive node without I/O: the CiA 402 state machine applied to the controlword, the wheel,
+//! faults and their EMCYs (`docs/protocols/canopen.md` §1.4, §2.4; `docs/protocols/cia402.md`
+//! §1.2, §1.6, §1.7), and the dispatch of received frames to the NMT slave, the SDO server and
+//! the PDO engine.
+
+use std::collections::VecDeque;
+
+use tandem_cia402::{DriveState, DriveStateMachine, ModeOfOperation, WheelModel};
+use tandem_hal::{InvalidConfig, MonoTime};
+
+use tandem_canopen::cob::Cob;
+use tandem_canopen::emcy::Emcy;
+use tandem_canopen::frame::{CanFrame, NodeId};
+use tandem_canopen::nmt::NmtState;
+
+use crate::config::DriveEmulatorConfig;
+use crate::pdo::{PdoSlot, default_pdos};
+use crate::sdo_server::ServerTransfer;
+
+/// Error register bits set by an injected fault: generic (bit 0) and device profile (bit 5).
+const FAULT_REGISTER: u8 = 0x21;
+
+/// Counters of an emulated node.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[non_exhaustive]
+pub struct EmulatorStats {
+    /// Frames received (every frame on the bus, for this node or not).
+    pub received: u64,
+    /// Frames sent.
+    pub sent: u64,
+    /// Malformed frames ignored (see the crate documentation).
+    pub malformed: u64,
+    /// SDO requests received in pre-operational or operational (answered with a response or
+    /// an abort, except the client's own aborts).
+    pub sdo_requests: u64,
+    /// SDO aborts sent.
+    pub sdo_aborts: u64,
+    /// SYNCs received in operational.
+    pub syncs: u64,
+    /// RPDOs accepted.
+    pub rpdos: u64,
+    /// TPDOs sent.
+    pub tpdos: u64,
+    /// EMCYs sent.
+    pub emcys: u64,
+    /// Heartbeats sent (boot-up messages not counted).
+    pub heartbeats: u64,
+    /// Boot-up messages sent.
+    pub boot_ups: u64,
+}
+
+/// An emulated CiA 402 drive without I/O: feed it frames and the time, take the frames it
+/// sends (see the crate documentation for what it models).
+#[derive(Clone, Debug)]
+pub struct DriveNode {
+    pub(crate) config: DriveEmulatorConfig,
+    pub(crate) node: NodeId,
+    /// `None` until the boot-up message went out.
+    pub(crate) nmt: Option<NmtState>,
+    pub(crate) heartbeat_ms: u16,
+    pub(crate) next_heartbeat: Option<MonoTime>,
+    pub(crate) heartbeat_paused: bool,
+    pub(crate) offline: bool,
+    pub(crate) fault_persistent: bool,
+    pub(crate) rpdo: [PdoSlot; 4],
+    pub(crate) tpdo: [PdoSlot; 4],
+    pub(crate) sm: DriveStateMachine,
+    pub(crate) controlword: u16,
+    pub(crate) target_velocity: i32,
+    pub(crate) mode: i8,
+    pub(crate) quick_stop_option: i16,
+    pub(crate) abort_connection_option: i16,
+    pub(crate) quick_stop_deceleration: u32,
+    pub(crate) max_speed: u32,
+    pub(crate) error_register: u8,
+    pub(crate) user_data: Vec<u8>,
+    /// The wheel (speed increments/s, position increments not wrapped; 0x6064 wraps it).
+    pub(crate) wheel: WheelModel,
+    pub(crate) last_step: Option<MonoTime>,
+    pub(crate) server: ServerTransfer,
+    pub(crate) outbox: VecDeque<CanFrame>,
+    pub(crate) stats: EmulatorStats,
+}
+
+impl DriveNode {
+    /// A node that boots on its first [`step`](DriveNode::advance).
+    ///
+    /// # Errors
+    /// [`InvalidConfig`] naming the bad key.
+    pub fn new(config: DriveEmulatorConfig) -> Result<Self, InvalidConfig> {
+        let node = config.validate()?;
+        let mut n = DriveNode {
+            node,
+            nmt: None,
+            heartbeat_ms: config.heartbeat_ms,
+            next_heartbeat: None,
+            heartbeat_paused: false,
+            offline: false,
+            fault_persistent: false,
+            rpdo: default_pdos(node, true),
+            tpdo: default_pdos(node, false),
+            sm: DriveStateMachine::new(),
+            controlword: 0,
+            target_velocity: 0,
+            mode: 0,
+            quick_stop_option: 6,
+            abort_connection_option: 2,
+            quick_stop_deceleration: config.quick_stop_deceleration,
+            max_speed: config.max_speed,
+            error_register: 0,
+            user_data: Vec::new(),
+            wheel: WheelModel::new(),
+            last_step: None,
+            server: ServerTransfer::Idle,
+            outbox: VecDeque::new(),
+            stats: EmulatorStats::default(),
+            config,
+        };
+        n.reset_application();
+        Ok(n)
+    }
+
+    // -----------------------------------------------------------------------------------
+    // Inspection and fault injection
+
+    /// The node id.
+    pub fn node(&self) -> NodeId {
+        self.node
+    }
+
+    /// The NMT state; `None` before the boot-up message.
+    pub fn nmt_state(&self) -> Option<NmtState> {
+        self.nmt
+    }
+
+    /// The CiA 402 state.
+    pub fn drive_state(&self) -> DriveState {
+        self.sm.state()
+    }
+
+    /// The statusword 0x6041.
+    pub fn statusword(&self) -> u16 {
+        self.sm.statusword()
+    }
+
+    /// The last controlword 0x6040 received.
+    pub fn controlword(&self) -> u16 {
+        self.controlword
+    }
+
+    /// The target velocity 0x60FF, increments/s.
+    pub fn target_velocity(&self) -> i32 {
+        self.target_velocity
+    }
+
+    /// The mode of operation 0x6060.
+    pub fn mode(&self) -> ModeOfOperation {
+        ModeOfOperation::from_raw(self.mode)
+    }
+
+    /// The wheel's speed, increments/s (unrounded).
+    pub fn velocity(&self) -> f64 {
+        self.wheel.velocity
+    }
+
+    /// The wheel's position, increments (unrounded, not wrapped).
+    pub fn position(&self) -> f64 {
+        self.wheel.position
+    }
+
+    /// The heartbeat period 0x1017, ms.
+    pub fn heartbeat_ms(&self) -> u16 {
+        self.heartbeat_ms
+    }
+
+    /// The error code 0x603F.
+    pub fn error_code(&self) -> u16 {
+        self.sm.error_code()
+    }
+
+    /// The counters.
+    pub fn stats(&self) -> EmulatorStats {
+        self.stats
+    }
+
+    /// The mapping entries of RPDO `n` (1..=4) and whether it is valid; `None` for another n.
+    pub fn rpdo_mapping(&self, n: usize) -> Option<(bool, Vec<u32>)> {
+        let slot = self.rpdo.get(n.checked_sub(1)?)?;
+        Some((slot.valid(), slot.entries().to_vec()))
+    }
+
+    /// The mapping entries of TPDO `n` (1..=4) and whether it is valid; `None` for another n.
+    pub fn tpdo_mapping(&self, n: usize) -> Option<(bool, Vec<u32>)> {
+        let slot = self.tpdo.get(n.checked_sub(1)?)?;
+        Some((slot.valid(), slot.entries().to_vec()))
+    }
+
+    /// The transmission type of TPDO `n` (1..=4).
+    pub fn tpdo_transmission_type(&self, n: usize) -> Option<u8> {
+        Some(self.tpdo.get(n.checked_sub(1)?)?.transmission_type)
+    }
+
+    /// A drive fault with CiA 402 error `code` (0x603F): fault reaction active, then fault;
+    /// the EMCY goes out on the next step. Ignored while already faulted.
+    pub fn inject_fault(&mut self, code: u16) {
+        if self.sm.state().is_fault() {
+            return;
+        }
+        self.sm.inject_fault(code);
+        self.error_register = FAULT_REGISTER;
+        let emcy = Emcy {
+            code,
+            register: self.error_register,
+            manufacturer: [0; 5],
+        };
+        self.push(emcy.frame(self.node));
+        self.stats.emcys += 1;
+    }
+
+    /// Makes faults persistent (`true`): a fault reset finds the cause still there and the
+    /// drive faults again at once with the same code (no EMCY), as a drive with a lasting
+    /// hardware fault does.
+    pub fn set_fault_persistent(&mut self, persistent: bool) {
+        self.fault_persistent = persistent;
+    }
+
+    /// Stops (`true`) or resumes the heartbeat, everything else unchanged.
+    pub fn pause_heartbeat(&mut self, paused: bool) {
+        self.heartbeat_paused = paused;
+    }
+
+    /// Takes the node off the bus (`true`): it neither reads nor sends, as with a pulled
+    /// cable; the wheel's physics go on. Back on the bus (`false`) it carries on where it was.
+    pub fn set_offline(&mut self, offline: bool) {
+        self.offline = offline;
+        if offline {
+            self.outbox.clear();
+        }
+    }
+
+    /// A power cycle: every object back to its default, the drive state machine new, and a
+    /// boot-up message on the next step. The wheel keeps its motion and brakes.
+    pub fn power_cycle(&mut self) {
+        self.reset_application();
+        self.nmt = None;
+    }
+
+    // -----------------------------------------------------------------------------------
+    // The cycle
+
+    /// Moves to `now`: boots if it has not, and integrates the wheel. Call before feeding
+    /// the frames received at `now`.
+    pub fn advance(&mut self, now: MonoTime) {
+        if self.nmt.is_none() {
+            self.boot(now);
+        }
+        let dt = self.last_step.map_or(0.0, |last| {
+            now.saturating_duration_since(last).as_secs_f64()
+        });
+        self.last_step = Some(now);
+        self.integrate(dt);
+    }
+
+    /// Takes one received frame.
+    pub fn handle(&mut self, frame: &CanFrame, now: MonoTime) {
+        if self.offline {
+            return;
+        }
+        self.stats.received += 1;
+        match Cob::classify(frame.id()) {
+            Cob::Nmt => self.on_nmt(frame, now),
+            Cob::Sync => self.on_sync(frame),
+            Cob::SdoRequest(n) if n == self.node => self.on_sdo(frame, now),
+            _ => self.on_maybe_rpdo(frame),
+        }
+    }
+
+    /// Ends the step at `now`: the drive cycle (the state machine on the current
+    /// controlword), the heartbeat and the event-timer TPDOs.
+    pub fn finish(&mut self, now: MonoTime) {
+        self.drive_cycle();
+        if self.offline {
+            return;
+        }
+        self.produce_heartbeat(now);
+        if self.nmt == Some(NmtState::Operational) {
+            for i in 0..self.tpdo.len() {
+                self.event_tpdo(i, now);
+            }
+        }
+    }
+
+    /// The next frame the node sends.
+    pub fn pop_output(&mut self) -> Option<CanFrame> {
+        let frame = self.outbox.pop_front();
+        if frame.is_some() {
+            self.stats.sent += 1;
+        }
+        frame
+    }
+
+    /// One whole step with the frames given: [`advance`](Self::advance), every frame,
+    /// [`finish`](Self::finish); the frames it sends go to `out`.
+    pub fn step_with(
+        &mut self,
+        frames: &[CanFrame],
+        now: MonoTime,
+        out: &mut impl FnMut(CanFrame),
+    ) {
+        self.advance(now);
+        for f in frames {
+            self.handle(f, now);
+        }
+        self.finish(now);
+        while let Some(f) = self.pop_output() {
+            out(f);
+        }
+    }
+
+    pub(crate) fn push(&mut self, frame: CanFrame) {
+        if !self.offline {
+            self.outbox.push_back(frame);
+        }
+    }
+
+    pub(crate) fn send_error_reset(&mut self) {
+        self.error_register = 0;
+        self.push(Emcy::default().frame(self.node));
+        self.stats.emcys += 1;
+    }
+
+    /// The state machine on the current controlword; the EMCY "error reset" when a fault
+    /// was reset.
+    pub(crate) fn drive_cycle(&mut self) {
+        let was_fault = self.sm.state().is_fault();
+        let code = self.sm.error_code();
+        self.sm.apply(self.controlword);
+        if was_fault && !self.sm.state().is_fault() {
+            if self.fault_persistent {
+                // The cause is still there: the drive faults again at once.
+                self.sm.inject_fault(code);
+            } else {
+                self.send_error_reset();
+            }
+        }
+    }
+
+    fn integrate(&mut self, dt: f64) {
+        if dt <= 0.0 {
+            return;
+        }
+        let max = f64::from(self.max_speed);
+        let csv = self.mode == ModeOfOperation::CyclicSynchronousVelocity.raw();
+        let (target, rate) = if self.sm.operation_enabled() && csv {
+            (
+                f64::from(self.target_velocity).clamp(-max, max),
+                self.config.max_acceleration,
+            )
+        } else {
+            (0.0, f64::from(self.quick_stop_deceleration))
+        };
+        self.wheel.step(dt, target, rate);
+    }
+
+    pub(crate) fn position_counts(&self) -> i32 {
+        // 0x6064 wraps like a 32-bit counter.
+        self.wheel.position_counts()
+    }
+
+    pub(crate) fn velocity_counts(&self) -> i32 {
+        self.wheel.velocity_counts()
+    }
+}
