@@ -215,7 +215,7 @@ fn emulate(bind: SocketAddr, list: &str, run_for: Option<f64>) -> anyhow::Result
     let mut drives = Vec::new();
     for id in &ids {
         drives.push(
-            CanOpenDriveEmulator::new(hub.endpoint(), DriveEmulatorConfig::new(*id))
+            CanOpenDriveEmulator::bind(hub.endpoint(), DriveEmulatorConfig::new(*id))
                 .map_err(|e| anyhow::anyhow!("node {id}: {e}"))?,
         );
     }

@@ -165,7 +165,7 @@ impl Bus for CanOpen {
             .nodes
             .iter()
             .map(|&n| {
-                CanOpenDriveEmulator::new(hub.endpoint(), DriveEmulatorConfig::new(n)).unwrap()
+                CanOpenDriveEmulator::bind(hub.endpoint(), DriveEmulatorConfig::new(n)).unwrap()
             })
             .collect();
         let mut bus = CanOpen {

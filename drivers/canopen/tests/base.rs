@@ -47,7 +47,7 @@ impl Rig {
             .nodes
             .iter()
             .map(|&n| {
-                CanOpenDriveEmulator::new(hub.endpoint(), DriveEmulatorConfig::new(n)).unwrap()
+                CanOpenDriveEmulator::bind(hub.endpoint(), DriveEmulatorConfig::new(n)).unwrap()
             })
             .collect();
         Rig {

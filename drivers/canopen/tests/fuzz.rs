@@ -141,7 +141,7 @@ proptest! {
         let mut drives: Vec<_> = config
             .nodes
             .iter()
-            .map(|&n| CanOpenDriveEmulator::new(hub.endpoint(), DriveEmulatorConfig::new(n)).unwrap())
+            .map(|&n| CanOpenDriveEmulator::bind(hub.endpoint(), DriveEmulatorConfig::new(n)).unwrap())
             .collect();
         // Ids the drives and the master own are left out: NMT, SYNC, and everything of
         // nodes 1..=3.

@@ -19,7 +19,7 @@ fn the_scan_finds_each_drive_with_its_identity_and_name() {
     let mut drives: Vec<_> = [3u8, 5, 9]
         .into_iter()
         .map(|node| {
-            CanOpenDriveEmulator::new(hub.endpoint(), DriveEmulatorConfig::new(node)).unwrap()
+            CanOpenDriveEmulator::bind(hub.endpoint(), DriveEmulatorConfig::new(node)).unwrap()
         })
         .collect();
     let clock = ManualClock::new();
@@ -114,7 +114,7 @@ fn stepped(nodes: &[u8]) -> SteppedBus {
         drives: nodes
             .iter()
             .map(|&n| {
-                CanOpenDriveEmulator::new(hub.endpoint(), DriveEmulatorConfig::new(n)).unwrap()
+                CanOpenDriveEmulator::bind(hub.endpoint(), DriveEmulatorConfig::new(n)).unwrap()
             })
             .collect(),
         clock: ManualClock::new(),

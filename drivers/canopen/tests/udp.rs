@@ -32,7 +32,7 @@ fn drives_on_udp(config: &CanOpenBaseConfig) -> (UdpBus, Vec<CanOpenDriveEmulato
         .map(|&n| {
             let bus = UdpBus::with_peers(loopback(), &[master_addr]).unwrap();
             master_bus.add_peer(bus.local_addr().unwrap());
-            CanOpenDriveEmulator::new(bus, DriveEmulatorConfig::new(n)).unwrap()
+            CanOpenDriveEmulator::bind(bus, DriveEmulatorConfig::new(n)).unwrap()
         })
         .collect();
     (master_bus, drives)

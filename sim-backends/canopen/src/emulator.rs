@@ -22,7 +22,7 @@ impl<B: CanBus> CanOpenDriveEmulator<B> {
     ///
     /// # Errors
     /// [`InvalidConfig`] naming the bad key.
-    pub fn new(bus: B, config: DriveEmulatorConfig) -> Result<Self, InvalidConfig> {
+    pub fn bind(bus: B, config: DriveEmulatorConfig) -> Result<Self, InvalidConfig> {
         Ok(CanOpenDriveEmulator {
             node: DriveNode::new(config)?,
             bus,
