@@ -172,17 +172,17 @@ fn jog(args: &JogArgs) -> anyhow::Result<()> {
     }
     if let Some(iface) = &args.can {
         let bus = SocketCanBus::open(iface)?;
-        let mut base = CanOpenBase::new(bus, clock, &rig.base.canopen)?;
+        let mut base = CanOpenBase::connect(bus, clock, &rig.base.canopen)?;
         return drive(&mut base, args, hold, first_hold, limit, |b| {
-            b.poll().map_err(anyhow::Error::from)
+            b.pump().map_err(anyhow::Error::from)
         });
     }
     if let Some(peer) = args.udp_peer {
         let bus = UdpBus::with_peers("0.0.0.0:0".parse()?, &[peer])?;
         let config: CanOpenBaseConfig = rig.base.canopen.clone();
-        let mut base = CanOpenBase::new(bus, clock, &config)?;
+        let mut base = CanOpenBase::connect(bus, clock, &config)?;
         return drive(&mut base, args, hold, first_hold, limit, |b| {
-            b.poll().map_err(anyhow::Error::from)
+            b.pump().map_err(anyhow::Error::from)
         });
     }
     let sim_config: SimBaseConfig = rig.base.sim.clone();

@@ -282,7 +282,7 @@ impl RemoteArgs {
         let config = self.remote_config()?;
         let limit = duration(self.run_for, "--for")?;
         let every = duration(Some(self.every), "--every")?.unwrap_or(Duration::from_millis(500));
-        let remote = FriRemote::bind(&config, MonotonicClock::new())?.spawn()?;
+        let remote = FriRemote::connect(&config, MonotonicClock::new())?.spawn()?;
         eprintln!(
             "FRI remote on {}, waiting for the KRC at {} (KRL: friOpen)",
             remote.local_addr(),

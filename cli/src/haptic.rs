@@ -240,7 +240,7 @@ fn check(
             if let Some(f) = firmware {
                 c.firmware = f;
             }
-            let falcon = Falcon::open(&c, clock).with_context(|| format!("opening {place}"))?;
+            let falcon = Falcon::connect(&c, clock).with_context(|| format!("opening {place}"))?;
             eprintln!("{:?}", falcon.bring_up_report());
             let mut handle = falcon.spawn()?;
             check_loop(&mut handle, options)
@@ -360,7 +360,7 @@ fn emulate(device: EmulatedDevice, limit: Option<Duration>) -> anyhow::Result<()
                 std::env::temp_dir().join(format!("tandem-falcon-{}.bin", std::process::id()));
             std::fs::write(&path, &firmware)
                 .with_context(|| format!("writing {}", path.display()))?;
-            let emulator = FalconEmulator::start(FalconEmulatorConfig::new(firmware))?;
+            let emulator = FalconEmulator::bind(FalconEmulatorConfig::new(firmware))?;
             eprintln!(
                 "Falcon emulator on {} (tandem haptic check --device falcon:{} --firmware {})",
                 emulator.path(),
@@ -372,7 +372,7 @@ fn emulate(device: EmulatedDevice, limit: Option<Duration>) -> anyhow::Result<()
             let _ = std::fs::remove_file(&path);
         }
         EmulatedDevice::Haply => {
-            let emulator = HaplyServiceEmulator::start(HaplyEmulatorConfig::default())?;
+            let emulator = HaplyServiceEmulator::bind(HaplyEmulatorConfig::default())?;
             eprintln!(
                 "Haply service emulator on {} (tandem haptic check --device haply:{})",
                 emulator.url(),
@@ -385,7 +385,7 @@ fn emulate(device: EmulatedDevice, limit: Option<Duration>) -> anyhow::Result<()
                 auto_publish: true,
                 ..MockRosbridgeConfig::default()
             };
-            let mock = MockRosbridge::start(config, MonotonicClock::new())?;
+            let mock = MockRosbridge::bind(config, MonotonicClock::new())?;
             eprintln!(
                 "rosbridge emulator on {} (tandem haptic check --device rosbridge:{})",
                 mock.url(),

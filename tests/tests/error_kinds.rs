@@ -75,7 +75,7 @@ fn ardrone() {
     config.bind = LOCALHOST;
 
     let mut bad = config.clone();
-    bad.navdata_timeout = -1.0;
+    bad.stale_after = -1.0;
     let e = ArDrone::connect(&bad, ManualClock::new()).err().unwrap();
     assert!(matches!(e, ArDroneError::Config(_)), "{e:?}");
     bad_config("ardrone", &e);
@@ -96,7 +96,7 @@ fn ardrone() {
     };
     let len = navdata::encode(&first, &mut packet).unwrap();
     assert!(session.handle_navdata(&packet[..len], t0).unwrap());
-    let late = t0 + Duration::from_secs_f64(config.navdata_timeout) + Duration::from_millis(1);
+    let late = t0 + Duration::from_secs_f64(config.stale_after) + Duration::from_millis(1);
     let e = session.state(late).unwrap_err();
     assert!(matches!(e, ArDroneError::Stale { .. }), "{e:?}");
     timeout("ardrone", &e);
@@ -116,15 +116,17 @@ fn fri() {
     config.krc_address = LOCALHOST;
 
     let mut bad = config.clone();
-    bad.timeout = -1.0;
-    let e = FriRemote::bind(&bad, ManualClock::new()).err().unwrap();
+    bad.stale_after = -1.0;
+    let e = FriRemote::connect(&bad, ManualClock::new()).err().unwrap();
     assert!(matches!(e, FriError::Config(_)), "{e:?}");
     bad_config("fri", &e);
 
     let (_taken, port) = taken_udp_port();
     let mut in_use = config;
     in_use.port = port;
-    let e = FriRemote::bind(&in_use, ManualClock::new()).err().unwrap();
+    let e = FriRemote::connect(&in_use, ManualClock::new())
+        .err()
+        .unwrap();
     assert!(matches!(e, FriError::Io { .. }), "{e:?}");
     io_failure("fri", &e);
 
@@ -140,12 +142,12 @@ fn fri() {
 #[test]
 fn canopen() {
     use tandem_canopen::{
-        BusError, CanOpenBaseConfig, CanOpenError, Master, NodeId, SdoClient, SdoError, UdpBus,
+        BusError, CanOpenBaseConfig, CanOpenError, NodeId, SdoClient, SdoError, Session, UdpBus,
     };
 
     let mut bad = CanOpenBaseConfig::default();
     bad.sdo_timeout = -1.0;
-    let e = Master::new(&bad).err().unwrap();
+    let e = Session::new(&bad).err().unwrap();
     assert!(matches!(e, CanOpenError::Config(_)), "{e:?}");
     bad_config("canopen", &e);
 
@@ -232,7 +234,7 @@ fn falcon() {
 
     let mut bad = FalconConfig::default();
     bad.max_force = -1.0;
-    let e = Falcon::open(&bad, ManualClock::new()).err().unwrap();
+    let e = Falcon::connect(&bad, ManualClock::new()).err().unwrap();
     assert!(matches!(e, FalconError::Config(_)), "{e:?}");
     bad_config("falcon", &e);
 
@@ -240,7 +242,7 @@ fn falcon() {
     let mut no_port = FalconConfig::default();
     no_port.port = "/nonexistent/tandem-falcon".into();
     no_port.firmware = concat!(env!("CARGO_MANIFEST_DIR"), "/Cargo.toml").into();
-    let e = Falcon::open(&no_port, ManualClock::new()).err().unwrap();
+    let e = Falcon::connect(&no_port, ManualClock::new()).err().unwrap();
     assert!(matches!(e, FalconError::Open { .. }), "{e:?}");
     io_failure("falcon", &e);
 

@@ -45,7 +45,7 @@ impl Loopback {
         remote_config.bind = LOCALHOST;
         remote_config.port = 0;
         remote_config.krc_port = krc.local_addr().port();
-        let remote = FriRemote::bind(&remote_config, clock.clone()).unwrap();
+        let remote = FriRemote::connect(&remote_config, clock.clone()).unwrap();
         krc.set_remote(remote.local_addr().unwrap());
         Loopback { clock, krc, remote }
     }

@@ -160,7 +160,7 @@ impl Bus for CanOpen {
         let config = CanOpenBaseConfig::default();
         let hub = MemBus::new();
         let clock = ManualClock::new();
-        let base = CanOpenBase::new(hub.endpoint(), clock.clone(), &config).unwrap();
+        let base = CanOpenBase::connect(hub.endpoint(), clock.clone(), &config).unwrap();
         let drives = config
             .nodes
             .iter()
@@ -175,7 +175,7 @@ impl Bus for CanOpen {
             _hub: hub,
         };
         for _ in 0..500 {
-            if bus.base.master().all_operational() {
+            if bus.base.session().all_operational() {
                 // One more SYNC cycle, so that every drive's TPDOs have reached the core.
                 bus.run(Duration::from_millis(20));
                 return bus;
@@ -187,7 +187,7 @@ impl Bus for CanOpen {
 
     fn step(&mut self) {
         self.clock.advance(STEP);
-        self.base.poll().unwrap();
+        self.base.pump().unwrap();
         let now = self.clock.now();
         for d in &mut self.drives {
             d.step(now).unwrap();

@@ -38,7 +38,7 @@ pub struct ArDroneConfig {
     pub command_period: f64,
     /// Navdata silence after which the link counts as lost and the driver reconnects, s
     /// (default 0.5; the demo stream runs at 15 Hz).
-    pub navdata_timeout: f64,
+    pub stale_after: f64,
     /// Period of the navdata wake-up while nothing arrives, s (default 0.2; node-ar-drone
     /// uses 0.1, the SDK 1.0).
     pub wakeup_period: f64,
@@ -104,7 +104,7 @@ impl Default for ArDroneConfig {
             bind: IpAddr::V4(Ipv4Addr::UNSPECIFIED),
             local_navdata_port: 0,
             command_period: 0.03,
-            navdata_timeout: 0.5,
+            stale_after: 0.5,
             wakeup_period: 0.2,
             ack_timeout: 0.5,
             config_attempts: 3,
@@ -145,7 +145,7 @@ impl ArDroneConfig {
     /// The first [`InvalidConfig`], naming the key.
     pub fn validate(&self) -> Result<(), InvalidConfig> {
         in_range("command_period", self.command_period, 0.005, 0.045)?;
-        in_range("navdata_timeout", self.navdata_timeout, 0.1, 10.0)?;
+        in_range("stale_after", self.stale_after, 0.1, 10.0)?;
         in_range("wakeup_period", self.wakeup_period, 0.01, 5.0)?;
         in_range("ack_timeout", self.ack_timeout, 0.05, 10.0)?;
         if self.config_attempts == 0 {

@@ -36,7 +36,7 @@ pub enum ArDroneError {
     Stale {
         /// Time since the last accepted navdata.
         silent: Duration,
-        /// The configured `navdata_timeout`.
+        /// The configured `stale_after`.
         limit: Duration,
     },
     /// The command value was refused before it was sent.

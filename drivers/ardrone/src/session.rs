@@ -12,7 +12,7 @@
 //! - 2.7: `COMWDG` when navdata shows the watchdog bit (30), and the navdata sequence tracking
 //!   reset then.
 //! - 3.1: the wake-up until navdata flows; `general:navdata_demo` out of bootstrap; packets
-//!   accepted only with a sequence above the last; silence beyond `navdata_timeout` is a lost
+//!   accepted only with a sequence above the last; silence beyond `stale_after` is a lost
 //!   link, and the whole handshake starts again.
 
 use std::collections::VecDeque;
@@ -180,7 +180,7 @@ pub struct Session {
     limits: CameraLimits,
     camera_mount: Isometry3<f64>,
     period: Duration,
-    navdata_timeout: Duration,
+    stale_after: Duration,
     started: MonoTime,
 
     next_seq: u32,
@@ -227,7 +227,7 @@ impl Session {
             limits: config.limits(),
             camera_mount: config.camera_mount(),
             period: ArDroneConfig::seconds(config.command_period),
-            navdata_timeout: ArDroneConfig::seconds(config.navdata_timeout),
+            stale_after: ArDroneConfig::seconds(config.stale_after),
             started: now,
             next_seq: 1,
             next_tick: now,
@@ -405,7 +405,7 @@ impl Session {
 
     fn is_fresh(&self, now: MonoTime) -> bool {
         self.navdata_age(now)
-            .is_some_and(|age| age <= self.navdata_timeout)
+            .is_some_and(|age| age <= self.stale_after)
     }
 
     fn link_error(&self, now: MonoTime) -> Option<ArDroneError> {
@@ -414,9 +414,9 @@ impl Session {
                 address: core::net::SocketAddr::new(self.config.address, self.config.navdata_port),
                 waited: now.saturating_duration_since(self.started),
             }),
-            Some(silent) if silent > self.navdata_timeout => Some(ArDroneError::Stale {
+            Some(silent) if silent > self.stale_after => Some(ArDroneError::Stale {
                 silent,
-                limit: self.navdata_timeout,
+                limit: self.stale_after,
             }),
             Some(_) => None,
         }
@@ -433,14 +433,14 @@ impl Session {
     }
 
     /// Checks the link at the start of a round of I/O, and returns whether it has just been
-    /// declared lost. It is lost when navdata has been silent beyond `navdata_timeout`, or when
+    /// declared lost. It is lost when navdata has been silent beyond `stale_after`, or when
     /// the caller itself has not been here for that long (a stalled process): then the navdata
     /// waiting in the socket is older than it looks, and the caller should discard it rather
     /// than hand it to [`handle_navdata`](Session::handle_navdata) as fresh.
     pub fn poll_link(&mut self, now: MonoTime) -> bool {
         let stalled = self
             .last_poll
-            .is_some_and(|t| now.saturating_duration_since(t) > self.navdata_timeout);
+            .is_some_and(|t| now.saturating_duration_since(t) > self.stale_after);
         self.last_poll = Some(now);
         if stalled {
             self.lose_link(now);
@@ -462,7 +462,7 @@ impl Session {
         true
     }
 
-    /// Detects a lost link: navdata silent beyond `navdata_timeout` starts the handshake
+    /// Detects a lost link: navdata silent beyond `stale_after` starts the handshake
     /// again (sequence back to 1, navdata tracking reset, start-up configuration again).
     fn check_link(&mut self, now: MonoTime) {
         if self.phase != LinkPhase::Connecting && !self.is_fresh(now) {

@@ -1,4 +1,4 @@
-//! The driver: the [`Master`] on a [`CanBus`] with an injected clock, as an [`OmniBase`].
+//! The driver: the [`Session`] on a [`CanBus`] with an injected clock, as an [`OmniBase`].
 
 use core::time::Duration;
 use std::sync::Arc;
@@ -15,24 +15,24 @@ use crate::bus::CanBus;
 use crate::config::CanOpenBaseConfig;
 use crate::error::CanOpenError;
 use crate::frame::CanFrame;
-use crate::master::{DriveInfo, Master, MasterStats};
+use crate::master::{DriveInfo, MasterStats, Session};
 use crate::sdo::{SdoError, SdoOutcome};
 
-/// Frames one [`poll`](CanOpenBase::poll) reads at most; the rest wait for the next poll (a
+/// Frames one [`pump`](CanOpenBase::pump) reads at most; the rest wait for the next pump (a
 /// babbling node must not stall the caller's loop).
-pub const MAX_FRAMES_PER_POLL: usize = 1024;
+pub const MAX_FRAMES_PER_PUMP: usize = 1024;
 
 /// The CANopen omni base: one CiA 402 drive per wheel on a CAN bus.
 ///
-/// Nothing happens between calls of [`poll`](CanOpenBase::poll): it reads every waiting
-/// frame, then runs the [`Master`] at the clock's time (configuration, timeouts, and every
+/// Nothing happens between calls of [`pump`](CanOpenBase::pump): it reads every waiting
+/// frame, then runs the [`Session`] at the clock's time (configuration, timeouts, and every
 /// `sync_period` the RPDOs and the SYNC). Call it at least every `sync_period` (10 ms by
 /// default) from the control loop. The [`OmniBase`] calls only record what to send; they
-/// never block and do no I/O. Or hand the base to [`spawn`](CanOpenBase::spawn), which polls
+/// never block and do no I/O. Or hand the base to [`spawn`](CanOpenBase::spawn), which pumps
 /// it on its own thread.
 #[derive(Debug)]
 pub struct CanOpenBase<B: CanBus, C: Clock = MonotonicClock> {
-    master: Master,
+    session: Session,
     bus: B,
     clock: C,
     outbox: Vec<CanFrame>,
@@ -48,14 +48,14 @@ fn bus_error<E: tandem_hal::Error>(operation: &'static str, e: E) -> CanOpenErro
 }
 
 impl<B: CanBus, C: Clock> CanOpenBase<B, C> {
-    /// A base on `bus` with the drives of `config`; the first [`poll`](CanOpenBase::poll)
+    /// A base on `bus` with the drives of `config`; the first [`pump`](CanOpenBase::pump)
     /// starts configuring them. Does not wait for the drives.
     ///
     /// # Errors
     /// [`CanOpenError::Config`] for a bad configuration.
-    pub fn new(bus: B, clock: C, config: &CanOpenBaseConfig) -> Result<Self, CanOpenError> {
+    pub fn connect(bus: B, clock: C, config: &CanOpenBaseConfig) -> Result<Self, CanOpenError> {
         Ok(CanOpenBase {
-            master: Master::new(config)?,
+            session: Session::new(config)?,
             bus,
             clock,
             outbox: Vec::with_capacity(64),
@@ -64,20 +64,20 @@ impl<B: CanBus, C: Clock> CanOpenBase<B, C> {
     }
 
     /// Does the pending I/O at the clock's time: receives every waiting frame (at most
-    /// [`MAX_FRAMES_PER_POLL`]), runs the master, sends what it produced. Never blocks; does
+    /// [`MAX_FRAMES_PER_PUMP`]), runs the session, sends what it produced. Never blocks; does
     /// not allocate once running.
     ///
     /// # Errors
     /// [`CanOpenError::Bus`] when the transport fails; [`state`](OmniBase::state) reports it
-    /// too until a poll succeeds.
-    pub fn poll(&mut self) -> Result<(), CanOpenError> {
+    /// too until a pump succeeds.
+    pub fn pump(&mut self) -> Result<(), CanOpenError> {
         let now = self.clock.now();
         let mut failure = None;
-        for _ in 0..MAX_FRAMES_PER_POLL {
+        for _ in 0..MAX_FRAMES_PER_PUMP {
             match self.bus.try_recv() {
                 Ok(Some(frame)) => {
                     let outbox = &mut self.outbox;
-                    self.master.handle(&frame, now, &mut |f| outbox.push(f));
+                    self.session.handle(&frame, now, &mut |f| outbox.push(f));
                 }
                 Ok(None) => break,
                 Err(e) => {
@@ -87,7 +87,7 @@ impl<B: CanBus, C: Clock> CanOpenBase<B, C> {
             }
         }
         let outbox = &mut self.outbox;
-        self.master.poll(now, &mut |f| outbox.push(f));
+        self.session.poll(now, &mut |f| outbox.push(f));
         for frame in self.outbox.drain(..) {
             if let Err(e) = self.bus.send(&frame)
                 && failure.is_none()
@@ -99,29 +99,29 @@ impl<B: CanBus, C: Clock> CanOpenBase<B, C> {
         failure.map_or(Ok(()), Err)
     }
 
-    /// The master (drive states, counters).
-    pub fn master(&self) -> &Master {
-        &self.master
+    /// The protocol session (drive states, counters).
+    pub fn session(&self) -> &Session {
+        &self.session
     }
 
     /// What the master knows of the drive of `wheel`.
     pub fn drive(&self, wheel: usize) -> Option<DriveInfo> {
-        self.master.drive(wheel)
+        self.session.drive(wheel)
     }
 
-    /// Queues an SDO read from the drive of `wheel` (see [`Master::sdo_upload`]); later polls
+    /// Queues an SDO read from the drive of `wheel` (see [`Session::sdo_upload`]); later pumps
     /// run it and [`take_sdo_result`](CanOpenBase::take_sdo_result) hands out the outcome.
     ///
     /// # Errors
-    /// As [`Master::sdo_upload`].
+    /// As [`Session::sdo_upload`].
     pub fn sdo_upload(&mut self, wheel: usize, index: u16, sub: u8) -> Result<(), CanOpenError> {
-        self.master.sdo_upload(wheel, index, sub)
+        self.session.sdo_upload(wheel, index, sub)
     }
 
-    /// Queues an SDO write to the drive of `wheel` (see [`Master::sdo_download`]).
+    /// Queues an SDO write to the drive of `wheel` (see [`Session::sdo_download`]).
     ///
     /// # Errors
-    /// As [`Master::sdo_download`].
+    /// As [`Session::sdo_download`].
     pub fn sdo_download(
         &mut self,
         wheel: usize,
@@ -129,22 +129,22 @@ impl<B: CanBus, C: Clock> CanOpenBase<B, C> {
         sub: u8,
         data: &[u8],
     ) -> Result<(), CanOpenError> {
-        self.master.sdo_download(wheel, index, sub, data)
+        self.session.sdo_download(wheel, index, sub, data)
     }
 
     /// The outcome of the user SDO transfer of `wheel`, once it has ended.
     pub fn take_sdo_result(&mut self, wheel: usize) -> Option<Result<SdoOutcome, SdoError>> {
-        self.master.take_sdo_result(wheel)
+        self.session.take_sdo_result(wheel)
     }
 
     /// The master's counters.
     pub fn stats(&self) -> MasterStats {
-        self.master.stats()
+        self.session.stats()
     }
 
     /// When the next SYNC is due, on the driver's clock.
     pub fn next_sync(&self) -> Option<MonoTime> {
-        self.master.next_sync()
+        self.session.next_sync()
     }
 
     /// The bus.
@@ -168,20 +168,20 @@ where
     B: CanBus + Send + 'static,
     C: Clock + Send + 'static,
 {
-    /// Hands the base to its own thread, which runs [`poll`](CanOpenBase::poll) every
-    /// `poll_period` on the injected clock (a late poll runs at once; polls missed by a stall
-    /// are skipped, not made up). Keep `poll_period` well under `sync_period` (1 ms is a good
+    /// Hands the base to its own thread, which runs [`pump`](CanOpenBase::pump) every
+    /// `pump_period` on the injected clock (a late pump runs at once; pumps missed by a stall
+    /// are skipped, not made up). Keep `pump_period` well under `sync_period` (1 ms is a good
     /// choice): received frames wait up to one period. The handle is the [`OmniBase`].
     ///
     /// # Errors
-    /// [`CanOpenError::Stopped`] when the thread cannot start or `poll_period` is zero.
-    pub fn spawn(self, poll_period: Duration) -> Result<CanOpenBaseHandle<B, C>, CanOpenError> {
-        if poll_period.is_zero() {
+    /// [`CanOpenError::Stopped`] when the thread cannot start or `pump_period` is zero.
+    pub fn spawn(self, pump_period: Duration) -> Result<CanOpenBaseHandle<B, C>, CanOpenError> {
+        if pump_period.is_zero() {
             return Err(CanOpenError::Stopped {
-                reason: "the poll period is zero".to_string(),
+                reason: "the pump period is zero".to_string(),
             });
         }
-        let limits = self.master.limits();
+        let limits = self.session.limits();
         let base = Arc::new(Mutex::new(self));
         let stop = Arc::new(StopSignal::new());
         let overruns = Arc::new(AtomicU64::new(0));
@@ -190,10 +190,10 @@ where
             let stop = Arc::clone(&stop);
             let overruns = Arc::clone(&overruns);
             std::thread::Builder::new()
-                .name("canopen-poll".to_string())
-                .spawn(move || run_polls(&base, poll_period, &stop, &overruns))
+                .name("canopen-pump".to_string())
+                .spawn(move || run_pumps(&base, pump_period, &stop, &overruns))
                 .map_err(|e| CanOpenError::Stopped {
-                    reason: format!("cannot start the poll thread: {e}"),
+                    reason: format!("cannot start the pump thread: {e}"),
                 })?
         };
         Ok(CanOpenBaseHandle {
@@ -206,7 +206,7 @@ where
     }
 }
 
-fn run_polls<B: CanBus, C: Clock>(
+fn run_pumps<B: CanBus, C: Clock>(
     base: &Mutex<CanOpenBase<B, C>>,
     period: Duration,
     stop: &StopSignal,
@@ -216,8 +216,8 @@ fn run_polls<B: CanBus, C: Clock>(
     loop {
         let now = {
             let mut base = base.lock();
-            // Errors are in the state: state() reports a failed bus until a poll succeeds.
-            let _ = base.poll();
+            // Errors are in the state: state() reports a failed bus until a pump succeeds.
+            let _ = base.pump();
             base.clock.now()
         };
         let pace = schedule.after_cycle(now, None);
@@ -230,7 +230,7 @@ fn run_polls<B: CanBus, C: Clock>(
     }
 }
 
-/// The base polled on its own thread (from [`CanOpenBase::spawn`]): the [`OmniBase`] calls
+/// The base pumped on its own thread (from [`CanOpenBase::spawn`]): the [`OmniBase`] calls
 /// take the base's lock for as long as a [`CanOpenBase`] call takes (they do no I/O).
 /// Dropping it stops the thread.
 #[derive(Debug)]
@@ -243,7 +243,7 @@ pub struct CanOpenBaseHandle<B: CanBus, C: Clock> {
 }
 
 impl<B: CanBus, C: Clock> CanOpenBaseHandle<B, C> {
-    /// Runs `f` on the base between two polls (SDO access, the master's view, the bus).
+    /// Runs `f` on the base between two pumps (SDO access, the master's view, the bus).
     pub fn with<R>(&self, f: impl FnOnce(&mut CanOpenBase<B, C>) -> R) -> R {
         f(&mut self.base.lock())
     }
@@ -253,12 +253,12 @@ impl<B: CanBus, C: Clock> CanOpenBaseHandle<B, C> {
         self.base.lock().stats()
     }
 
-    /// Polls the thread skipped because it woke a whole period late (VM or scheduler stalls).
+    /// Pumps the thread skipped because it woke a whole period late (VM or scheduler stalls).
     pub fn overruns(&self) -> u64 {
         self.overruns.load(Ordering::Relaxed)
     }
 
-    /// Stops the poll thread, waits for it, and gives the base back.
+    /// Stops the pump thread, waits for it, and gives the base back.
     pub fn stop(mut self) -> Option<CanOpenBase<B, C>> {
         self.halt();
         let base = Arc::clone(&self.base);
@@ -316,30 +316,30 @@ impl<B: CanBus, C: Clock> ErrorType for CanOpenBase<B, C> {
 
 impl<B: CanBus, C: Clock> OmniBase for CanOpenBase<B, C> {
     fn set_twist(&mut self, twist: Twist2) -> Result<(), CanOpenError> {
-        self.master.set_twist(twist)
+        self.session.set_twist(twist)
     }
 
     fn state(&mut self) -> Result<BaseState, CanOpenError> {
         if let Some(e) = &self.bus_error {
             return Err(e.clone());
         }
-        self.master.state()
+        self.session.state()
     }
 
     fn enable(&mut self) -> Result<(), CanOpenError> {
-        self.master.enable()
+        self.session.enable()
     }
 
     fn disable(&mut self) -> Result<(), CanOpenError> {
         let now = self.clock.now();
-        self.master.disable(now)
+        self.session.disable(now)
     }
 
     fn quick_stop(&mut self) -> Result<(), CanOpenError> {
-        self.master.quick_stop()
+        self.session.quick_stop()
     }
 
     fn limits(&self) -> BaseLimits {
-        self.master.limits()
+        self.session.limits()
     }
 }

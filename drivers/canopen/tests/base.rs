@@ -42,7 +42,7 @@ impl Rig {
     fn with(config: CanOpenBaseConfig) -> Self {
         let hub = MemBus::new();
         let clock = ManualClock::new();
-        let base = CanOpenBase::new(hub.endpoint(), clock.clone(), &config).unwrap();
+        let base = CanOpenBase::connect(hub.endpoint(), clock.clone(), &config).unwrap();
         let drives = config
             .nodes
             .iter()
@@ -61,7 +61,7 @@ impl Rig {
     /// One millisecond: the base polls, then every drive steps.
     fn step(&mut self) {
         self.clock.advance(STEP);
-        self.base.poll().unwrap();
+        self.base.pump().unwrap();
         let now = self.clock.now();
         for d in &mut self.drives {
             d.step(now).unwrap();
@@ -100,7 +100,7 @@ impl Rig {
 
     fn configured(mut self) -> Self {
         self.until("all drives operational", Duration::from_millis(500), |r| {
-            r.base.master().all_operational()
+            r.base.session().all_operational()
         });
         self
     }
@@ -127,7 +127,7 @@ fn layout() -> WheelLayout {
 fn configures_every_drive_by_sdo_and_starts_it() {
     let mut rig = Rig::new();
     let took = rig.until("all drives operational", Duration::from_millis(500), |r| {
-        r.base.master().all_operational()
+        r.base.session().all_operational()
     });
     assert!(took < Duration::from_millis(200), "{took:?}");
     for (wheel, d) in rig.drives.iter().enumerate() {
@@ -473,7 +473,7 @@ fn a_rebooted_drive_is_configured_again() {
     let mut rig = Rig::new().enabled();
     rig.drives[0].node_mut().power_cycle();
     rig.until("reconfigured", Duration::from_millis(300), |r| {
-        r.base.drive(0).unwrap().configurations == 2 && r.base.master().all_operational()
+        r.base.drive(0).unwrap().configurations == 2 && r.base.session().all_operational()
     });
     assert_eq!(rig.drives[0].node().mode().raw(), 9);
     assert!(!rig.state().drive.enabled, "held until enable");
@@ -509,7 +509,7 @@ fn a_missing_drive_fails_its_configuration_and_is_retried() {
     rig.until(
         "retried and operational",
         Duration::from_millis(1500),
-        |r| r.base.master().all_operational(),
+        |r| r.base.session().all_operational(),
     );
     assert_eq!(rig.base.drive(1).unwrap().configurations, 2);
 }
@@ -584,7 +584,7 @@ fn the_base_passes_the_hal_contract_against_emulated_drives() {
     let mut harness = |d: Duration| {
         for _ in 0..d.as_millis().max(1) {
             clock.advance(STEP);
-            shared.borrow_mut().poll().unwrap();
+            shared.borrow_mut().pump().unwrap();
             let now = clock.now();
             for drive in &mut drives {
                 drive.step(now).unwrap();
@@ -642,11 +642,11 @@ fn a_failing_bus_is_reported() {
     let clock = ManualClock::new();
     let endpoint = hub.endpoint();
     let mut base =
-        CanOpenBase::new(endpoint, clock.clone(), &CanOpenBaseConfig::default()).unwrap();
-    base.poll().unwrap();
+        CanOpenBase::connect(endpoint, clock.clone(), &CanOpenBaseConfig::default()).unwrap();
+    base.pump().unwrap();
     base.bus().set_unplugged(true);
     clock.advance(STEP);
-    let err = base.poll().unwrap_err();
+    let err = base.pump().unwrap_err();
     assert_eq!(err.kind(), ErrorKind::Disconnected);
     assert!(
         matches!(
@@ -661,7 +661,7 @@ fn a_failing_bus_is_reported() {
     assert_eq!(base.state().unwrap_err().kind(), ErrorKind::Disconnected);
     base.bus().set_unplugged(false);
     clock.advance(STEP);
-    base.poll().unwrap();
+    base.pump().unwrap();
     assert!(base.state().is_ok());
 }
 
@@ -684,7 +684,7 @@ fn user_sdo_transfers_run_beside_the_cycle() {
     rig.base.sdo_upload(1, 0x1008, 0).unwrap();
     assert!(rig.base.sdo_upload(1, 0x1000, 0).is_err(), "one at a time");
     rig.until("name read", Duration::from_millis(50), |r| {
-        r.base.master().stats().cycles > 0 && {
+        r.base.session().stats().cycles > 0 && {
             if let Some(result) = r.base.take_sdo_result(1) {
                 assert_eq!(result.unwrap().data(), b"tandem CiA 402 drive emulator");
                 true

@@ -13,7 +13,7 @@ use core::time::Duration;
 use proptest::prelude::*;
 use proptest::test_runner::RngSeed;
 use tandem_canopen::{
-    CanBus, CanFrame, CanOpenBase, CanOpenBaseConfig, Master, MemBus, NodeId, SdoClient,
+    CanBus, CanFrame, CanOpenBase, CanOpenBaseConfig, MemBus, NodeId, SdoClient, Session,
 };
 use tandem_canopen_emulator::CanOpenDriveEmulator;
 use tandem_canopen_emulator::{DriveEmulatorConfig, DriveNode};
@@ -51,7 +51,7 @@ proptest! {
 
     #[test]
     fn the_master_takes_any_frames(frames in proptest::collection::vec(frame(), 1..200)) {
-        let mut master = Master::new(&CanOpenBaseConfig::default()).unwrap();
+        let mut master = Session::new(&CanOpenBaseConfig::default()).unwrap();
         let mut sent = 0usize;
         let mut out = |_f: CanFrame| sent += 1;
         for (i, f) in frames.iter().enumerate() {
@@ -137,7 +137,7 @@ proptest! {
         let config = CanOpenBaseConfig::default();
         let hub = MemBus::new();
         let clock = ManualClock::new();
-        let mut base = CanOpenBase::new(hub.endpoint(), clock.clone(), &config).unwrap();
+        let mut base = CanOpenBase::connect(hub.endpoint(), clock.clone(), &config).unwrap();
         let mut drives: Vec<_> = config
             .nodes
             .iter()
@@ -156,7 +156,7 @@ proptest! {
             if let Some(f) = foreign.get(i as usize % foreign.len().max(1)) {
                 hub.inject(f);
             }
-            base.poll().unwrap();
+            base.pump().unwrap();
             for d in &mut drives {
                 d.step(clock.now()).unwrap();
             }

@@ -49,7 +49,7 @@ impl Rig {
         let config = CanOpenBaseConfig::default();
         let (master_bus, drives) = drives_on_udp(&config);
         let clock = ManualClock::new();
-        let base = CanOpenBase::new(master_bus, clock.clone(), &config).unwrap();
+        let base = CanOpenBase::connect(master_bus, clock.clone(), &config).unwrap();
         Rig {
             clock,
             base,
@@ -59,7 +59,7 @@ impl Rig {
 
     fn step(&mut self) {
         self.clock.advance(STEP);
-        self.base.poll().unwrap();
+        self.base.pump().unwrap();
         let now = self.clock.now();
         for d in &mut self.drives {
             d.step(now).unwrap();
@@ -82,7 +82,7 @@ impl Rig {
 fn the_base_drives_emulated_drives_over_udp() {
     let mut rig = Rig::new();
     rig.until("operational", Duration::from_millis(1000), |r| {
-        r.base.master().all_operational()
+        r.base.session().all_operational()
     });
     rig.base.enable().unwrap();
     rig.until("enabled", Duration::from_millis(500), |r| {
@@ -151,7 +151,7 @@ fn the_spawned_base_polls_itself() {
     let clock = tandem_hal::MonotonicClock::new();
     let config = CanOpenBaseConfig::default();
     let (master_bus, mut drives) = drives_on_udp(&config);
-    let mut handle = CanOpenBase::new(master_bus, clock, &config)
+    let mut handle = CanOpenBase::connect(master_bus, clock, &config)
         .unwrap()
         .spawn(Duration::from_millis(1))
         .unwrap();
@@ -167,7 +167,7 @@ fn the_spawned_base_polls_itself() {
         }
     };
     until("operational", &mut || {
-        handle.with(|b| b.master().all_operational())
+        handle.with(|b| b.session().all_operational())
     });
     handle.enable().unwrap();
     until("enabled", &mut || {
@@ -192,9 +192,10 @@ fn the_spawned_base_polls_itself() {
 }
 
 #[test]
-fn spawning_with_no_poll_period_is_refused() {
+fn spawning_with_no_pump_period_is_refused() {
     let bus = tandem_canopen::MemBus::new().endpoint();
-    let base = CanOpenBase::new(bus, ManualClock::new(), &CanOpenBaseConfig::default()).unwrap();
+    let base =
+        CanOpenBase::connect(bus, ManualClock::new(), &CanOpenBaseConfig::default()).unwrap();
     let err = base.spawn(Duration::ZERO).unwrap_err();
-    assert!(err.to_string().contains("poll period"), "{err}");
+    assert!(err.to_string().contains("pump period"), "{err}");
 }

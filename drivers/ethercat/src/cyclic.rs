@@ -11,7 +11,7 @@
 //!   frame carries the quick-stop controlword to every drive still there) and refuses motion
 //!   until `enable`.
 //! - The CSV mapping carries no 0x603F: the cycle reports which drives newly faulted, and
-//!   the driver reads their code by SDO ([`Cyclic::set_fault_code`]).
+//!   the driver reads their code by SDO ([`Session::set_fault_code`]).
 
 use tandem_cia402::{CsvRxPdo, CsvTxPdo};
 use tandem_drivetrain::{
@@ -44,7 +44,7 @@ pub struct CycleStats {
 
 /// The cyclic logic of the base (see the module documentation).
 #[derive(Clone, Debug)]
-pub struct Cyclic {
+pub struct Session {
     core: DriveTrainCore,
     outputs: [DriveCommand; MAX_WHEELS],
     working_counter: Option<(u16, u16)>,
@@ -74,13 +74,13 @@ impl From<Refused> for EthercatError {
     }
 }
 
-impl Cyclic {
+impl Session {
     /// The logic for a configuration, with no drive seen yet and the base disabled.
     ///
     /// # Errors
     /// [`EthercatError::Config`] for a bad configuration.
     pub fn from_config(config: &crate::EthercatBaseConfig) -> Result<Self, EthercatError> {
-        Ok(Cyclic::new(config.settings()?))
+        Ok(Session::new(config.settings()?))
     }
 
     pub(crate) fn new(s: Settings) -> Self {
@@ -91,7 +91,7 @@ impl Cyclic {
             limits: s.limits,
             quick_stop_counts: s.quick_stop_counts,
         };
-        Cyclic {
+        Session {
             core: DriveTrainCore::new(train, s.cycle_period),
             outputs: [DriveCommand::default(); MAX_WHEELS],
             working_counter: None,

@@ -20,7 +20,7 @@ use tandem_hal::{BaseLimits, BaseState, Clock, ErrorType, MonotonicClock, OmniBa
 use tandem_io::periodic::{Schedule, StopSignal};
 
 use crate::config::{EthercatBaseConfig, Settings, SyncMode};
-use crate::cyclic::{CycleStats, Cyclic};
+use crate::cyclic::{CycleStats, Session};
 use crate::error::{EthercatError, bus};
 
 /// SubDevices one group holds at most (a power of two, `docs/protocols/ethercat.md` §2.1).
@@ -357,12 +357,12 @@ enum Expedited {
 /// carries the reference clock's system time to the others (drift compensation) and tells
 /// when the next cycle should start, [`next_cycle_wait`](EthercatBase::next_cycle_wait).
 /// Each [`cycle`](EthercatBase::cycle) exchanges the process image once and runs the
-/// [`Cyclic`] logic on it. Call it every `cycle_period` yourself, or hand the base to
+/// [`Session`] logic on it. Call it every `cycle_period` yourself, or hand the base to
 /// [`spawn`](EthercatBase::spawn).
 pub struct EthercatBase<C: Clock = MonotonicClock> {
     master: Master,
     group: Running,
-    core: Arc<Mutex<Cyclic>>,
+    core: Arc<Mutex<Session>>,
     clock: C,
     drives: Vec<SubDeviceInfo>,
     cycle_period: Duration,
@@ -399,7 +399,7 @@ impl<C: Clock> EthercatBase<C> {
         Ok(EthercatBase {
             master,
             group,
-            core: Arc::new(Mutex::new(Cyclic::new(s))),
+            core: Arc::new(Mutex::new(Session::new(s))),
             clock,
             drives,
             cycle_period,
@@ -430,7 +430,7 @@ impl<C: Clock> EthercatBase<C> {
     }
 
     /// One process-data exchange: the outputs computed by the previous cycle go out, the
-    /// inputs come back and run the [`Cyclic`] logic (a newly faulted drive's 0x603F is read
+    /// inputs come back and run the [`Session`] logic (a newly faulted drive's 0x603F is read
     /// by SDO in the same call), whose outputs wait for the next cycle. Blocks for one round
     /// trip. Does not allocate.
     ///
@@ -555,7 +555,7 @@ fn read_inputs<DC>(
     }
 }
 
-fn write_outputs<DC>(group: &Group<Op, DC>, md: &MainDevice<'static>, core: &Cyclic) {
+fn write_outputs<DC>(group: &Group<Op, DC>, md: &MainDevice<'static>, core: &Session) {
     for (i, sd) in group.iter(md).enumerate() {
         if let Some(pdo) = core.outputs(i) {
             let _ = pdo.encode(&mut sd.outputs_raw_mut());
@@ -567,7 +567,7 @@ fn write_outputs<DC>(group: &Group<Op, DC>, md: &MainDevice<'static>, core: &Cyc
 fn read_fault_codes<DC>(
     group: &Group<Op, DC>,
     md: &MainDevice<'static>,
-    core: &Mutex<Cyclic>,
+    core: &Mutex<Session>,
     wheels: u32,
 ) {
     for (i, sd) in group.iter(md).enumerate() {
@@ -855,7 +855,7 @@ where
 /// calls only record what the next cycle sends. Dropping it stops the thread.
 #[derive(Debug)]
 pub struct EthercatBaseHandle {
-    core: Arc<Mutex<Cyclic>>,
+    core: Arc<Mutex<Session>>,
     limits: BaseLimits,
     stop: Arc<StopSignal>,
     overruns: Arc<AtomicU64>,

@@ -10,13 +10,13 @@ use core::time::Duration;
 
 use tandem_cia402::{CsvTxPdo, DriveState, DriveStateMachine};
 use tandem_ethercat::SyncMode;
-use tandem_ethercat::{Cyclic, EthercatBaseConfig, EthercatError};
+use tandem_ethercat::{EthercatBaseConfig, EthercatError, Session};
 use tandem_hal::{Error as _, ErrorKind, MonoTime, Twist2};
 
 const PERIOD: Duration = Duration::from_millis(1);
 
 struct Rig {
-    core: Cyclic,
+    core: Session,
     drives: Vec<DriveStateMachine>,
     velocity: Vec<i32>,
     position: Vec<f64>,
@@ -27,7 +27,7 @@ struct Rig {
 
 impl Rig {
     fn new() -> Self {
-        let core = Cyclic::from_config(&EthercatBaseConfig::default()).unwrap();
+        let core = Session::from_config(&EthercatBaseConfig::default()).unwrap();
         Rig {
             core,
             drives: vec![DriveStateMachine::new(); 3],

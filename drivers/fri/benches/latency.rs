@@ -41,7 +41,7 @@ fn main() {
     config.bind = localhost;
     config.port = 0;
     config.krc_port = krc.local_addr().unwrap().port();
-    let remote = FriRemote::bind(&config, MonotonicClock::new())
+    let remote = FriRemote::connect(&config, MonotonicClock::new())
         .unwrap()
         .spawn()
         .unwrap();

@@ -27,7 +27,7 @@ pub struct FriRemoteConfig {
     pub krc_port: u16,
     /// No measurement for this long makes the state stale (`Timeout`), s (default 0.1: a
     /// hundred 1 ms cycles, ten 10 ms ones).
-    pub timeout: f64,
+    pub stale_after: f64,
     /// The fraction of the LWR 4+ joint speed limits the remote steps at, at most (default
     /// 0.9: the KRC refuses "excessive commanded joint speed" at the limit itself, section 5).
     pub velocity_scale: f64,
@@ -49,7 +49,7 @@ impl Default for FriRemoteConfig {
             port: DEFAULT_PORT,
             krc_address: IpAddr::V4(Ipv4Addr::new(192, 168, 0, 20)),
             krc_port: 0,
-            timeout: 0.1,
+            stale_after: 0.1,
             velocity_scale: 0.9,
             joint_stiffness: [1000.0; 7],
             joint_damping: [0.7; 7],
@@ -73,7 +73,7 @@ impl FriRemoteConfig {
     /// # Errors
     /// The first [`InvalidConfig`], naming the key.
     pub fn validate(&self) -> Result<(), InvalidConfig> {
-        in_range("timeout", self.timeout, 0.002, 10.0)?;
+        in_range("stale_after", self.stale_after, 0.002, 10.0)?;
         in_range("velocity_scale", self.velocity_scale, 0.01, 1.0)?;
         for (key, values) in [
             ("joint_stiffness", &self.joint_stiffness[..]),
@@ -110,7 +110,7 @@ impl FriRemoteConfig {
         limits
     }
 
-    pub(crate) fn timeout(&self) -> Duration {
-        Duration::from_micros((self.timeout.max(0.0) * 1e6).round() as u64)
+    pub(crate) fn stale_after(&self) -> Duration {
+        Duration::from_micros((self.stale_after.max(0.0) * 1e6).round() as u64)
     }
 }

@@ -14,7 +14,7 @@ use tandem_hal::{ArmLink, ArmState, Clock, ErrorType, JointArm, JointLimits, Mon
 use crate::codec::{CMD_SIZE, KrlData, MSR_SIZE};
 use crate::config::FriRemoteConfig;
 use crate::error::FriError;
-use crate::session::{RemoteSession, RemoteStats};
+use crate::session::{RemoteStats, Session};
 
 /// How long the I/O thread blocks in one receive, so that it sees a stop promptly.
 const RECEIVE_TIMEOUT: Duration = Duration::from_millis(20);
@@ -24,7 +24,7 @@ fn from_krc(config: &FriRemoteConfig, from: SocketAddr) -> bool {
     from.ip() == config.krc_address && (config.krc_port == 0 || from.port() == config.krc_port)
 }
 
-/// The FRI remote: a [`RemoteSession`] on the UDP port the KRC sends to.
+/// The FRI remote: a [`Session`] on the UDP port the KRC sends to.
 ///
 /// The KRC clocks the loop: every measurement is answered as soon as it is read. Either call
 /// [`pump`](FriRemote::pump) (non-blocking: answers whatever has arrived; for tests and
@@ -33,7 +33,7 @@ fn from_krc(config: &FriRemoteConfig, from: SocketAddr) -> bool {
 /// moment it lands (what a 1 ms cycle needs). Datagrams from any address but the KRC's are
 /// dropped and counted.
 pub struct FriRemote<C: Clock = MonotonicClock> {
-    session: RemoteSession,
+    session: Session,
     clock: C,
     socket: UdpSocket,
     buffer: [u8; MSR_SIZE + 1],
@@ -55,8 +55,8 @@ impl<C: Clock> FriRemote<C> {
     /// # Errors
     /// [`FriError::Config`] for a bad configuration, [`FriError::Io`] when the port cannot
     /// be bound (another remote running?).
-    pub fn bind(config: &FriRemoteConfig, clock: C) -> Result<Self, FriError> {
-        let session = RemoteSession::new(config, clock.now())?;
+    pub fn connect(config: &FriRemoteConfig, clock: C) -> Result<Self, FriError> {
+        let session = Session::new(config, clock.now())?;
         let local = SocketAddr::new(config.bind, config.port);
         let socket = UdpSocket::bind(local).map_err(FriError::io(format!("bind {local}")))?;
         socket
@@ -104,12 +104,12 @@ impl<C: Clock> FriRemote<C> {
     }
 
     /// The protocol session (link, statistics, KRL data, counters).
-    pub fn session(&self) -> &RemoteSession {
+    pub fn session(&self) -> &Session {
         &self.session
     }
 
     /// The protocol session, to set the KRL data sent.
-    pub fn session_mut(&mut self) -> &mut RemoteSession {
+    pub fn session_mut(&mut self) -> &mut Session {
         &mut self.session
     }
 
@@ -131,7 +131,7 @@ impl<C: Clock> FriRemote<C> {
 
 /// Decodes and answers one datagram (the shared path of `pump` and the I/O thread).
 fn answer_one(
-    session: &mut RemoteSession,
+    session: &mut Session,
     socket: &UdpSocket,
     datagram: &[u8],
     from: SocketAddr,
@@ -193,7 +193,7 @@ impl<C: Clock + 'static> FriRemote<C> {
 }
 
 struct Shared<C> {
-    session: Mutex<RemoteSession>,
+    session: Mutex<Session>,
     clock: C,
 }
 
@@ -238,7 +238,7 @@ impl<C: Clock + 'static> core::fmt::Debug for FriRemoteHandle<C> {
 impl<C: Clock + 'static> FriRemoteHandle<C> {
     /// Runs `f` on the session, with the I/O thread held off meanwhile (keep it short: a
     /// measurement waits for it).
-    pub fn with<R>(&self, f: impl FnOnce(&mut RemoteSession) -> R) -> R {
+    pub fn with<R>(&self, f: impl FnOnce(&mut Session) -> R) -> R {
         f(&mut self.shared.session.lock())
     }
 

@@ -36,7 +36,7 @@ pub enum FriError {
     Stale {
         /// Time since the last measurement.
         silent: Duration,
-        /// The configured `timeout`.
+        /// The configured `stale_after`.
         limit: Duration,
     },
     /// The target was refused before it was sent.

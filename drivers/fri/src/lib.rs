@@ -10,4 +10,4 @@ pub mod session;
 pub use config::FriRemoteConfig;
 pub use driver::{FriRemote, FriRemoteHandle};
 pub use error::FriError;
-pub use session::{RemoteSession, RemoteStats};
+pub use session::{RemoteStats, Session};

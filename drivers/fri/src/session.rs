@@ -77,10 +77,10 @@ fn narrow<const N: usize>(values: &[f64; N]) -> [f32; N] {
 
 /// The protocol session of one FRI remote (see the module documentation).
 #[derive(Debug)]
-pub struct RemoteSession {
+pub struct Session {
     config: FriRemoteConfig,
     limits: JointLimits<7>,
-    timeout: Duration,
+    stale_after: Duration,
     started: MonoTime,
     send_seq: u16,
     last: Option<MsrData>,
@@ -94,17 +94,17 @@ pub struct RemoteSession {
     stats: RemoteStats,
 }
 
-impl RemoteSession {
+impl Session {
     /// A session starting at `now`, with no measurement yet.
     ///
     /// # Errors
     /// [`FriError::Config`] naming the first bad key.
     pub fn new(config: &FriRemoteConfig, now: MonoTime) -> Result<Self, FriError> {
         config.validate()?;
-        Ok(RemoteSession {
+        Ok(Session {
             config: config.clone(),
             limits: config.limits(),
-            timeout: config.timeout(),
+            stale_after: config.stale_after(),
             started: now,
             send_seq: 0,
             last: None,
@@ -250,9 +250,9 @@ impl RemoteSession {
             }),
             Some(t) => {
                 let silent = now.saturating_duration_since(t);
-                (silent > self.timeout).then_some(FriError::Stale {
+                (silent > self.stale_after).then_some(FriError::Stale {
                     silent,
-                    limit: self.timeout,
+                    limit: self.stale_after,
                 })
             }
         }
@@ -300,7 +300,7 @@ impl RemoteSession {
     /// # Errors
     /// [`FriError::Command`] outside the limits or not finite; [`FriError::NotCommanding`]
     /// unless the KRC is in command mode with the drives on and the quality at least OK; the
-    /// link errors of [`state`](RemoteSession::state).
+    /// link errors of [`state`](Session::state).
     pub fn command_positions(&mut self, target: [f64; 7], now: MonoTime) -> Result<(), FriError> {
         self.limits
             .check_positions(&target)

@@ -13,7 +13,7 @@ use core::time::Duration;
 use tandem_fri::codec::{
     CMD_SIZE, CmdData, CmdFlags, FriControl, FriQuality, FriState, Header, MSR_SIZE, MsrData,
 };
-use tandem_fri::{FriRemoteConfig, RemoteSession};
+use tandem_fri::{FriRemoteConfig, Session};
 use tandem_hal::{ErrorKind, LWR4_LIMITS, LinkMode, LinkQuality, MonoTime};
 
 fn t(ms: u64) -> MonoTime {
@@ -23,7 +23,7 @@ fn t(ms: u64) -> MonoTime {
 /// A scripted KRC: measurements with increasing sequence numbers.
 struct Krc {
     msr: MsrData,
-    session: RemoteSession,
+    session: Session,
     now_ms: u64,
     answer: [u8; CMD_SIZE],
 }
@@ -43,7 +43,7 @@ impl Krc {
         msr.data.msr_jnt_pos = [0.11, 0.21, 0.31, -0.39, 0.51, 0.61, 0.71];
         Krc {
             msr,
-            session: RemoteSession::new(&FriRemoteConfig::default(), t(0)).unwrap(),
+            session: Session::new(&FriRemoteConfig::default(), t(0)).unwrap(),
             now_ms: 0,
             answer: [0; CMD_SIZE],
         }
@@ -317,6 +317,6 @@ fn out_of_range_targets_name_the_joint() {
     assert_eq!(tandem_hal::Error::kind(&err), ErrorKind::Rejected);
     let mut config = FriRemoteConfig::default();
     config.velocity_scale = 1.5;
-    let err = RemoteSession::new(&config, t(0)).unwrap_err();
+    let err = Session::new(&config, t(0)).unwrap_err();
     assert!(err.to_string().contains("velocity_scale"), "{err}");
 }

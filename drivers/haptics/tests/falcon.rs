@@ -281,15 +281,15 @@ fn config_defaults_parse_and_validate() {
     .unwrap();
     assert_eq!(rig.haptic.falcon.port, "/dev/ttyUSB3");
     assert_eq!(rig.haptic.falcon.max_force, 5.0);
-    assert_eq!(rig.haptic.falcon.stale_timeout, 0.02);
+    assert_eq!(rig.haptic.falcon.stale_after, 0.02);
     let unknown = toml::from_str::<Rig>("[haptic.falcon]\nbaud = 9600\n");
     assert!(unknown.unwrap_err().to_string().contains("baud"));
     let mut bad = FalconConfig::default();
     bad.max_force = 20.0;
     assert_eq!(bad.validate().unwrap_err().key, "max_force");
     let mut bad = FalconConfig::default();
-    bad.disconnect_timeout = 0.001;
-    assert_eq!(bad.validate().unwrap_err().key, "disconnect_timeout");
+    bad.disconnect_after = 0.001;
+    assert_eq!(bad.validate().unwrap_err().key, "disconnect_after");
 }
 
 #[test]
@@ -342,12 +342,12 @@ fn rig(name: &str) -> Rig {
 fn rig_with(name: &str, tweak: impl FnOnce(&mut FalconConfig)) -> Rig {
     let blob = firmware_blob(8492, 7);
     let path = firmware_file(name, &blob);
-    let emulator = FalconEmulator::start(FalconEmulatorConfig::new(blob)).unwrap();
+    let emulator = FalconEmulator::bind(FalconEmulatorConfig::new(blob)).unwrap();
     let mut config = FalconConfig::new(emulator.path(), &path);
     config.reply_timeout = FAILSAFE.as_secs_f64();
     tweak(&mut config);
     let clock = ManualClock::new();
-    let falcon = Falcon::open(&config, clock.clone()).unwrap();
+    let falcon = Falcon::connect(&config, clock.clone()).unwrap();
     std::fs::remove_file(&path).unwrap();
     Rig {
         emulator,
@@ -416,7 +416,7 @@ fn reopening_runs_the_bring_up_again() {
     let path = firmware_file("reopen2", &blob);
     let mut config = FalconConfig::new(emulator.path(), &path);
     config.reply_timeout = FAILSAFE.as_secs_f64();
-    let falcon = Falcon::open(&config, ManualClock::new()).unwrap();
+    let falcon = Falcon::connect(&config, ManualClock::new()).unwrap();
     std::fs::remove_file(&path).unwrap();
     assert_eq!(emulator.state().handshakes, 2);
     assert!(emulator.state().firmware_ok);
@@ -425,9 +425,9 @@ fn reopening_runs_the_bring_up_again() {
 
 #[test]
 fn missing_firmware_names_the_path() {
-    let emulator = FalconEmulator::start(FalconEmulatorConfig::new(vec![1, 2, 3])).unwrap();
+    let emulator = FalconEmulator::bind(FalconEmulatorConfig::new(vec![1, 2, 3])).unwrap();
     let config = FalconConfig::new(emulator.path(), "/nonexistent/tandem/falcon_fw.bin");
-    let error = Falcon::open(&config, ManualClock::new()).unwrap_err();
+    let error = Falcon::connect(&config, ManualClock::new()).unwrap_err();
     assert!(matches!(error, FalconError::FirmwareMissing { .. }));
     let message = error.to_string();
     assert!(
@@ -444,7 +444,7 @@ fn missing_firmware_names_the_path() {
 fn missing_port_is_disconnected() {
     let path = firmware_file("noport", &[1, 2, 3]);
     let config = FalconConfig::new("/dev/tandem-falcon-does-not-exist", &path);
-    let error = Falcon::open(&config, ManualClock::new()).unwrap_err();
+    let error = Falcon::connect(&config, ManualClock::new()).unwrap_err();
     std::fs::remove_file(&path).unwrap();
     assert!(matches!(error, FalconError::Open { .. }));
     assert_eq!(error.kind(), ErrorKind::Disconnected);
@@ -461,7 +461,7 @@ fn a_silent_device_fails_the_handshake_after_its_attempts() {
     config.reply_timeout = 0.002;
     config.handshake_attempts = 3;
     config.firmware_attempts = 2;
-    let error = Falcon::open(&config, ManualClock::new()).unwrap_err();
+    let error = Falcon::connect(&config, ManualClock::new()).unwrap_err();
     std::fs::remove_file(&path).unwrap();
     assert!(
         matches!(
@@ -638,7 +638,7 @@ fn silent_emulator_is_stale_then_disconnected_within_the_timeout() {
     let mut rig = rig("silent");
     rig.home();
     rig.emulator.set_silent(true);
-    // Stale after stale_timeout (20 ms), disconnected after disconnect_timeout (100 ms), on the
+    // Stale after stale_after (20 ms), disconnected after disconnect_after (100 ms), on the
     // manual clock; pump never blocks meanwhile.
     let mut kinds = Vec::new();
     for _ in 0..101 {

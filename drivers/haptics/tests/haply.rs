@@ -195,8 +195,8 @@ fn config_refuses_unknown_keys_and_bad_values() {
         ("max_force = 0.0", "max_force"),
         ("url = \"http://localhost:10001\"", "url"),
         (
-            "stale_after_s = 0.5\ndisconnect_after_s = 0.1",
-            "disconnect_after_s",
+            "stale_after = 0.5\ndisconnect_after = 0.1",
+            "disconnect_after",
         ),
     ];
     for (text, key) in cases {
@@ -255,7 +255,7 @@ fn config_for(emu: &HaplyServiceEmulator) -> HaplyConfig {
 
 fn start() -> (HaplyServiceEmulator, ManualClock) {
     (
-        HaplyServiceEmulator::start(two_devices()).unwrap(),
+        HaplyServiceEmulator::bind(two_devices()).unwrap(),
         ManualClock::starting_at(MonoTime::from_secs_f64(1.0)),
     )
 }
@@ -341,7 +341,7 @@ fn a_missing_device_is_refused_with_the_list() {
 
 #[test]
 fn no_service_is_a_disconnect() {
-    let emu = HaplyServiceEmulator::start(HaplyEmulatorConfig::default()).unwrap();
+    let emu = HaplyServiceEmulator::bind(HaplyEmulatorConfig::default()).unwrap();
     let url = emu.url();
     drop(emu); // nothing listens there any more
     let e = Haply::connect(

@@ -355,7 +355,7 @@ struct Rig {
 
 fn rig_with(mock_config: MockRosbridgeConfig, tweak: impl FnOnce(&mut RosbridgeOmniConfig)) -> Rig {
     let clock = ManualClock::starting_at(MonoTime::from_secs_f64(1.0));
-    let mock = MockRosbridge::start(mock_config, clock.clone()).unwrap();
+    let mock = MockRosbridge::bind(mock_config, clock.clone()).unwrap();
     let mut config = RosbridgeOmniConfig::for_url(mock.url());
     tweak(&mut config);
     let omni = RosbridgeOmni::connect(&config, clock.clone()).unwrap();

@@ -304,7 +304,7 @@ impl FalconEmulator {
     ///
     /// # Errors
     /// A [`serialport::Error`] when no pseudo-terminal can be opened or the thread cannot start.
-    pub fn start(config: FalconEmulatorConfig) -> Result<Self, serialport::Error> {
+    pub fn bind(config: FalconEmulatorConfig) -> Result<Self, serialport::Error> {
         let (mut master, slave) = TTYPort::pair()?;
         let path = slave.name().ok_or_else(|| {
             serialport::Error::new(serialport::ErrorKind::NoDevice, "pty has no name")

@@ -165,7 +165,7 @@ impl HaplyServiceEmulator {
     ///
     /// # Errors
     /// [`EmulatorError::Config`] or [`EmulatorError::Io`].
-    pub fn start(config: HaplyEmulatorConfig) -> Result<Self, EmulatorError> {
+    pub fn bind(config: HaplyEmulatorConfig) -> Result<Self, EmulatorError> {
         config.validate()?;
         let listener = std::net::TcpListener::bind("127.0.0.1:0")?;
         listener.set_nonblocking(true)?;

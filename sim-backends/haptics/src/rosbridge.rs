@@ -226,7 +226,7 @@ impl<C: Clock + 'static> MockRosbridge<C> {
     ///
     /// # Errors
     /// [`MockError::Io`] when the port, the runtime or the thread cannot be had.
-    pub fn start(config: MockRosbridgeConfig, clock: C) -> Result<Self, MockError> {
+    pub fn bind(config: MockRosbridgeConfig, clock: C) -> Result<Self, MockError> {
         let io = |operation| move |source| MockError::Io { operation, source };
         let listener =
             std::net::TcpListener::bind("127.0.0.1:0").map_err(io("bind 127.0.0.1:0"))?;

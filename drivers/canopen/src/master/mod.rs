@@ -180,7 +180,7 @@ impl Drive {
 
 /// The CANopen master of the omni base, without I/O (see the module documentation).
 #[derive(Debug)]
-pub struct Master {
+pub struct Session {
     s: Settings,
     drives: Vec<Drive>,
     sync: SyncProducer,
@@ -194,7 +194,7 @@ fn frame_or_default(id: u16, data: &[u8]) -> CanFrame {
     CanFrame::new(id, data).unwrap_or_default()
 }
 
-impl Master {
+impl Session {
     fn refused(&self, refused: Refused) -> CanOpenError {
         match refused {
             Refused::Command(source) => CanOpenError::Command(source),
@@ -224,8 +224,8 @@ impl Master {
     }
 }
 
-impl Master {
-    /// A master for `config`; the first [`poll`](Master::poll) starts configuring the drives.
+impl Session {
+    /// A master for `config`; the first [`poll`](Session::poll) starts configuring the drives.
     ///
     /// # Errors
     /// [`CanOpenError::Config`] naming the bad key.
@@ -263,7 +263,7 @@ impl Master {
             limits: s.limits,
             quick_stop_counts: s.quick_stop_counts.clone(),
         };
-        Ok(Master {
+        Ok(Session {
             sync: SyncProducer::new(s.sync_period),
             core: DriveTrainCore::new(train, s.sync_period),
             s,
@@ -375,7 +375,7 @@ impl Master {
     }
 
     /// Quick stop: every drive brakes at its quick-stop deceleration (0x6085) and the base
-    /// refuses motion until the next [`enable`](Master::enable).
+    /// refuses motion until the next [`enable`](Session::enable).
     ///
     /// # Errors
     /// [`CanOpenError::NodeLost`] or [`CanOpenError::Configuration`] when a drive is not

@@ -3,21 +3,21 @@
 
 use tandem_hal::MonoTime;
 
-use super::Master;
+use super::Session;
 use crate::error::CanOpenError;
 use crate::frame::CanFrame;
 use crate::sdo::{SdoError, SdoOutcome};
 
-/// An SDO transfer asked for through [`Master::sdo_upload`] or [`Master::sdo_download`].
+/// An SDO transfer asked for through [`Session::sdo_upload`] or [`Session::sdo_download`].
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub(super) enum UserSdo {
     Upload(u16, u8),
     Download(u16, u8, Vec<u8>),
 }
 
-impl Master {
+impl Session {
     /// Queues an SDO read of `index:sub` from the drive of `wheel`; it runs once the drive is
-    /// started and its SDO client is free, and [`take_sdo_result`](Master::take_sdo_result)
+    /// started and its SDO client is free, and [`take_sdo_result`](Session::take_sdo_result)
     /// hands out the outcome.
     ///
     /// # Errors
@@ -28,10 +28,10 @@ impl Master {
     }
 
     /// Queues an SDO write of `data` (little-endian for numbers; segmented beyond 4 bytes) to
-    /// `index:sub` of the drive of `wheel`, as [`sdo_upload`](Master::sdo_upload).
+    /// `index:sub` of the drive of `wheel`, as [`sdo_upload`](Session::sdo_upload).
     ///
     /// # Errors
-    /// As [`sdo_upload`](Master::sdo_upload).
+    /// As [`sdo_upload`](Session::sdo_upload).
     pub fn sdo_download(
         &mut self,
         wheel: usize,

@@ -32,9 +32,9 @@ pub struct FalconConfig {
     /// seen from above (default 0: the grip points at the operator).
     pub yaw_deg: f64,
     /// No valid packet for this long makes `sample()` fail with `Timeout`, s (default 0.02).
-    pub stale_timeout: f64,
+    pub stale_after: f64,
     /// No valid packet for this long makes `sample()` fail with `Disconnected`, s (default 0.1).
-    pub disconnect_timeout: f64,
+    pub disconnect_after: f64,
     /// `pump()` sends the next packet after this long without an answer, s (default 0.005).
     pub resend_after: f64,
     /// How long one bring-up step waits for its answer, real time, s (default 0.1).
@@ -67,8 +67,8 @@ impl Default for FalconConfig {
             max_force: 8.0,
             origin: [0.0, 0.0, 0.11],
             yaw_deg: 0.0,
-            stale_timeout: 0.02,
-            disconnect_timeout: 0.1,
+            stale_after: 0.02,
+            disconnect_after: 0.1,
             resend_after: 0.005,
             reply_timeout: 0.1,
             handshake_attempts: 100,
@@ -113,11 +113,11 @@ impl FalconConfig {
         in_range("max_force", self.max_force, 0.1, 9.0)?;
         finite("origin", &self.origin)?;
         in_range("yaw_deg", self.yaw_deg, -360.0, 360.0)?;
-        in_range("stale_timeout", self.stale_timeout, 0.001, 10.0)?;
+        in_range("stale_after", self.stale_after, 0.001, 10.0)?;
         in_range(
-            "disconnect_timeout",
-            self.disconnect_timeout,
-            self.stale_timeout,
+            "disconnect_after",
+            self.disconnect_after,
+            self.stale_after,
             10.0,
         )?;
         in_range("resend_after", self.resend_after, 0.0005, 1.0)?;
@@ -151,12 +151,12 @@ impl FalconConfig {
         Isometry3::from_parts(Translation3::from(-(rotation * origin)), rotation)
     }
 
-    pub(crate) fn stale(&self) -> Duration {
-        seconds(self.stale_timeout)
+    pub(crate) fn stale_after(&self) -> Duration {
+        seconds(self.stale_after)
     }
 
-    pub(crate) fn disconnect(&self) -> Duration {
-        seconds(self.disconnect_timeout)
+    pub(crate) fn disconnect_after(&self) -> Duration {
+        seconds(self.disconnect_after)
     }
 
     pub(crate) fn resend(&self) -> Duration {

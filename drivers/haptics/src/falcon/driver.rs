@@ -1,4 +1,4 @@
-//! The driver: the bring-up over `serialport` and the [`FalconSession`] on the port, as a
+//! The driver: the bring-up over `serialport` and the [`Session`] on the port, as a
 //! [`HapticDevice`].
 
 use core::time::Duration;
@@ -17,7 +17,7 @@ use tandem_hal::{
 use super::codec::{GripButtons, Leds};
 use super::config::FalconConfig;
 use super::error::{BringUpStep, FalconError};
-use super::session::{FalconSession, FalconStats};
+use super::session::{FalconStats, Session};
 
 /// The handshake the host sends (`docs/protocols/haptics.md` §1.2, step 6).
 pub const HANDSHAKE: [u8; 3] = [0x0A, 0x43, 0x0D];
@@ -293,14 +293,14 @@ fn load_firmware(
 
 /// The Novint Falcon on its FTDI serial port (`docs/protocols/haptics.md` §1.2), as a [`HapticDevice`] in `mo`.
 ///
-/// [`open`](Falcon::open) runs the bring-up and the firmware upload, blocking (about a second
+/// [`connect`](Falcon::connect) runs the bring-up and the firmware upload, blocking (about a second
 /// on the real device). After it nothing blocks: [`pump`](Falcon::pump) reads what has
 /// arrived and sends the next command when the previous one was answered (the loop is
 /// host-driven: one packet out, one back), and the [`HapticDevice`] calls only read and
 /// record state. Call `pump` every millisecond, or hand the driver to its own I/O thread with
 /// [`spawn`](Falcon::spawn).
 pub struct Falcon<C: Clock = MonotonicClock> {
-    session: FalconSession,
+    session: Session,
     clock: C,
     link: Link,
     report: BringUpReport,
@@ -326,7 +326,7 @@ impl<C: Clock> Falcon<C> {
     /// first); [`FalconError::Open`] when the port cannot be opened; [`FalconError::NoAnswer`],
     /// [`FalconError::FirmwareEcho`], [`FalconError::Io`] or [`FalconError::Port`] from the
     /// last load tried.
-    pub fn open(config: &FalconConfig, clock: C) -> Result<Self, FalconError> {
+    pub fn connect(config: &FalconConfig, clock: C) -> Result<Self, FalconError> {
         config.validate()?;
         let firmware =
             std::fs::read(&config.firmware).map_err(|source| FalconError::FirmwareMissing {
@@ -360,7 +360,7 @@ impl<C: Clock> Falcon<C> {
             }
         };
         report.firmware_attempts = attempt;
-        let session = FalconSession::new(config, clock.now())?;
+        let session = Session::new(config, clock.now())?;
         let mut falcon = Falcon {
             session,
             clock,
@@ -456,7 +456,7 @@ impl<C: Clock> Falcon<C> {
     }
 
     /// The protocol session (newest status, counters).
-    pub fn session(&self) -> &FalconSession {
+    pub fn session(&self) -> &Session {
         &self.session
     }
 
@@ -554,7 +554,7 @@ impl<C: Clock + 'static> Falcon<C> {
 
 fn io_loop<C: Clock>(
     link: &mut Link,
-    shared: &Mutex<FalconSession>,
+    shared: &Mutex<Session>,
     clock: &C,
     stop: &AtomicBool,
     wait: Duration,
@@ -589,7 +589,7 @@ fn io_loop<C: Clock>(
 
 /// A [`Falcon`] on its own I/O thread; the thread stops when the handle is dropped.
 pub struct FalconHandle<C: Clock + 'static = MonotonicClock> {
-    shared: Arc<Mutex<FalconSession>>,
+    shared: Arc<Mutex<Session>>,
     clock: Arc<C>,
     stop: Arc<AtomicBool>,
     report: BringUpReport,
@@ -606,7 +606,7 @@ impl<C: Clock + 'static> core::fmt::Debug for FalconHandle<C> {
 
 impl<C: Clock + 'static> FalconHandle<C> {
     /// Runs `f` on the session, with the I/O thread held off meanwhile (keep it short).
-    pub fn with<R>(&self, f: impl FnOnce(&mut FalconSession) -> R) -> R {
+    pub fn with<R>(&self, f: impl FnOnce(&mut Session) -> R) -> R {
         f(&mut self.shared.lock())
     }
 

@@ -117,20 +117,20 @@ pub enum FalconError {
         /// The operating system's error kind.
         kind: std::io::ErrorKind,
     },
-    /// No valid packet for longer than `disconnect_timeout`.
+    /// No valid packet for longer than `disconnect_after`.
     #[error("falcon: no valid packet for {silent:?} (limit {limit:?}); device gone")]
     Silent {
         /// Time since the last valid packet.
         silent: Duration,
-        /// The configured `disconnect_timeout`.
+        /// The configured `disconnect_after`.
         limit: Duration,
     },
-    /// No valid packet for longer than `stale_timeout`.
+    /// No valid packet for longer than `stale_after`.
     #[error("falcon: newest packet is {age:?} old (limit {limit:?})")]
     Stale {
         /// Time since the last valid packet.
         age: Duration,
-        /// The configured `stale_timeout`.
+        /// The configured `stale_after`.
         limit: Duration,
     },
     /// The device is not homed yet: positions are not absolute. Move the grip through its

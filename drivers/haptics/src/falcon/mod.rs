@@ -12,21 +12,21 @@
 //!   [`inverse`](kinematics::inverse), [`forward`](kinematics::forward) (Newton),
 //!   [`jacobian`](kinematics::jacobian) `∂p/∂θ`, `τ = Jᵀ F`, motor units saturated to `i16`
 //!   with the direction kept.
-//! - [`FalconSession`]: the logic without I/O (what to send, what a packet means, the sample).
+//! - [`Session`]: the logic without I/O (what to send, what a packet means, the sample).
 //! - [`Falcon`]: the bring-up and the loop on a `serialport` tty; [`FalconHandle`] runs it on
 //!   its own thread.
 //! - `tandem_haptics_emulator::falcon::FalconEmulator` (`sim-backends/haptics`): a Falcon on a
 //!   pseudo-terminal, for tests.
 //!
 //! # Bring-up (`docs/protocols/haptics.md` §1.2 steps 1–10)
-//! [`Falcon::open`] reads the firmware file first (a missing one is
+//! [`Falcon::connect`] reads the firmware file first (a missing one is
 //! [`FalconError::FirmwareMissing`] naming the path), then: purge; latency timer 16 ms
 //! (sysfs, best effort); 9600 baud 8N1; RTS low, DTR low, DTR high (best effort: a
 //! pseudo-terminal has no modem lines); `0x0A 0x43 0x0D` until `0x0A 0x44 0x2C 0x0D`
 //! (`handshake_attempts`); DTR low, 140000 baud, `'A'` answered by `'A'`; the firmware in
 //! 62-byte chunks, each echo compared (`verify_firmware_echo`); latency 1 ms, 1.5 Mbaud,
 //! purge; then packets until the first valid answer. The whole load is tried
-//! `firmware_attempts` times. `open` blocks meanwhile (about a second on the device); each
+//! `firmware_attempts` times. `connect` blocks meanwhile (about a second on the device); each
 //! wait is bounded by `reply_timeout` of real time. [`BringUpReport`] tells what happened.
 //!
 //! **The firmware is not shipped**: it is Novint's, under a non-commercial licence. Point
@@ -40,8 +40,8 @@
 //! to its I/O thread with [`Falcon::spawn`].
 //!
 //! - `sample()` returns the newest packet's state, stamped on the injected clock when it
-//!   arrived. `Timeout` ([`FalconError::Stale`]) after `stale_timeout` (20 ms) without a valid
-//!   packet, `Disconnected` after `disconnect_timeout` (100 ms, [`FalconError::Silent`]) or at
+//!   arrived. `Timeout` ([`FalconError::Stale`]) after `stale_after` (20 ms) without a valid
+//!   packet, `Disconnected` after `disconnect_after` (100 ms, [`FalconError::Silent`]) or at
 //!   once when the port fails ([`FalconError::LinkLost`]: the USB cable is pulled).
 //! - **Homing**: positions are absolute only once all three axes found their index marks.
 //!   With `home_on_start` the driver sets the homing bit until then; the user moves the grip
@@ -78,7 +78,7 @@
 //!
 //! # fn main() -> Result<(), tandem_haptics::falcon::FalconError> {
 //! let config = FalconConfig::new("/dev/tandem-falcon", "/home/me/nvent_firmware.bin");
-//! let mut falcon = Falcon::open(&config, MonotonicClock::new())?.spawn()?;
+//! let mut falcon = Falcon::connect(&config, MonotonicClock::new())?.spawn()?;
 //! if let Ok(sample) = falcon.sample() {
 //!     falcon.set_force(-200.0 * sample.pose.translation.vector)?;
 //! }
@@ -104,4 +104,4 @@ pub use codec::{CodecError, FalconCommand, FalconStatus, GripButtons, Leds, Pack
 pub use config::{DEFAULT_FIRMWARE, DEFAULT_PORT, FalconConfig};
 pub use driver::{BringUpReport, FIRMWARE_MODE, Falcon, FalconHandle, HANDSHAKE, HANDSHAKE_REPLY};
 pub use error::{BringUpStep, FalconError};
-pub use session::{FalconSession, FalconStats, RATE_HZ, WORKSPACE_HALF_EXTENT};
+pub use session::{FalconStats, RATE_HZ, Session, WORKSPACE_HALF_EXTENT};

@@ -39,7 +39,7 @@ pub struct FalconStats {
 
 /// The protocol state of one Falcon.
 #[derive(Clone, Debug)]
-pub struct FalconSession {
+pub struct Session {
     config: FalconConfig,
     device_in_mo: Isometry3<f64>,
     reader: PacketReader<FalconStatus>,
@@ -60,14 +60,14 @@ pub struct FalconSession {
     stats: FalconStats,
 }
 
-impl FalconSession {
+impl Session {
     /// A session at `now`, before any packet.
     ///
     /// # Errors
     /// [`FalconError::Config`] for a bad configuration.
     pub fn new(config: &FalconConfig, now: MonoTime) -> Result<Self, FalconError> {
         config.validate()?;
-        Ok(FalconSession {
+        Ok(Session {
             device_in_mo: config.device_in_mo(),
             config: config.clone(),
             reader: PacketReader::status(),
@@ -267,30 +267,30 @@ impl FalconSession {
     ///
     /// # Errors
     /// `Disconnected` ([`FalconError::LinkLost`], [`FalconError::Silent`]) when the port failed
-    /// or nothing valid arrived for `disconnect_timeout`; `Timeout` ([`FalconError::Stale`])
-    /// after `stale_timeout`; `Rejected` ([`FalconError::NotHomed`]) before homing.
+    /// or nothing valid arrived for `disconnect_after`; `Timeout` ([`FalconError::Stale`])
+    /// after `stale_after`; `Rejected` ([`FalconError::NotHomed`]) before homing.
     pub fn sample(&self, now: MonoTime) -> Result<HapticSample, FalconError> {
         if let Some(kind) = self.link_lost {
             return Err(FalconError::LinkLost { kind });
         }
         let last = self.last_rx.unwrap_or(self.started);
         let age = now.saturating_duration_since(last);
-        if age > self.config.disconnect() {
+        if age > self.config.disconnect_after() {
             return Err(FalconError::Silent {
                 silent: age,
-                limit: self.config.disconnect(),
+                limit: self.config.disconnect_after(),
             });
         }
         let (Some(status), Some(position)) = (self.status, self.position) else {
             return Err(FalconError::Stale {
                 age,
-                limit: self.config.stale(),
+                limit: self.config.stale_after(),
             });
         };
-        if age > self.config.stale() {
+        if age > self.config.stale_after() {
             return Err(FalconError::Stale {
                 age,
-                limit: self.config.stale(),
+                limit: self.config.stale_after(),
             });
         }
         if self.config.require_homing && !status.is_homed() {

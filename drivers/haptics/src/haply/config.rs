@@ -92,14 +92,14 @@ pub struct HaplyConfig {
     pub rate_hz: f64,
     /// Data older than this on the injected clock makes `sample()` return `Timeout`, s.
     /// Default 0.02.
-    pub stale_after_s: f64,
+    pub stale_after: f64,
     /// No frame for this long on the injected clock makes `sample()` return `Disconnected`,
     /// s. Default 0.1 (MoveIt Servo's `incoming_command_timeout`, `docs/protocols/haptics.md` §4.6). Must be at
-    /// least `stale_after_s`.
-    pub disconnect_after_s: f64,
+    /// least `stale_after`.
+    pub disconnect_after: f64,
     /// How long `connect` waits for the socket and the inventory frame, s (wall time: it paces
     /// a socket, not the control cycle). Default 2.0.
-    pub connect_timeout_s: f64,
+    pub connect_timeout: f64,
     /// The session profile name sent on the first message. Default `"tandem"`.
     pub profile_name: String,
 }
@@ -115,9 +115,9 @@ impl Default for HaplyConfig {
             origin: [0.0, -0.12, 0.15],
             workspace_half_extents: [0.10, 0.10, 0.10],
             rate_hz: 1000.0,
-            stale_after_s: 0.02,
-            disconnect_after_s: 0.1,
-            connect_timeout_s: 2.0,
+            stale_after: 0.02,
+            disconnect_after: 0.1,
+            connect_timeout: 2.0,
             profile_name: "tandem".to_string(),
         }
     }
@@ -202,18 +202,18 @@ impl HaplyConfig {
             config::positive("workspace_half_extents", h)?;
         }
         config::positive("rate_hz", self.rate_hz)?;
-        config::positive("stale_after_s", self.stale_after_s)?;
-        config::positive("disconnect_after_s", self.disconnect_after_s)?;
-        if self.disconnect_after_s < self.stale_after_s {
+        config::positive("stale_after", self.stale_after)?;
+        config::positive("disconnect_after", self.disconnect_after)?;
+        if self.disconnect_after < self.stale_after {
             return Err(InvalidConfig::new(
-                "disconnect_after_s",
+                "disconnect_after",
                 format!(
-                    "must be at least stale_after_s ({} s), got {} s",
-                    self.stale_after_s, self.disconnect_after_s
+                    "must be at least stale_after ({} s), got {} s",
+                    self.stale_after, self.disconnect_after
                 ),
             ));
         }
-        config::positive("connect_timeout_s", self.connect_timeout_s)?;
+        config::positive("connect_timeout", self.connect_timeout)?;
         Ok(())
     }
 
@@ -225,19 +225,19 @@ impl HaplyConfig {
         AxisMap::new(self.axes)
     }
 
-    /// `stale_after_s` as a duration.
+    /// `stale_after` as a duration.
     pub fn stale_after(&self) -> Duration {
-        secs(self.stale_after_s)
+        secs(self.stale_after)
     }
 
-    /// `disconnect_after_s` as a duration.
+    /// `disconnect_after` as a duration.
     pub fn disconnect_after(&self) -> Duration {
-        secs(self.disconnect_after_s)
+        secs(self.disconnect_after)
     }
 
-    /// `connect_timeout_s` as a duration.
+    /// `connect_timeout` as a duration.
     pub fn connect_timeout(&self) -> Duration {
-        secs(self.connect_timeout_s)
+        secs(self.connect_timeout)
     }
 
     /// What `info()` reports for this configuration.

@@ -137,8 +137,8 @@ impl Converter {
 /// that shared memory: they never block on I/O and do not allocate.
 ///
 /// Disconnection: a closed or failed socket gives `Disconnected` from the next `sample()`;
-/// no state for `disconnect_after_s` on the injected clock gives `Disconnected`, and for
-/// `stale_after_s` `Timeout`. The driver does not reconnect by itself (the supervisor holds
+/// no state for `disconnect_after` on the injected clock gives `Disconnected`, and for
+/// `stale_after` `Timeout`. The driver does not reconnect by itself (the supervisor holds
 /// the system on `Disconnected`); call [`reconnect`](Haply::reconnect), which reads a fresh
 /// inventory, selects the device again and restarts with a zero force.
 pub struct Haply<C: Clock + 'static> {
@@ -163,7 +163,7 @@ impl<C: Clock + 'static> core::fmt::Debug for Haply<C> {
 
 impl<C: Clock + 'static> Haply<C> {
     /// Validates `config`, opens the WebSocket, waits for the inventory (at most
-    /// `connect_timeout_s`, wall time), selects the Inverse3 and starts the tick loop with a
+    /// `connect_timeout`, wall time), selects the Inverse3 and starts the tick loop with a
     /// zero force.
     ///
     /// # Errors
@@ -362,7 +362,7 @@ fn spawn_link<C: Clock + 'static>(
             }
         })
         .map_err(HaplyError::Thread)?;
-    // The thread always reports: its connect phase is bounded by connect_timeout_s.
+    // The thread always reports: its connect phase is bounded by connect_timeout.
     let report = ready_rx.recv().unwrap_or_else(|_| {
         Err(HaplyError::LinkEnded {
             end: LinkEnd::Failed,

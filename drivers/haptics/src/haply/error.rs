@@ -53,7 +53,7 @@ pub enum HaplyError {
         /// How it ended.
         end: LinkEnd,
     },
-    /// No state frame for the selected device for longer than `disconnect_after_s`, on the
+    /// No state frame for the selected device for longer than `disconnect_after`, on the
     /// injected clock.
     #[error("no Inverse3 state for {silent_for:?} (limit {limit:?})")]
     Silent {
@@ -62,7 +62,7 @@ pub enum HaplyError {
         /// The configured limit.
         limit: Duration,
     },
-    /// The newest state is older than `stale_after_s`, on the injected clock.
+    /// The newest state is older than `stale_after`, on the injected clock.
     #[error("Inverse3 state is {age:?} old (limit {limit:?})")]
     Stale {
         /// Age of the newest state.

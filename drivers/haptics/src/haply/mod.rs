@@ -48,8 +48,8 @@
 //! # Disconnection and staleness (`docs/protocols/haptics.md` §4.6, "Input timeout")
 //! - The socket closed or failed: the next `sample()` returns [`HaplyError::LinkEnded`]
 //!   (`Disconnected`), at once.
-//! - No state for the selected device for `disconnect_after_s` (default 0.1 s) on the
-//!   injected clock: [`HaplyError::Silent`] (`Disconnected`); for `stale_after_s` (default
+//! - No state for the selected device for `disconnect_after` (default 0.1 s) on the
+//!   injected clock: [`HaplyError::Silent`] (`Disconnected`); for `stale_after` (default
 //!   0.02 s): [`HaplyError::Stale`] (`Timeout`). Both heal when frames come back.
 //! - Reconnection is explicit: after `LinkEnded`, [`Haply::reconnect`] opens a new socket,
 //!   reads a fresh inventory, selects the device again and restarts with a zero force, so a
@@ -75,7 +75,7 @@
 //!   events channel are not used.
 //! - `max_force` defaults to a conservative 5 N and the workspace to 0.1 m half extents: the
 //!   spec found no Inverse3 ratings (`docs/protocols/haptics.md` §1.3, "Verdict"); set yours.
-//! - Connecting waits on wall time (`connect_timeout_s`), since it paces a socket; every
+//! - Connecting waits on wall time (`connect_timeout`), since it paces a socket; every
 //!   deadline of a running link is on the injected clock.
 //! - The I/O thread allocates per tick (JSON text); the controller's calls do not.
 
