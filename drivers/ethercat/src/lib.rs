@@ -1,15 +1,20 @@
 #![doc = include_str!("../README.md")]
 #![deny(missing_docs)]
 
+mod base;
+mod bringup;
 pub mod config;
 pub mod cyclic;
-mod driver;
 mod error;
+mod handle;
+mod tools;
+mod transport;
 
+pub use base::EthercatBase;
+pub use bringup::SubDeviceInfo;
 pub use config::{EthercatBaseConfig, ExpectedDrive, SyncMode, WheelConfig};
 pub use cyclic::{CycleStats, Session};
-pub use driver::{
-    EthercatBase, EthercatBaseHandle, MAX_PDI, MAX_SDO_DOWNLOAD, MAX_SDO_UPLOAD, MAX_SUBDEVICES,
-    PduPump, PumpStarter, Storage, SubDeviceInfo, Transport, scan, sdo_download, sdo_upload,
-};
 pub use error::EthercatError;
+pub use handle::EthercatBaseHandle;
+pub use tools::{MAX_SDO_DOWNLOAD, MAX_SDO_UPLOAD, scan, sdo_download, sdo_upload};
+pub use transport::{MAX_PDI, MAX_SUBDEVICES, PduPump, PumpStarter, Storage, Transport};
