@@ -28,6 +28,7 @@ use tandem_drivetrain::{
 use tandem_hal::base::MAX_WHEELS;
 use tandem_hal::{BaseLimits, BaseState, DriveStatus, MonoTime, Twist2};
 
+mod pdo;
 mod steps;
 mod user_sdo;
 
@@ -720,35 +721,6 @@ impl Session {
         };
         if restart && d.phase != NodePhase::Failed {
             self.configure(i, now, out);
-        }
-    }
-
-    fn on_tpdo(&mut self, i: usize, kind: Incoming, frame: &CanFrame) {
-        let Some(d) = self.drives.get_mut(i) else {
-            return;
-        };
-        if !d.exchanging() {
-            return;
-        }
-        let Some(&[a, b, c, e, f, g]) = frame
-            .data()
-            .get(..6)
-            .and_then(|s| <&[u8; 6]>::try_from(s).ok())
-        else {
-            self.stats.malformed += 1;
-            return;
-        };
-        self.stats.tpdos += 1;
-        d.phase = NodePhase::Operational;
-        match kind {
-            Incoming::Tpdo1 => {
-                d.statusword = Some(u16::from_le_bytes([a, b]));
-                d.velocity = i32::from_le_bytes([c, e, f, g]);
-            }
-            _ => {
-                d.raw_position = Some(i32::from_le_bytes([a, b, c, e]));
-                d.error_code = u16::from_le_bytes([f, g]);
-            }
         }
     }
 
