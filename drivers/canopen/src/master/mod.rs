@@ -28,6 +28,7 @@ use tandem_drivetrain::{
 use tandem_hal::base::MAX_WHEELS;
 use tandem_hal::{BaseLimits, BaseState, DriveStatus, MonoTime, Twist2};
 
+mod pdo;
 mod steps;
 mod user_sdo;
 
@@ -180,7 +181,7 @@ impl Drive {
 
 /// The CANopen master of the omni base, without I/O (see the module documentation).
 #[derive(Debug)]
-pub struct Master {
+pub struct Session {
     s: Settings,
     drives: Vec<Drive>,
     sync: SyncProducer,
@@ -194,7 +195,7 @@ fn frame_or_default(id: u16, data: &[u8]) -> CanFrame {
     CanFrame::new(id, data).unwrap_or_default()
 }
 
-impl Master {
+impl Session {
     fn refused(&self, refused: Refused) -> CanOpenError {
         match refused {
             Refused::Command(source) => CanOpenError::Command(source),
@@ -224,8 +225,8 @@ impl Master {
     }
 }
 
-impl Master {
-    /// A master for `config`; the first [`poll`](Master::poll) starts configuring the drives.
+impl Session {
+    /// A master for `config`; the first [`poll`](Session::poll) starts configuring the drives.
     ///
     /// # Errors
     /// [`CanOpenError::Config`] naming the bad key.
@@ -263,7 +264,7 @@ impl Master {
             limits: s.limits,
             quick_stop_counts: s.quick_stop_counts.clone(),
         };
-        Ok(Master {
+        Ok(Session {
             sync: SyncProducer::new(s.sync_period),
             core: DriveTrainCore::new(train, s.sync_period),
             s,
@@ -375,7 +376,7 @@ impl Master {
     }
 
     /// Quick stop: every drive brakes at its quick-stop deceleration (0x6085) and the base
-    /// refuses motion until the next [`enable`](Master::enable).
+    /// refuses motion until the next [`enable`](Session::enable).
     ///
     /// # Errors
     /// [`CanOpenError::NodeLost`] or [`CanOpenError::Configuration`] when a drive is not
@@ -720,35 +721,6 @@ impl Master {
         };
         if restart && d.phase != NodePhase::Failed {
             self.configure(i, now, out);
-        }
-    }
-
-    fn on_tpdo(&mut self, i: usize, kind: Incoming, frame: &CanFrame) {
-        let Some(d) = self.drives.get_mut(i) else {
-            return;
-        };
-        if !d.exchanging() {
-            return;
-        }
-        let Some(&[a, b, c, e, f, g]) = frame
-            .data()
-            .get(..6)
-            .and_then(|s| <&[u8; 6]>::try_from(s).ok())
-        else {
-            self.stats.malformed += 1;
-            return;
-        };
-        self.stats.tpdos += 1;
-        d.phase = NodePhase::Operational;
-        match kind {
-            Incoming::Tpdo1 => {
-                d.statusword = Some(u16::from_le_bytes([a, b]));
-                d.velocity = i32::from_le_bytes([c, e, f, g]);
-            }
-            _ => {
-                d.raw_position = Some(i32::from_le_bytes([a, b, c, e]));
-                d.error_code = u16::from_le_bytes([f, g]);
-            }
         }
     }
 
