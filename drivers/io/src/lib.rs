@@ -4,5 +4,7 @@
 pub mod net;
 pub mod periodic;
 pub mod wait;
+pub mod worker;
 
 pub use periodic::{Pace, Schedule, StopSignal};
+pub use worker::Worker;
