@@ -5,11 +5,10 @@ use core::time::Duration;
 use std::io::ErrorKind as IoErrorKind;
 use std::net::UdpSocket;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::thread::JoinHandle;
 
 use parking_lot::Mutex;
 use tandem_hal::{ArmLink, ArmState, Clock, ErrorType, JointArm, JointLimits, MonotonicClock};
+use tandem_io::{StopSignal, Worker};
 
 use crate::codec::{CMD_SIZE, KrlData, MSR_SIZE};
 use crate::config::FriRemoteConfig;
@@ -174,21 +173,11 @@ impl<C: Clock + 'static> FriRemote<C> {
             session: Mutex::new(session),
             clock,
         });
-        let stop = Arc::new(AtomicBool::new(false));
-        let thread = {
-            let shared = Arc::clone(&shared);
-            let stop = Arc::clone(&stop);
-            std::thread::Builder::new()
-                .name("fri-remote".to_string())
-                .spawn(move || io_loop(&shared, &stop, &socket))
-                .map_err(FriError::io("start the FRI I/O thread"))?
-        };
-        Ok(FriRemoteHandle {
-            shared,
-            stop,
-            thread: Some(thread),
-            local,
+        let worker = Worker::spawn("fri-remote", shared, move |shared, stop| {
+            io_loop(shared, stop, &socket);
         })
+        .map_err(FriError::io("start the FRI I/O thread"))?;
+        Ok(FriRemoteHandle { worker, local })
     }
 }
 
@@ -197,10 +186,10 @@ struct Shared<C> {
     clock: C,
 }
 
-fn io_loop<C: Clock>(shared: &Shared<C>, stop: &AtomicBool, socket: &UdpSocket) {
+fn io_loop<C: Clock>(shared: &Shared<C>, stop: &StopSignal, socket: &UdpSocket) {
     let mut buffer = [0u8; MSR_SIZE + 1];
     let mut answer = [0u8; CMD_SIZE];
-    while !stop.load(Ordering::Acquire) {
+    while !stop.is_stopped() {
         // Timeouts and ICMP errors: look at `stop` and wait again.
         if let Ok((len, from)) = socket.recv_from(&mut buffer) {
             let now = shared.clock.now();
@@ -220,9 +209,7 @@ fn io_loop<C: Clock>(shared: &Shared<C>, stop: &AtomicBool, socket: &UdpSocket) 
 /// A [`FriRemote`] on its own I/O thread; the thread stops when the handle is dropped (the
 /// KRC then misses answers and falls back to monitor mode by itself).
 pub struct FriRemoteHandle<C: Clock + 'static = MonotonicClock> {
-    shared: Arc<Shared<C>>,
-    stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<()>>,
+    worker: Worker<Shared<C>>,
     local: SocketAddr,
 }
 
@@ -239,7 +226,7 @@ impl<C: Clock + 'static> FriRemoteHandle<C> {
     /// Runs `f` on the session, with the I/O thread held off meanwhile (keep it short: a
     /// measurement waits for it).
     pub fn with<R>(&self, f: impl FnOnce(&mut Session) -> R) -> R {
-        f(&mut self.shared.session.lock())
+        f(&mut self.worker.shared().session.lock())
     }
 
     /// The counters.
@@ -249,22 +236,13 @@ impl<C: Clock + 'static> FriRemoteHandle<C> {
 
     /// The link, as the newest measurement reports it.
     pub fn link(&self) -> ArmLink {
-        let now = self.shared.clock.now();
+        let now = self.worker.shared().clock.now();
         self.with(|s| s.link(now))
     }
 
     /// The local address measurements are received on.
     pub fn local_addr(&self) -> SocketAddr {
         self.local
-    }
-}
-
-impl<C: Clock + 'static> Drop for FriRemoteHandle<C> {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Release);
-        if let Some(thread) = self.thread.take() {
-            let _ = thread.join();
-        }
     }
 }
 
@@ -293,12 +271,12 @@ impl<C: Clock + 'static> ErrorType for FriRemoteHandle<C> {
 
 impl<C: Clock + 'static> JointArm<7> for FriRemoteHandle<C> {
     fn state(&mut self) -> Result<ArmState<7>, FriError> {
-        let now = self.shared.clock.now();
+        let now = self.worker.shared().clock.now();
         self.with(|s| s.state(now))
     }
 
     fn command_positions(&mut self, positions: [f64; 7]) -> Result<(), FriError> {
-        let now = self.shared.clock.now();
+        let now = self.worker.shared().clock.now();
         self.with(|s| s.command_positions(positions, now))
     }
 
