@@ -5,14 +5,13 @@ use core::time::Duration;
 use std::io::{ErrorKind as IoErrorKind, Read, Write};
 use std::path::Path;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::thread::JoinHandle;
 
 use parking_lot::Mutex;
 use serialport::{ClearBuffer, DataBits, FlowControl, Parity, SerialPort, StopBits, TTYPort};
 use tandem_hal::{
     Clock, ErrorType, HapticDevice, HapticInfo, HapticSample, MonotonicClock, Vector3,
 };
+use tandem_io::{StopSignal, Worker};
 
 use super::codec::{GripButtons, Leds};
 use super::config::FalconConfig;
@@ -526,40 +525,36 @@ impl<C: Clock + 'static> Falcon<C> {
         } = self;
         let wait = session.config().resend();
         let path = link.path.clone();
-        let shared = Arc::new(Mutex::new(session));
-        let clock = Arc::new(clock);
-        let stop = Arc::new(AtomicBool::new(false));
-        let thread = {
-            let shared = Arc::clone(&shared);
-            let clock = Arc::clone(&clock);
-            let stop = Arc::clone(&stop);
-            std::thread::Builder::new()
-                .name("falcon-io".to_string())
-                .spawn(move || io_loop(&mut link, &shared, &*clock, &stop, wait))
-                .map_err(|source| FalconError::Io {
-                    step: BringUpStep::NormalMode,
-                    path,
-                    source,
-                })?
-        };
-        Ok(FalconHandle {
-            shared,
+        let shared = Arc::new(Shared {
+            session: Mutex::new(session),
             clock,
-            stop,
-            report,
-            thread: Some(thread),
+        });
+        let worker = Worker::spawn("falcon-io", shared, move |shared, stop| {
+            io_loop(&mut link, &shared.session, &shared.clock, stop, wait);
         })
+        .map_err(|source| FalconError::Io {
+            step: BringUpStep::NormalMode,
+            path,
+            source,
+        })?;
+        Ok(FalconHandle { worker, report })
     }
+}
+
+/// What the I/O thread shares with the handle.
+struct Shared<C> {
+    session: Mutex<Session>,
+    clock: C,
 }
 
 fn io_loop<C: Clock>(
     link: &mut Link,
     shared: &Mutex<Session>,
     clock: &C,
-    stop: &AtomicBool,
+    stop: &StopSignal,
     wait: Duration,
 ) {
-    while !stop.load(Ordering::Acquire) {
+    while !stop.is_stopped() {
         let packet = shared.lock().next_packet(clock.now());
         match link.send(&packet, wait) {
             Ok(true) => {}
@@ -589,17 +584,14 @@ fn io_loop<C: Clock>(
 
 /// A [`Falcon`] on its own I/O thread; the thread stops when the handle is dropped.
 pub struct FalconHandle<C: Clock + 'static = MonotonicClock> {
-    shared: Arc<Mutex<Session>>,
-    clock: Arc<C>,
-    stop: Arc<AtomicBool>,
+    worker: Worker<Shared<C>>,
     report: BringUpReport,
-    thread: Option<JoinHandle<()>>,
 }
 
 impl<C: Clock + 'static> core::fmt::Debug for FalconHandle<C> {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.debug_struct("FalconHandle")
-            .field("stats", &self.shared.lock().stats())
+            .field("stats", &self.stats())
             .finish_non_exhaustive()
     }
 }
@@ -607,7 +599,7 @@ impl<C: Clock + 'static> core::fmt::Debug for FalconHandle<C> {
 impl<C: Clock + 'static> FalconHandle<C> {
     /// Runs `f` on the session, with the I/O thread held off meanwhile (keep it short).
     pub fn with<R>(&self, f: impl FnOnce(&mut Session) -> R) -> R {
-        f(&mut self.shared.lock())
+        f(&mut self.worker.shared().session.lock())
     }
 
     /// The counters.
@@ -621,22 +613,13 @@ impl<C: Clock + 'static> FalconHandle<C> {
     }
 }
 
-impl<C: Clock + 'static> Drop for FalconHandle<C> {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Release);
-        if let Some(thread) = self.thread.take() {
-            let _ = thread.join();
-        }
-    }
-}
-
 impl<C: Clock + 'static> ErrorType for FalconHandle<C> {
     type Error = FalconError;
 }
 
 impl<C: Clock + 'static> HapticDevice for FalconHandle<C> {
     fn sample(&mut self) -> Result<HapticSample, FalconError> {
-        let now = self.clock.now();
+        let now = self.worker.shared().clock.now();
         self.with(|s| s.sample(now))
     }
 
