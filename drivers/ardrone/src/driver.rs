@@ -5,14 +5,13 @@ use core::time::Duration;
 use std::io::{ErrorKind as IoErrorKind, Read};
 use std::net::{TcpStream, UdpSocket};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::thread::JoinHandle;
 
 use parking_lot::Mutex;
 use tandem_hal::{
     CameraLimits, Clock, DroneState, DroneVelocity, ErrorType, FlyingCamera, MonoTime,
     MonotonicClock,
 };
+use tandem_io::{StopSignal, Worker};
 
 use crate::at::Datagram;
 use crate::config::ArDroneConfig;
@@ -297,21 +296,13 @@ impl<C: Clock + 'static> ArDrone<C> {
             .navdata_socket
             .try_clone()
             .map_err(ArDroneError::io("clone the navdata socket"))?;
-        let shared = Arc::new(Mutex::new(self));
-        let stop = Arc::new(AtomicBool::new(false));
-        let thread = {
-            let shared = Arc::clone(&shared);
-            let stop = Arc::clone(&stop);
-            std::thread::Builder::new()
-                .name("ardrone-io".to_string())
-                .spawn(move || io_loop(&shared, &stop, &wait_socket))
-                .map_err(ArDroneError::io("start the AR.Drone I/O thread"))?
-        };
-        Ok(ArDroneHandle {
-            shared,
-            stop,
-            thread: Some(thread),
-        })
+        let worker = Worker::spawn(
+            "ardrone-io",
+            Arc::new(Mutex::new(self)),
+            move |shared, stop| io_loop(shared, stop, &wait_socket),
+        )
+        .map_err(ArDroneError::io("start the AR.Drone I/O thread"))?;
+        Ok(ArDroneHandle { worker })
     }
 }
 
@@ -319,9 +310,9 @@ impl<C: Clock + 'static> ArDrone<C> {
 /// peek with a read timeout, so arriving navdata wakes it at once. The clone shares the
 /// socket's blocking flag, so the socket is blocking only during that peek, with the driver
 /// locked out of it by the mutex everywhere else.
-fn io_loop<C: Clock>(shared: &Mutex<ArDrone<C>>, stop: &AtomicBool, wait_socket: &UdpSocket) {
+fn io_loop<C: Clock>(shared: &Mutex<ArDrone<C>>, stop: &StopSignal, wait_socket: &UdpSocket) {
     let mut probe = [0u8; 1];
-    while !stop.load(Ordering::Acquire) {
+    while !stop.is_stopped() {
         let mut drone = shared.lock();
         drone.pump();
         let now = drone.clock.now();
@@ -348,15 +339,13 @@ fn io_loop<C: Clock>(shared: &Mutex<ArDrone<C>>, stop: &AtomicBool, wait_socket:
 
 /// An [`ArDrone`] running on its own I/O thread; the thread stops when the handle is dropped.
 pub struct ArDroneHandle<C: Clock + 'static = MonotonicClock> {
-    shared: Arc<Mutex<ArDrone<C>>>,
-    stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<()>>,
+    worker: Worker<Mutex<ArDrone<C>>>,
 }
 
 impl<C: Clock + 'static> core::fmt::Debug for ArDroneHandle<C> {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.debug_tuple("ArDroneHandle")
-            .field(&*self.shared.lock())
+            .field(&*self.worker.shared().lock())
             .finish()
     }
 }
@@ -366,7 +355,7 @@ impl<C: Clock + 'static> ArDroneHandle<C> {
     /// call [`ArDrone::pump`] through it: the I/O thread pumps, and between its rounds it may be
     /// waiting on the socket in blocking mode.
     pub fn with<R>(&self, f: impl FnOnce(&mut ArDrone<C>) -> R) -> R {
-        f(&mut self.shared.lock())
+        f(&mut self.worker.shared().lock())
     }
 
     /// The counters.
@@ -377,15 +366,6 @@ impl<C: Clock + 'static> ArDroneHandle<C> {
     /// Where the link is.
     pub fn phase(&self) -> LinkPhase {
         self.with(|d| d.phase())
-    }
-}
-
-impl<C: Clock + 'static> Drop for ArDroneHandle<C> {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Release);
-        if let Some(thread) = self.thread.take() {
-            let _ = thread.join();
-        }
     }
 }
 
