@@ -3,12 +3,12 @@
 use core::time::Duration;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::thread::JoinHandle;
 
 use parking_lot::Mutex;
 use tandem_hal::{
     BaseLimits, BaseState, Clock, ErrorType, MonoTime, MonotonicClock, OmniBase, Twist2,
 };
+use tandem_io::Worker;
 use tandem_io::periodic::{Schedule, StopSignal};
 
 use crate::bus::CanBus;
@@ -182,28 +182,25 @@ where
             });
         }
         let limits = self.session.limits();
-        let base = Arc::new(Mutex::new(self));
-        let stop = Arc::new(StopSignal::new());
-        let overruns = Arc::new(AtomicU64::new(0));
-        let thread = {
-            let base = Arc::clone(&base);
-            let stop = Arc::clone(&stop);
-            let overruns = Arc::clone(&overruns);
-            std::thread::Builder::new()
-                .name("canopen-pump".to_string())
-                .spawn(move || run_pumps(&base, pump_period, &stop, &overruns))
-                .map_err(|e| CanOpenError::Stopped {
-                    reason: format!("cannot start the pump thread: {e}"),
-                })?
-        };
-        Ok(CanOpenBaseHandle {
-            base,
-            limits,
-            stop,
-            overruns,
-            thread: Some(thread),
+        let shared = Arc::new(Pumped {
+            base: Mutex::new(self),
+            overruns: AtomicU64::new(0),
+        });
+        let worker = Worker::spawn("canopen-pump", shared, move |shared, stop| {
+            run_pumps(&shared.base, pump_period, stop, &shared.overruns);
         })
+        .map_err(|e| CanOpenError::Stopped {
+            reason: format!("cannot start the pump thread: {e}"),
+        })?;
+        Ok(CanOpenBaseHandle { worker, limits })
     }
+}
+
+/// What the pump thread shares with the handle.
+#[derive(Debug)]
+struct Pumped<B: CanBus, C: Clock> {
+    base: Mutex<CanOpenBase<B, C>>,
+    overruns: AtomicU64,
 }
 
 fn run_pumps<B: CanBus, C: Clock>(
@@ -235,48 +232,29 @@ fn run_pumps<B: CanBus, C: Clock>(
 /// Dropping it stops the thread.
 #[derive(Debug)]
 pub struct CanOpenBaseHandle<B: CanBus, C: Clock> {
-    base: Arc<Mutex<CanOpenBase<B, C>>>,
+    worker: Worker<Pumped<B, C>>,
     limits: BaseLimits,
-    stop: Arc<StopSignal>,
-    overruns: Arc<AtomicU64>,
-    thread: Option<JoinHandle<()>>,
 }
 
 impl<B: CanBus, C: Clock> CanOpenBaseHandle<B, C> {
     /// Runs `f` on the base between two pumps (SDO access, the master's view, the bus).
     pub fn with<R>(&self, f: impl FnOnce(&mut CanOpenBase<B, C>) -> R) -> R {
-        f(&mut self.base.lock())
+        f(&mut self.worker.shared().base.lock())
     }
 
     /// The master's counters.
     pub fn stats(&self) -> MasterStats {
-        self.base.lock().stats()
+        self.worker.shared().base.lock().stats()
     }
 
     /// Pumps the thread skipped because it woke a whole period late (VM or scheduler stalls).
     pub fn overruns(&self) -> u64 {
-        self.overruns.load(Ordering::Relaxed)
+        self.worker.shared().overruns.load(Ordering::Relaxed)
     }
 
     /// Stops the pump thread, waits for it, and gives the base back.
-    pub fn stop(mut self) -> Option<CanOpenBase<B, C>> {
-        self.halt();
-        let base = Arc::clone(&self.base);
-        drop(self);
-        Arc::into_inner(base).map(Mutex::into_inner)
-    }
-
-    fn halt(&mut self) {
-        self.stop.stop();
-        if let Some(thread) = self.thread.take() {
-            let _ = thread.join();
-        }
-    }
-}
-
-impl<B: CanBus, C: Clock> Drop for CanOpenBaseHandle<B, C> {
-    fn drop(&mut self) {
-        self.halt();
+    pub fn stop(self) -> Option<CanOpenBase<B, C>> {
+        Arc::into_inner(self.worker.into_shared()).map(|pumped| pumped.base.into_inner())
     }
 }
 
@@ -286,23 +264,23 @@ impl<B: CanBus, C: Clock> ErrorType for CanOpenBaseHandle<B, C> {
 
 impl<B: CanBus, C: Clock> OmniBase for CanOpenBaseHandle<B, C> {
     fn set_twist(&mut self, twist: Twist2) -> Result<(), CanOpenError> {
-        self.base.lock().set_twist(twist)
+        self.worker.shared().base.lock().set_twist(twist)
     }
 
     fn state(&mut self) -> Result<BaseState, CanOpenError> {
-        self.base.lock().state()
+        self.worker.shared().base.lock().state()
     }
 
     fn enable(&mut self) -> Result<(), CanOpenError> {
-        self.base.lock().enable()
+        self.worker.shared().base.lock().enable()
     }
 
     fn disable(&mut self) -> Result<(), CanOpenError> {
-        self.base.lock().disable()
+        self.worker.shared().base.lock().disable()
     }
 
     fn quick_stop(&mut self) -> Result<(), CanOpenError> {
-        self.base.lock().quick_stop()
+        self.worker.shared().base.lock().quick_stop()
     }
 
     fn limits(&self) -> BaseLimits {
