@@ -1,11 +1,11 @@
 //! The base on its own cycle thread, and the handle that is its [`OmniBase`].
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::thread::JoinHandle;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use parking_lot::Mutex;
 use tandem_hal::{BaseLimits, BaseState, Clock, ErrorType, OmniBase, Twist2};
+use tandem_io::Worker;
 use tandem_io::periodic::{Schedule, StopSignal};
 
 use crate::base::EthercatBase;
@@ -23,34 +23,27 @@ impl<C: Clock + 'static> EthercatBase<C> {
     where
         C: Send,
     {
-        let core = Arc::clone(&self.core);
-        let limits = core.lock().limits();
-        let stop = Arc::new(StopSignal::new());
-        let overruns = Arc::new(AtomicU64::new(0));
-        let running = Arc::new(AtomicBool::new(true));
-        let thread = {
-            let stop = Arc::clone(&stop);
-            let overruns = Arc::clone(&overruns);
-            let running = Arc::clone(&running);
-            std::thread::Builder::new()
-                .name("ethercat-cycle".to_string())
-                .spawn(move || {
-                    run_cycles(self, &stop, &overruns);
-                    running.store(false, Ordering::Release);
-                })
-                .map_err(|e| EthercatError::Stopped {
-                    reason: format!("cannot start the cycle thread: {e}"),
-                })?
-        };
-        Ok(EthercatBaseHandle {
-            core,
-            limits,
-            stop,
-            overruns,
-            running,
-            thread: Some(thread),
+        let limits = self.core.lock().limits();
+        let shared = Arc::new(Cycled {
+            core: Arc::clone(&self.core),
+            overruns: AtomicU64::new(0),
+        });
+        // The base itself (transport, clock) moves to the thread; the handle shares its session.
+        let worker = Worker::spawn("ethercat-cycle", shared, move |shared, stop| {
+            run_cycles(self, stop, &shared.overruns);
         })
+        .map_err(|e| EthercatError::Stopped {
+            reason: format!("cannot start the cycle thread: {e}"),
+        })?;
+        Ok(EthercatBaseHandle { worker, limits })
     }
+}
+
+/// What the cycle thread shares with the handle.
+#[derive(Debug)]
+struct Cycled {
+    core: Arc<Mutex<Session>>,
+    overruns: AtomicU64,
 }
 
 fn run_cycles<C: Clock>(mut base: EthercatBase<C>, stop: &StopSignal, overruns: &AtomicU64) {
@@ -77,51 +70,40 @@ fn run_cycles<C: Clock>(mut base: EthercatBase<C>, stop: &StopSignal, overruns: 
 /// calls only record what the next cycle sends. Dropping it stops the thread.
 #[derive(Debug)]
 pub struct EthercatBaseHandle {
-    core: Arc<Mutex<Session>>,
+    worker: Worker<Cycled>,
     limits: BaseLimits,
-    stop: Arc<StopSignal>,
-    overruns: Arc<AtomicU64>,
-    running: Arc<AtomicBool>,
-    thread: Option<JoinHandle<()>>,
 }
 
 impl EthercatBaseHandle {
     /// The counters of the cyclic exchange.
     pub fn stats(&self) -> CycleStats {
-        self.core.lock().stats()
+        self.core().stats()
     }
 
     /// Cycles the thread skipped because it woke a whole period late (VM or scheduler stalls).
     pub fn overruns(&self) -> u64 {
-        self.overruns.load(Ordering::Relaxed)
+        self.worker.shared().overruns.load(Ordering::Relaxed)
     }
 
     /// Stops the cycle thread and waits for it.
     pub fn stop(mut self) {
-        self.halt();
+        self.worker.stop();
     }
 
-    fn halt(&mut self) {
-        self.stop.stop();
-        if let Some(thread) = self.thread.take() {
-            let _ = thread.join();
-        }
+    /// The session the cycle thread runs.
+    fn core(&self) -> parking_lot::MutexGuard<'_, Session> {
+        self.worker.shared().core.lock()
     }
 
+    /// A cycle thread that ended by itself (or panicked) no longer sends what is recorded.
     fn alive(&self) -> Result<(), EthercatError> {
-        if self.running.load(Ordering::Acquire) {
+        if !self.worker.is_finished() {
             Ok(())
         } else {
             Err(EthercatError::Stopped {
                 reason: "the cycle thread ended".to_string(),
             })
         }
-    }
-}
-
-impl Drop for EthercatBaseHandle {
-    fn drop(&mut self) {
-        self.halt();
     }
 }
 
@@ -132,22 +114,22 @@ impl ErrorType for EthercatBaseHandle {
 impl OmniBase for EthercatBaseHandle {
     fn set_twist(&mut self, twist: Twist2) -> Result<(), EthercatError> {
         self.alive()?;
-        self.core.lock().set_twist(twist)
+        self.core().set_twist(twist)
     }
     fn state(&mut self) -> Result<BaseState, EthercatError> {
         self.alive()?;
-        self.core.lock().state()
+        self.core().state()
     }
     fn enable(&mut self) -> Result<(), EthercatError> {
         self.alive()?;
-        self.core.lock().enable()
+        self.core().enable()
     }
     fn disable(&mut self) -> Result<(), EthercatError> {
-        self.core.lock().disable();
+        self.core().disable();
         self.alive()
     }
     fn quick_stop(&mut self) -> Result<(), EthercatError> {
-        self.core.lock().quick_stop();
+        self.core().quick_stop();
         self.alive()
     }
     fn limits(&self) -> BaseLimits {
