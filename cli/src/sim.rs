@@ -69,6 +69,7 @@ pub fn run(args: &SimArgs) -> anyhow::Result<()> {
         None => None,
     };
     let show_progress = !args.quiet && std::io::stderr().is_terminal();
+    let study_rig = config.study_rig();
     let mut trials = Vec::new();
     for i in 0..args.trials {
         let seed = first_seed.wrapping_add(u64::from(i));
@@ -82,7 +83,7 @@ pub fn run(args: &SimArgs) -> anyhow::Result<()> {
             recorder: recorder.as_mut(),
             settled_at: 0.0,
         };
-        let summary = SimRig::new(&config.study_rig(), operator, seed)
+        let summary = SimRig::new(&study_rig, operator, seed)
             .and_then(|mut rig| rig.run_trial(&mut observer))
             .with_context(|| format!("trial {} (seed {seed})", i + 1))?;
         if let Some(progress) = observer.progress.as_mut() {
