@@ -212,3 +212,44 @@ fn rust_files(dir: &Path) -> Vec<PathBuf> {
     }
     out
 }
+
+/// Every file of the repository a user's clone has (not `target/`, not `.git/`).
+fn repository_files(dir: &Path, out: &mut Vec<PathBuf>) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let path = entry.path();
+        let name = entry.file_name();
+        if name == "target" || name == ".git" {
+            continue;
+        }
+        if path.is_dir() {
+            repository_files(&path, out);
+        } else {
+            out.push(path);
+        }
+    }
+}
+
+#[test]
+fn nothing_in_the_repository_refers_outside_it() {
+    let root = workspace_root().canonicalize().unwrap();
+    let mut files = Vec::new();
+    repository_files(&root, &mut files);
+    assert!(files.len() > 100, "walked only {} files", files.len());
+    // Spelled in two halves so this file does not match itself.
+    let outside = ["../", "shared"].concat();
+    for file in files {
+        let Ok(text) = std::fs::read_to_string(&file) else {
+            continue; // binary captures
+        };
+        if let Some(line) = text.lines().position(|l| l.contains(&outside)) {
+            panic!(
+                "{}:{} refers to `{outside}`, which a clone does not have",
+                file.display(),
+                line + 1
+            );
+        }
+    }
+}
