@@ -22,6 +22,11 @@ pub use tandem_hal::Wheel as WheelConfig;
 #[serde(deny_unknown_fields, default)]
 #[non_exhaustive]
 pub struct CanOpenBaseConfig {
+    /// The SocketCAN interface of the bus (default `"can0"`), used unless `udp_peer` is set.
+    pub interface: String,
+    /// A UDP-encapsulated bus instead of SocketCAN: the address of its peer (`tandem canopen
+    /// emulate`, or a CAN-to-UDP gateway), for example `"127.0.0.1:15000"` (default none).
+    pub udp_peer: Option<std::net::SocketAddr>,
     /// Node ids of the wheel drives, in wheel order (default `[1, 2, 3]`), 1..=127, distinct.
     pub nodes: Vec<u8>,
     /// Distance of the evenly spaced wheels from the centre, m (default 0.35), when `wheels`
@@ -65,6 +70,8 @@ pub struct CanOpenBaseConfig {
 impl Default for CanOpenBaseConfig {
     fn default() -> Self {
         CanOpenBaseConfig {
+            interface: "can0".to_string(),
+            udp_peer: None,
             nodes: vec![1, 2, 3],
             wheel_distance: 0.35,
             wheel_radius: 0.1,
@@ -116,6 +123,12 @@ impl CanOpenBaseConfig {
     /// The first [`InvalidConfig`], naming the key (`nodes`, `wheels`, `gear_ratio`,
     /// `sync_period`, `heartbeat_timeout`, ...).
     pub fn validate(&self) -> Result<(), InvalidConfig> {
+        if self.udp_peer.is_none() && self.interface.trim().is_empty() {
+            return Err(InvalidConfig::new(
+                "interface",
+                "must name a SocketCAN interface (or set `udp_peer`)",
+            ));
+        }
         self.settings().map(|_| ())
     }
 
