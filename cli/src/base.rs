@@ -16,6 +16,7 @@ use tandem_hal::{MonotonicClock, OmniBase, Twist2};
 use tandem_sim::{SimBaseConfig, SimWorld};
 
 use crate::drone::interrupt_flag;
+use crate::term::RawTerminal;
 
 /// The jog loop's period.
 const PERIOD: Duration = Duration::from_millis(10);
@@ -77,41 +78,6 @@ fn key_twist(key: u8, speed: f64, turn: f64) -> Option<Twist2> {
         b'q' => Some(Twist2::new(0.0, 0.0, turn)),
         b'e' => Some(Twist2::new(0.0, 0.0, -turn)),
         _ => None,
-    }
-}
-
-/// Puts the terminal in raw mode (keys one at a time, no echo) for as long as it lives, with
-/// `stty`, and restores it when dropped.
-struct RawTerminal {
-    saved: Option<String>,
-}
-
-impl RawTerminal {
-    fn enter() -> Self {
-        let stty = |args: &[&str]| {
-            std::process::Command::new("stty")
-                .args(args)
-                .stdin(std::process::Stdio::inherit())
-                .output()
-                .ok()
-                .filter(|o| o.status.success())
-        };
-        let saved = stty(&["-g"]).map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string());
-        if saved.is_some() {
-            let _ = stty(&["raw", "-echo"]);
-        }
-        RawTerminal { saved }
-    }
-}
-
-impl Drop for RawTerminal {
-    fn drop(&mut self) {
-        if let Some(saved) = &self.saved {
-            let _ = std::process::Command::new("stty")
-                .arg(saved)
-                .stdin(std::process::Stdio::inherit())
-                .status();
-        }
     }
 }
 

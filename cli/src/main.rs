@@ -15,7 +15,9 @@ mod drone;
 mod ecat;
 mod fri;
 mod haptic;
+mod run;
 mod sim;
+mod term;
 
 /// Teleoperate a mobile manipulator and a free-flying camera from one haptic device.
 #[derive(Debug, Parser)]
@@ -33,6 +35,9 @@ enum Command {
     /// Kinematics of the configured robot, as JSON: check a robot's calibration.
     #[command(subcommand)]
     Kin(KinCommand),
+    /// Run the whole system on the rig file's devices (real, emulated or simulated) until
+    /// Ctrl-C, `q` or `--duration`, then stop every device safely.
+    Run(run::RunArgs),
     /// Run the paper's virtual user study on simulated devices and print the score.
     Sim(sim::SimArgs),
     /// Bring up a Parrot AR.Drone 2.0, or emulate one.
@@ -167,8 +172,9 @@ enum ConfigCommand {
     },
 }
 
-fn run(cli: Cli) -> anyhow::Result<()> {
-    match cli.command {
+fn run(command: Command) -> anyhow::Result<()> {
+    match command {
+        Command::Run(args) => run::run(&args).map(|_| ()),
         Command::Kin(KinCommand::Fk(args)) => print_json(&kin_request(&args)?.0.fk(), args.compact),
         Command::Kin(KinCommand::Jac(args)) => {
             print_json(&kin_request(&args)?.0.jacobian(), args.compact)
@@ -219,8 +225,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 }
 
 fn main() -> ExitCode {
-    match run(Cli::parse()) {
-        Ok(()) => ExitCode::SUCCESS,
+    let cli = Cli::parse();
+    let result = match cli.command {
+        // The only command whose exit code says more than success or failure.
+        Command::Run(args) => run::run(&args),
+        command => run(command).map(|()| ExitCode::SUCCESS),
+    };
+    match result {
+        Ok(code) => code,
         Err(error) => {
             eprintln!("error: {error}");
             for cause in error.chain().skip(1) {

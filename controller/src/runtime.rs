@@ -173,6 +173,53 @@ fn log_transition(outputs: &TeleopOutputs) {
     }
 }
 
+/// Which kind of failure each link last reported, so that a driver's error is logged with its
+/// full message once when it starts (or changes kind), and once more when the link recovers,
+/// never every cycle.
+#[derive(Debug)]
+struct FailureLog {
+    failing: [Option<ErrorKind>; 4],
+    failed: &'static str,
+    recovered: &'static str,
+}
+
+impl FailureLog {
+    const fn new(failed: &'static str, recovered: &'static str) -> Self {
+        FailureLog {
+            failing: [None; 4],
+            failed,
+            recovered,
+        }
+    }
+
+    /// Logs a change of `link`'s outcome and reduces the error to its kind.
+    fn note<T, E: tandem_hal::Error>(
+        &mut self,
+        link: Link,
+        result: Result<T, E>,
+    ) -> Result<T, ErrorKind> {
+        let Some(slot) = self.failing.get_mut(link.index()) else {
+            return result.map_err(|e| e.kind());
+        };
+        match result {
+            Ok(value) => {
+                if let Some(kind) = slot.take() {
+                    tracing::info!(link = link.as_str(), was = kind.as_str(), "{}", self.recovered);
+                }
+                Ok(value)
+            }
+            Err(error) => {
+                let kind = error.kind();
+                if *slot != Some(kind) {
+                    tracing::warn!(link = link.as_str(), kind = kind.as_str(), error = %error, "{}", self.failed);
+                    *slot = Some(kind);
+                }
+                Err(kind)
+            }
+        }
+    }
+}
+
 /// The fixed-rate loop around [`Teleop`]; see the module documentation.
 #[derive(Debug)]
 pub struct Runtime<H, B, A, D, C> {
@@ -182,6 +229,8 @@ pub struct Runtime<H, B, A, D, C> {
     period: Duration,
     previous: Option<MonoTime>,
     command_errors: [Option<ErrorKind>; 4],
+    read_failing: FailureLog,
+    command_failing: FailureLog,
     last_drone: DroneCommand,
     last_base: Option<BaseCommand>,
     outputs: Option<TeleopOutputs>,
@@ -220,6 +269,8 @@ where
             teleop,
             previous: None,
             command_errors: [None; 4],
+            read_failing: FailureLog::new("read failed", "read recovered"),
+            command_failing: FailureLog::new("command failed", "command recovered"),
             last_drone: DroneCommand::Idle,
             last_base: None,
             outputs: None,
@@ -257,12 +308,20 @@ where
         };
         self.previous = Some(now);
 
+        let haptic = self.devices.haptic.sample();
+        let haptic = self.read_failing.note(Link::Haptic, haptic);
+        let base = self.devices.base.state();
+        let base = self.read_failing.note(Link::Base, base);
+        let arm = self.devices.arm.state();
+        let arm = self.read_failing.note(Link::Arm, arm);
+        let drone = self.devices.drone.state();
+        let drone = self.read_failing.note(Link::Drone, drone);
         let inputs = TeleopInputs {
             now,
-            haptic: self.devices.haptic.sample().map_err(|e| e.kind()),
-            base: self.devices.base.state().map_err(|e| e.kind()),
-            arm: self.devices.arm.state().map_err(|e| e.kind()),
-            drone: self.devices.drone.state().map_err(|e| e.kind()),
+            haptic,
+            base,
+            arm,
+            drone,
             command_errors: self.command_errors,
             estop,
             reset,
@@ -285,42 +344,41 @@ where
     fn send(&mut self, outputs: &TeleopOutputs) {
         let mut errors = [None; 4];
         let base = match outputs.base {
-            BaseCommand::Twist(t) => self.devices.base.set_twist(t).err().map(|e| e.kind()),
+            BaseCommand::Twist(t) => self.command_failing.note(Link::Base, self.devices.base.set_twist(t)).err(),
             // The quick stop is an edge: once commanded, the drives ramp down by themselves.
             BaseCommand::QuickStop if self.last_base == Some(BaseCommand::QuickStop) => None,
-            BaseCommand::QuickStop => self.devices.base.quick_stop().err().map(|e| e.kind()),
+            BaseCommand::QuickStop => self
+                .command_failing
+                .note(Link::Base, self.devices.base.quick_stop()).err(),
         };
         self.last_base = Some(outputs.base);
-        let arm = outputs.arm.and_then(|q| {
-            self.devices
-                .arm
-                .command_positions(q)
-                .err()
-                .map(|e| e.kind())
-        });
+        let arm = match outputs.arm {
+            Some(q) => self
+                .command_failing
+                .note(Link::Arm, self.devices.arm.command_positions(q)).err(),
+            None => None,
+        };
         let drone = match outputs.drone {
             DroneCommand::Idle => None,
-            DroneCommand::Hover => self.devices.drone.hover().err().map(|e| e.kind()),
-            DroneCommand::Velocity(v) => self.devices.drone.set_velocity(v).err().map(|e| e.kind()),
+            DroneCommand::Hover => self
+                .command_failing
+                .note(Link::Drone, self.devices.drone.hover()).err(),
+            DroneCommand::Velocity(v) => self
+                .command_failing
+                .note(Link::Drone, self.devices.drone.set_velocity(v)).err(),
             // Take-off and landing are edges: repeating them would be refused mid-manoeuvre.
             c if c == self.last_drone => None,
-            DroneCommand::TakeOff => self.devices.drone.takeoff().err().map(|e| e.kind()),
-            DroneCommand::Land => self.devices.drone.land().err().map(|e| e.kind()),
+            DroneCommand::TakeOff => self
+                .command_failing
+                .note(Link::Drone, self.devices.drone.takeoff()).err(),
+            DroneCommand::Land => self
+                .command_failing
+                .note(Link::Drone, self.devices.drone.land()).err(),
         };
         self.last_drone = outputs.drone;
-        let haptic = self
-            .devices
-            .haptic
-            .set_force(outputs.force)
-            .err()
-            .map(|e| e.kind());
+        let force = self.devices.haptic.set_force(outputs.force);
+        let haptic = self.command_failing.note(Link::Haptic, force).err();
         for (i, e) in [haptic, base, arm, drone].into_iter().enumerate() {
-            // Logged once when a link starts failing, not every cycle.
-            if let (Some(kind), Some(None), Some(link)) =
-                (e, self.command_errors.get(i), Link::ALL.get(i))
-            {
-                tracing::warn!(link = link.as_str(), kind = kind.as_str(), "command failed");
-            }
             if let (Some(slot), Some(kind)) = (errors.get_mut(i), e) {
                 *slot = Some(kind);
                 if let Some(count) = self.stats.command_errors.get_mut(i) {
@@ -337,6 +395,19 @@ where
     /// already passed when a cycle ends are skipped (counted in
     /// [`RuntimeStats::skipped_deadlines`]) rather than run back to back.
     pub fn run(&mut self, pacer: &mut impl Pacer, panel: &OperatorPanel, max_cycles: Option<u64>) {
+        self.run_observed(pacer, panel, max_cycles, |_| {});
+    }
+
+    /// [`Runtime::run`], calling `observe` after every cycle (before waiting for the next
+    /// deadline) with the runtime itself: its last outputs, its counters and its devices, for
+    /// a status display or a recording. `observe` runs on the control thread; keep it short.
+    pub fn run_observed(
+        &mut self,
+        pacer: &mut impl Pacer,
+        panel: &OperatorPanel,
+        max_cycles: Option<u64>,
+        mut observe: impl FnMut(&mut Self),
+    ) {
         let start = self.clock.now();
         let period = self.period.as_nanos().max(1);
         let mut index: u128 = 0;
@@ -344,6 +415,7 @@ where
         while !panel.stop_requested() && max_cycles.is_none_or(|max| cycles < max) {
             let reset = panel.take_reset();
             self.cycle(panel.estop(), reset);
+            observe(self);
             cycles += 1;
             index += 1;
             let elapsed = self.clock.now().saturating_duration_since(start).as_nanos();

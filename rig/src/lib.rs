@@ -8,6 +8,14 @@
 //! rig, simulated devices everywhere, is embedded in the binary ([`DEFAULT_RIG`]) and printed by
 //! `tandem config print-default`.
 
+mod compose;
+pub mod devices;
+mod pace;
+
+pub use compose::{
+    ConnectOptions, DeviceIdentity, Rig, RigClock, RigError, RigRuntime, SafeStopOptions, StopStep,
+};
+
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;

@@ -4,7 +4,9 @@
 use std::io::Write;
 
 use serde::Serialize;
+use nalgebra::{Isometry3, Vector3};
 use tandem_controller::mapping::MappingOutput;
+use tandem_controller::supervisor::Mode;
 use tandem_hal::camera::yaw_of;
 
 use crate::trial::{OperatorKind, Sample, TrialObserver, TrialSummary, score_statistics};
@@ -135,6 +137,44 @@ impl<W: Write> CsvRecorder<W> {
         }
         self.out.flush()?;
         Ok(self.out)
+    }
+}
+
+impl<W: Write> CsvRecorder<W> {
+    /// One control cycle of a run without a task (`tandem run --record`): the same columns,
+    /// with the sphere's and the index's left empty. `time` is s since the run began, `tcp`
+    /// and `camera` in the world frame `s`.
+    pub fn cycle(
+        &mut self,
+        time: f64,
+        tcp: &Vector3<f64>,
+        camera: &Isometry3<f64>,
+        mode: Mode,
+        mapping: Option<&MappingOutput>,
+    ) {
+        if self.error.is_some() {
+            return;
+        }
+        let c = camera.translation.vector;
+        let result = writeln!(
+            self.out,
+            "{},{:.3},{:.5},{:.5},{:.5},,,,,{:.5},{:.5},{:.5},{:.5},,,,{},{}{}",
+            self.seed,
+            time,
+            tcp.x,
+            tcp.y,
+            tcp.z,
+            c.x,
+            c.y,
+            c.z,
+            yaw_of(camera),
+            mode.as_str(),
+            mapping.map_or("", |m| m.mode.as_str()),
+            MappingColumns(mapping),
+        );
+        if let Err(error) = result {
+            self.error = Some(error);
+        }
     }
 }
 
