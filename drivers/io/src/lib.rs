@@ -3,8 +3,10 @@
 
 pub mod net;
 pub mod periodic;
+pub mod realtime;
 pub mod wait;
 pub mod worker;
 
 pub use periodic::{Pace, Schedule, StopSignal};
+pub use realtime::{RealtimeConfig, RealtimeWarning};
 pub use worker::Worker;

@@ -33,7 +33,11 @@ pub struct Worker<S> {
 }
 
 impl<S> Worker<S> {
-    /// Starts the thread `name`, running `body` on `shared`.
+    /// Starts the thread `name`, running `body` on `shared`. The thread first applies the
+    /// real-time policy installed by [`set_io_thread_policy`](crate::realtime::set_io_thread_policy)
+    /// (`io_priority`, `io_cpus`), if any, recording what is refused for
+    /// [`take_io_warnings`](crate::realtime::take_io_warnings). That step allocates nothing,
+    /// and nothing runs after it but the body.
     ///
     /// # Errors
     /// The operating system's error when the thread cannot be started.
@@ -48,7 +52,10 @@ impl<S> Worker<S> {
             let stop = Arc::clone(&stop);
             std::thread::Builder::new()
                 .name(name.to_string())
-                .spawn(move || body(&shared, &stop))?
+                .spawn(move || {
+                    crate::realtime::apply_io_policy();
+                    body(&shared, &stop)
+                })?
         };
         Ok(Worker {
             shared,
