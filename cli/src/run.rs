@@ -264,6 +264,10 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         );
     }
     let interrupted = interrupt_flag();
+    // Before the drivers start, so that their I/O threads take the I/O policy.
+    for warning in tandem_io::realtime::apply(&config.runtime) {
+        tracing::warn!("[runtime] {warning}");
+    }
     let mut options = ConnectOptions::default();
     options.lockstep = args.lockstep;
     let mut rig = Rig::connect(&config, options)?;

@@ -262,6 +262,8 @@ pub struct RigConfig {
     pub controller: ControllerConfig,
     /// `[study]`: the virtual user study that `tandem sim` runs.
     pub study: StudyConfig,
+    /// `[runtime]`: real-time scheduling, CPU pinning and memory locking of `tandem run`.
+    pub runtime: tandem_io::RealtimeConfig,
 }
 
 /// A backend's name as written in the file (`sim`).
@@ -409,7 +411,8 @@ impl RigConfig {
         self.controller
             .validate()
             .map_err(|e| e.within("controller"))?;
-        self.study.validate().map_err(|e| e.within("study"))
+        self.study.validate().map_err(|e| e.within("study"))?;
+        self.runtime.validate().map_err(|e| e.within("runtime"))
     }
 
     /// One line per device naming its backend, for `tandem config check`.
