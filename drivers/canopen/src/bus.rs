@@ -357,6 +357,17 @@ impl UdpBus {
     pub fn stats(&self) -> BusStats {
         self.stats
     }
+
+    /// Blocks until a datagram is waiting (it is left for the next
+    /// [`try_recv`](CanBus::try_recv)) or `wait` has passed (at least 50 us), on a socket read
+    /// timeout: the wait of an emulator's loop around the bus, instead of a sleep.
+    ///
+    /// # Errors
+    /// [`BusError::Io`] when the socket fails.
+    pub fn wait_readable(&self, wait: core::time::Duration) -> Result<(), BusError> {
+        tandem_io::net::wait_readable(&self.socket, wait, core::time::Duration::from_micros(50))
+            .map_err(BusError::io("wait for a frame"))
+    }
 }
 
 impl CanBus for UdpBus {

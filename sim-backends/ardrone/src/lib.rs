@@ -437,8 +437,14 @@ impl ArDroneEmulator {
         Ok(())
     }
 
-    /// Blocks until a datagram is waiting on the AT socket or `wait` has passed.
-    fn wait_for_command(&mut self, wait: Duration) -> Result<(), EmulatorError> {
+    /// Blocks until a datagram is waiting on the AT socket (it is left for the next `pump`)
+    /// or `wait` has passed (at least 1 ms), on a socket read timeout: the wait of a loop of
+    /// its own around [`pump`](Self::pump), where `run` does not fit (one that publishes the
+    /// ground truth after every `pump`).
+    ///
+    /// # Errors
+    /// [`EmulatorError::Io`] when the AT socket fails.
+    pub fn wait_for_command(&mut self, wait: Duration) -> Result<(), EmulatorError> {
         let addr = self.addresses.at;
         let fail = |source| EmulatorError::Io {
             socket: "at",
@@ -456,6 +462,12 @@ impl ArDroneEmulator {
     /// The counters.
     pub fn stats(&self) -> EmulatorStats {
         self.machine.stats
+    }
+
+    /// The flight state the drone reports (the newest published state: landed, taking off,
+    /// hovering, ...).
+    pub fn flight(&self) -> tandem_hal::FlightState {
+        self.machine.state().flight
     }
 
     /// The ardrone_state word the next navdata packet carries (`docs/protocols/ardrone.md` §3.3).
