@@ -29,6 +29,7 @@ const FORBIDDEN: &[&str] = &[
     "tandem-ethercat-emulator",
     "tandem-canopen-emulator",
     "tandem-haptics-emulator",
+    "tandem-rig-emulator",
     "tandem-rig",
     "tandem-study",
     "tandem-cli",
