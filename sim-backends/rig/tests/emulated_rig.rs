@@ -11,7 +11,7 @@ use std::path::Path;
 
 use tandem_ardrone::{ArDrone, LinkPhase};
 use tandem_canopen::{CanOpenBase, UdpBus};
-use tandem_ethercat::EthercatBase;
+use tandem_ethercat::{EthercatBase, Transport};
 use tandem_fri::FriRemote;
 use tandem_hal::{
     FlightState, FlyingCamera as _, HapticDevice as _, JointArm as _, LinkMode, MonotonicClock,
@@ -307,4 +307,111 @@ fn a_sim_rig_emulates_nothing_and_a_failure_names_the_device() {
     assert_eq!(error.link(), EmulatedLink::Base);
     assert!(matches!(error, EmulateError::Start { .. }));
     assert!(error.to_string().contains("tandem-no-such-if0"), "{error}");
+}
+
+#[test]
+fn the_rig_can_be_moved_to_another_thread() {
+    fn send<T: Send>() {}
+    send::<EmulatedRig>();
+}
+
+#[test]
+fn the_ethercat_drives_are_served_on_a_raw_interface() {
+    // Other tests' frames must not reach this test's master-end sockets.
+    let _serial = tandem_test_support::netns::serial();
+    let Some(ns) = tandem_test_support::netns::veth_or_loud("rigemu-ec") else {
+        return;
+    };
+    let mut config = RigConfig::default();
+    config.base.backend = BaseBackend::Ethercat;
+    config.base.ethercat.interface = ns.master_iface().to_owned();
+    // A reply later than this ends ethercrab's raw TX/RX task: generous on a loaded machine.
+    config.base.ethercat.pdu_timeout = 1.0;
+    config.base.ethercat.dc_sync_iterations = 100;
+    let options = EmulateOptions {
+        ecat_iface: Some(ns.device_iface().to_owned()),
+        ..EmulateOptions::default()
+    };
+    // The emulator's socket is opened in the namespace, where the device end lives.
+    let (rig, config) = ns
+        .spawn_inside(move || {
+            let rig = EmulatedRig::start(&mut config, &options);
+            (rig, config)
+        })
+        .unwrap()
+        .join()
+        .unwrap();
+    let mut rig = rig.unwrap();
+    assert!(rig.take_ethercat_transport().is_none());
+    assert_eq!(
+        config.base.ethercat.interface,
+        ns.master_iface(),
+        "left as set"
+    );
+    let transport = Transport::Interface(config.base.ethercat.interface.clone());
+    let mut base = EthercatBase::connect(transport, MonotonicClock::new(), &config.base.ethercat)
+        .unwrap()
+        .spawn()
+        .unwrap();
+    base.enable().unwrap();
+    assert!(
+        rig.wait_until(PATIENCE, || base.state().is_ok_and(|s| s.drive.enabled)),
+        "{}",
+        rig.report()
+    );
+    base.set_twist(Twist2::new(0.0, 0.2, 0.0)).unwrap();
+    assert!(
+        rig.wait_until(PATIENCE, || rig
+            .world_view()
+            .base_pose
+            .is_some_and(|p| p.y > 0.02)),
+        "{}",
+        rig.report()
+    );
+    let report = rig.report();
+    assert!(
+        report
+            .base
+            .as_ref()
+            .unwrap()
+            .bus
+            .contains(ns.device_iface()),
+        "{report}"
+    );
+    base.set_twist(Twist2::new(0.0, 0.0, 0.0)).unwrap();
+    drop(base);
+    let report = rig.stop();
+    assert!(report.base.unwrap().error.is_none());
+}
+
+#[test]
+fn the_rosbridge_omni_is_reached_and_a_killed_drone_goes_silent() {
+    let mut config = RigConfig::default();
+    config.haptic.backend = HapticBackend::Rosbridge;
+    config.drone.backend = tandem_rig::DroneBackend::Ardrone;
+    let mut rig = EmulatedRig::start(&mut config, &EmulateOptions::default()).unwrap();
+    let clock = MonotonicClock::new();
+    let mut omni =
+        tandem_haptics::rosbridge::RosbridgeOmni::connect(&config.haptic.rosbridge, clock).unwrap();
+    let drone = ArDrone::connect(&config.drone.ardrone, clock)
+        .unwrap()
+        .spawn()
+        .unwrap();
+    assert!(
+        rig.wait_until(PATIENCE, || omni.sample().is_ok()
+            && drone.phase() == LinkPhase::Ready),
+        "{}",
+        rig.report()
+    );
+    let sent = rig.report().drone.unwrap().navdata_sent;
+    rig.kill(EmulatedLink::Drone);
+    assert!(
+        rig.wait_until(PATIENCE, || drone.phase() != LinkPhase::Ready),
+        "{}",
+        rig.report()
+    );
+    let report = rig.stop();
+    let d = report.drone.as_ref().unwrap();
+    assert!(d.killed && d.navdata_sent >= sent, "{report}");
+    assert!(report.haptic.as_ref().unwrap().sent > 0, "{report}");
 }
