@@ -17,6 +17,7 @@ use tandem_controller::runtime::OperatorPanel;
 use tandem_controller::supervisor::{FaultCause, Mode};
 use tandem_hal::{Clock, FlyingCamera, MonoTime};
 use tandem_rig::{ConnectOptions, Rig, RigConfig, RigRuntime, SafeStopOptions};
+use tandem_rig_emulator::{EmulateOptions, EmulatedLink, EmulatedRig};
 use tandem_study::report::CsvRecorder;
 
 use crate::drone::interrupt_flag;
@@ -55,6 +56,21 @@ pub struct RunArgs {
     /// Leave the drone hovering after the safe stop.
     #[arg(long)]
     no_land_on_exit: bool,
+    /// Start an emulator, in this process, for every device whose backend is not `sim` (or only
+    /// for those listed: `--emulate=arm,drone`) and run the real drivers against them on
+    /// loopback: the AR.Drone on UDP/TCP, the KRC on UDP, the EtherCAT chain in process (or on
+    /// `--ecat-iface`), CANopen over UDP, the Falcon on a pseudo-terminal, the Haply service on a
+    /// WebSocket.
+    #[arg(long, value_name = "LINKS", num_args = 0..=1, default_missing_value = "all", require_equals = true)]
+    emulate: Option<String>,
+    /// With `--emulate`: serve the emulated EtherCAT drives on this raw interface (one end of a
+    /// veth pair; `[base.ethercat] interface` names the other) instead of in process.
+    #[arg(long, value_name = "IFACE", requires = "emulate")]
+    ecat_iface: Option<String>,
+    /// With `--emulate`: stop one emulator abruptly after this many seconds (`arm:3`), to see
+    /// the supervisor fault and the rest of the rig stop safely.
+    #[arg(long, value_name = "LINK:SECONDS", requires = "emulate")]
+    kill_emulator: Option<String>,
     /// Log level of the driver and controller messages on standard error (`RUST_LOG`
     /// overrides it).
     #[arg(long, default_value = "info", value_name = "LEVEL")]
@@ -73,8 +89,9 @@ const EXIT_STOP_FAILED: u8 = 4;
 fn init_logging(args: &RunArgs) -> anyhow::Result<()> {
     use tracing_subscriber::EnvFilter;
     let filter = match std::env::var("RUST_LOG") {
-        Ok(text) if !text.trim().is_empty() => EnvFilter::try_new(&text)
-            .map_err(|e| anyhow::anyhow!("RUST_LOG: `{text}`: {e}"))?,
+        Ok(text) if !text.trim().is_empty() => {
+            EnvFilter::try_new(&text).map_err(|e| anyhow::anyhow!("RUST_LOG: `{text}`: {e}"))?
+        }
         _ => EnvFilter::try_new(&args.log_level)
             .map_err(|e| anyhow::anyhow!("--log-level: `{}`: {e}", args.log_level))?,
     };
@@ -237,6 +254,38 @@ impl LinkRates {
     }
 }
 
+/// The links in the order of every per-link array.
+const LINKS: [&str; 4] = ["haptic", "base", "arm", "drone"];
+
+/// One link's part of a status report.
+struct LinkStatus {
+    name: &'static str,
+    age: Duration,
+    rate_hz: f64,
+    traffic: tandem_rig::devices::LinkTraffic,
+}
+
+impl LinkStatus {
+    fn json(&self) -> serde_json::Value {
+        json!({
+            "age_ms": self.age.as_secs_f64() * 1e3,
+            "rate_hz": self.rate_hz,
+            "sent": self.traffic.sent,
+            "received": self.traffic.received,
+            "malformed": self.traffic.malformed,
+        })
+    }
+
+    fn text(&self) -> String {
+        format!(
+            "{} {:.0} ms {:.0} Hz",
+            self.name,
+            self.age.as_secs_f64() * 1e3,
+            self.rate_hz
+        )
+    }
+}
+
 /// What the run saw, for the final report.
 #[derive(Default)]
 struct RunLog {
@@ -245,13 +294,104 @@ struct RunLog {
     engagements: u64,
 }
 
+fn parse_link(name: &str, flag: &str) -> anyhow::Result<EmulatedLink> {
+    match name.trim() {
+        "haptic" => Ok(EmulatedLink::Haptic),
+        "base" => Ok(EmulatedLink::Base),
+        "arm" => Ok(EmulatedLink::Arm),
+        "drone" => Ok(EmulatedLink::Drone),
+        other => bail!("{flag}: unknown device `{other}` (haptic, base, arm or drone)"),
+    }
+}
+
+/// Starts the emulators `--emulate` asks for and points `config`'s drivers at them.
+fn start_emulators(
+    config: &mut RigConfig,
+    list: &str,
+    ecat_iface: Option<&str>,
+) -> anyhow::Result<EmulatedRig> {
+    let wanted: Vec<EmulatedLink> = if list == "all" {
+        vec![
+            EmulatedLink::Haptic,
+            EmulatedLink::Base,
+            EmulatedLink::Arm,
+            EmulatedLink::Drone,
+        ]
+    } else {
+        list.split(',')
+            .map(|l| parse_link(l, "--emulate"))
+            .collect::<anyhow::Result<_>>()?
+    };
+    // The emulators start for the devices left real in a copy; their rewritten sections are
+    // then copied back, so the devices not listed stay as the file says.
+    let mut scratch = config.clone();
+    if !wanted.contains(&EmulatedLink::Haptic) {
+        scratch.haptic.backend = tandem_rig::HapticBackend::Sim;
+    }
+    if !wanted.contains(&EmulatedLink::Base) {
+        scratch.base.backend = tandem_rig::BaseBackend::Sim;
+    }
+    if !wanted.contains(&EmulatedLink::Arm) {
+        scratch.arm.backend = tandem_rig::ArmBackend::Sim;
+    }
+    if !wanted.contains(&EmulatedLink::Drone) {
+        scratch.drone.backend = tandem_rig::DroneBackend::Sim;
+    }
+    let options = EmulateOptions {
+        ecat_iface: ecat_iface.map(str::to_string),
+        seed: config.rig.seed,
+    };
+    let emulated = EmulatedRig::start(&mut scratch, &options)?;
+    for link in emulated.emulated() {
+        match link {
+            EmulatedLink::Haptic => config.haptic = scratch.haptic.clone(),
+            EmulatedLink::Base => config.base = scratch.base.clone(),
+            EmulatedLink::Arm => config.arm = scratch.arm.clone(),
+            EmulatedLink::Drone => config.drone = scratch.drone.clone(),
+        }
+    }
+    if emulated.emulated().is_empty() {
+        tracing::warn!("--emulate: every device is simulated; nothing to emulate");
+    }
+    Ok(emulated)
+}
+
 /// Runs `tandem run`; the exit code says how it ended.
 pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     init_logging(args)?;
-    let config = match &args.config {
+    let mut config = match &args.config {
         Some(path) => RigConfig::load(path)?,
         None => RigConfig::embedded_default()?,
     };
+    let kill = match &args.kill_emulator {
+        Some(spec) => {
+            let (link, at) = spec
+                .split_once(':')
+                .ok_or_else(|| anyhow::anyhow!("--kill-emulator: `{spec}` is not LINK:SECONDS"))?;
+            let at: f64 = at
+                .parse()
+                .ok()
+                .filter(|s: &f64| s.is_finite() && *s >= 0.0)
+                .ok_or_else(|| {
+                    anyhow::anyhow!("--kill-emulator: `{at}` is not a number of seconds")
+                })?;
+            Some((parse_link(link, "--kill-emulator")?, at))
+        }
+        None => None,
+    };
+    let mut emulated = match &args.emulate {
+        Some(list) => Some(start_emulators(
+            &mut config,
+            list,
+            args.ecat_iface.as_deref(),
+        )?),
+        None => None,
+    };
+    if let (Some((link, _)), Some(e)) = (kill, &emulated)
+        && !e.emulated().contains(&link)
+    {
+        bail!("--kill-emulator: the {link} is not emulated");
+    }
     let duration = match args.duration {
         Some(s) if s.is_finite() && s > 0.0 => Some(Duration::from_secs_f64(s)),
         Some(s) => bail!("--duration: `{s}` must be a positive number of seconds"),
@@ -270,15 +410,18 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     }
     let mut options = ConnectOptions::default();
     options.lockstep = args.lockstep;
+    options.ethercat_transport = emulated
+        .as_mut()
+        .and_then(EmulatedRig::take_ethercat_transport);
     let mut rig = Rig::connect(&config, options)?;
+    if let (Some(e), Some(remote)) = (emulated.as_mut(), rig.fri_local_addr()) {
+        e.attach_fri_remote(remote);
+    }
     let status_to_terminal = !args.quiet && !args.json_status && std::io::stderr().is_terminal();
     for id in rig.identities() {
         eprintln!("{:<6} {:<9} {}", id.link, id.backend, id.description);
     }
-    rig.wait_ready(
-        Duration::from_secs_f64(args.connect_timeout),
-        &interrupted,
-    )?;
+    rig.wait_ready(Duration::from_secs_f64(args.connect_timeout), &interrupted)?;
     for (id, state) in rig.identities().clone().iter().zip(rig.state_lines()) {
         eprintln!("{:<6} ready     {state}", id.link);
     }
@@ -294,9 +437,10 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         );
     }
     let mut recorder = match &args.record {
-        Some(path) => Some(CsvRecorder::new(BufWriter::new(File::create(path).with_context(
-            || format!("--record: cannot create {}", path.display()),
-        )?))),
+        Some(path) => Some(CsvRecorder::new(BufWriter::new(
+            File::create(path)
+                .with_context(|| format!("--record: cannot create {}", path.display()))?,
+        ))),
         None => None,
     };
     if let Some(r) = recorder.as_mut() {
@@ -304,7 +448,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     }
     let drone_origin = config.controller.tracking.drone_origin.to_isometry();
     let start = rig.runtime().clock().now();
-    let wall = rig.wall_clock().clone();
+    let wall = *rig.wall_clock();
     let mut timing = LoopTiming::new();
     let mut rates = LinkRates::new(wall.now());
     let mut next_status = start;
@@ -314,12 +458,12 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         Duration::from_millis(200)
     };
     let show_status = (status_to_terminal || args.json_status) && !args.lockstep;
-    let max_cycles =
-        duration.map(|d| (d.as_secs_f64() * config.controller.rate_hz).round() as u64);
+    let max_cycles = duration.map(|d| (d.as_secs_f64() * config.controller.rate_hz).round() as u64);
     let mut log = RunLog::default();
     let mut previous_mode = Mode::Disengaged;
     let line_end = if interactive { "\r\n" } else { "\n" };
     let panel_ref = Arc::clone(&panel);
+    let mut killed = false;
     rig.run(&panel, max_cycles, |runtime: &mut RigRuntime| {
         if interrupted.load(Ordering::Acquire) {
             panel_ref.request_stop();
@@ -331,6 +475,14 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         };
         rates.observe(&outputs.diagnostics.ages, wall.now());
         let t = now.saturating_duration_since(start).as_secs_f64();
+        if let (Some((link, at)), Some(e)) = (kill, emulated.as_mut())
+            && t >= at
+            && !killed
+        {
+            e.kill(link);
+            killed = true;
+            eprint!("\r\x1b[2K{t:8.3} s  killed the {link} emulator{line_end}");
+        }
         if outputs.mode != previous_mode {
             match outputs.mode {
                 Mode::Fault if log.first_fault.is_none() => {
@@ -385,23 +537,20 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
                 tandem_controller::teleop::BaseCommand::QuickStop => 0.0,
             };
             let ages = outputs.diagnostics.ages;
+            let links = LINKS
+                .iter()
+                .zip(ages)
+                .zip(rates.rates)
+                .zip(traffic)
+                .map(|(((name, age), rate_hz), traffic)| LinkStatus {
+                    name,
+                    age,
+                    rate_hz,
+                    traffic,
+                });
             if args.json_status {
-                let links: serde_json::Map<String, serde_json::Value> = ["haptic", "base", "arm", "drone"]
-                    .iter()
-                    .enumerate()
-                    .map(|(i, name)| {
-                        (
-                            (*name).to_string(),
-                            json!({
-                                "age_ms": ages[i].as_secs_f64() * 1e3,
-                                "rate_hz": rates.rates[i],
-                                "sent": traffic[i].sent,
-                                "received": traffic[i].received,
-                                "malformed": traffic[i].malformed,
-                            }),
-                        )
-                    })
-                    .collect();
+                let links: serde_json::Map<String, serde_json::Value> =
+                    links.map(|l| (l.name.to_string(), l.json())).collect();
                 println!(
                     "{}",
                     json!({
@@ -421,20 +570,11 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
                     })
                 );
             } else {
-                let link = |i: usize, name: &str| {
-                    format!(
-                        "{name} {:.0} ms {:.0} Hz",
-                        ages[i].as_secs_f64() * 1e3,
-                        rates.rates[i]
-                    )
-                };
+                let links: Vec<String> = links.map(|l| l.text()).collect();
                 eprint!(
-                    "\r\x1b[2K{:<10} {} | {} | {} | {} | loop p99 {:.2} ms, {} late | force {:.1} N | base {:.2} m/s | drone {drone}",
+                    "\r\x1b[2K{:<10} {} | loop p99 {:.2} ms, {} late | force {:.1} N | base {:.2} m/s | drone {drone}",
                     outputs.mode.as_str(),
-                    link(0, "haptic"),
-                    link(1, "base"),
-                    link(2, "arm"),
-                    link(3, "drone"),
+                    links.join(" | "),
                     timing.quantile(0.99).as_secs_f64() * 1e3,
                     stats.late_cycles + stats.skipped_deadlines,
                     outputs.force.norm(),
@@ -447,14 +587,12 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     if status_to_terminal {
         eprint!("\r\x1b[2K");
     }
-    let ran = rig
-        .runtime()
-        .clock()
-        .now()
-        .saturating_duration_since(start);
-    let mut stop = SafeStopOptions::default();
+    let ran = rig.runtime().clock().now().saturating_duration_since(start);
     // Landing is the default for every drone: a simulated one lands as a real one would.
-    stop.land = !args.no_land_on_exit;
+    let stop = SafeStopOptions {
+        land: !args.no_land_on_exit,
+        ..SafeStopOptions::default()
+    };
     eprint!("safe stop:{line_end}");
     let steps = rig.safe_stop(&stop);
     for step in &steps {
@@ -478,6 +616,15 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     let stop_ok = steps.iter().all(|s| s.ok);
     drop(rig);
     eprint!("  links     ok   closed{line_end}");
+    let emulators = emulated.map(EmulatedRig::stop);
+    if let Some(report) = &emulators
+        && !args.json_status
+    {
+        eprint!("emulators at exit:{line_end}");
+        for line in report.to_string().lines() {
+            eprint!("  {line}{line_end}");
+        }
+    }
     if let Some(r) = recorder {
         r.finish().context("--record: writing the recording")?;
     }
@@ -502,6 +649,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
                     "haptic": traffic[0], "base": traffic[1], "arm": traffic[2], "drone": traffic[3],
                 },
                 "stop": steps,
+                "emulators": emulators,
             })
         );
     } else {

@@ -26,7 +26,14 @@ fn scratch(name: &str) -> PathBuf {
 
 fn lockstep_recording(csv: &Path) -> String {
     let out = Command::new(env!("CARGO_BIN_EXE_tandem"))
-        .args(["run", "--lockstep", "--duration", "9", "--quiet", "--config"])
+        .args([
+            "run",
+            "--lockstep",
+            "--duration",
+            "9",
+            "--quiet",
+            "--config",
+        ])
         .arg(root().join("config/examples/recorded-stylus.toml"))
         .arg("--record")
         .arg(csv)
@@ -103,4 +110,156 @@ fn sigint_mid_run_stops_every_device_safely_and_exits_zero() {
     assert!(steps.iter().all(|s| s["ok"] == true), "{last}");
     assert!(last["fault"].is_null(), "{last}");
     assert!(last["duration"].as_f64().unwrap() < 60.0, "{last}");
+}
+
+/// A rig file in the scratch folder: the recorded stylus (it presses the deadman at 0.5 s, so
+/// the rig engages and the drone takes off), the given backends, and watchdogs loose enough
+/// that a loaded test machine cannot trip them (the tests assert behaviour, not timing).
+fn rig_file(name: &str, backends: &str) -> PathBuf {
+    let recording = root().join("config/examples/stylus-push.csv");
+    let path = scratch(name);
+    std::fs::write(
+        &path,
+        format!(
+            "{backends}\n\
+             [haptic.sim.input]\nsource = \"recording\"\nrecording = {recording:?}\nlooped = true\n\
+             [base.ethercat]\ndc_sync_iterations = 200\n\
+             [controller.supervisor.watchdog]\nhaptic = 0.5\nbase = 0.5\narm = 0.5\ndrone = 2.0\n"
+        ),
+    )
+    .unwrap();
+    path
+}
+
+/// Spawns `tandem run --json-status` with `extra` and returns the child and its status lines.
+fn spawn_run(
+    config: &Path,
+    extra: &[&str],
+) -> (std::process::Child, impl Iterator<Item = serde_json::Value>) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_tandem"))
+        .args([
+            "run",
+            "--json-status",
+            "--connect-timeout",
+            "30",
+            "--config",
+        ])
+        .arg(config)
+        .args(extra)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let lines = BufReader::new(child.stdout.take().unwrap())
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(&l.unwrap()).unwrap());
+    (child, lines)
+}
+
+#[test]
+fn a_mixed_rig_runs_the_real_fri_and_ardrone_drivers_on_their_emulators() {
+    let config = rig_file(
+        "mixed.toml",
+        "[arm]\nbackend = \"fri\"\n[drone]\nbackend = \"ardrone\"\n",
+    );
+    let (mut child, lines) = spawn_run(&config, &["--emulate", "--duration", "5"]);
+    let last = lines.last().expect("a final report");
+    assert_eq!(child.wait().unwrap().code(), Some(0), "{last}");
+    assert_eq!(last["final"], true, "{last}");
+    assert!(last["fault"].is_null(), "{last}");
+    assert!(last["engagements"].as_u64().unwrap() >= 1, "{last}");
+    for link in ["arm", "drone"] {
+        let traffic = &last["traffic"][link];
+        assert!(traffic["sent"].as_u64().unwrap() > 50, "{link}: {last}");
+        assert!(traffic["received"].as_u64().unwrap() > 50, "{link}: {last}");
+        assert_eq!(traffic["malformed"], 0, "{link}: {last}");
+    }
+    // Simulated devices count no traffic, and were not emulated.
+    assert_eq!(last["traffic"]["base"]["sent"], 0, "{last}");
+    assert!(last["emulators"]["base"].is_null(), "{last}");
+    let arm = &last["emulators"]["arm"];
+    assert_eq!(
+        arm["state"], "MON",
+        "the KRC is back in monitor mode: {last}"
+    );
+    assert!(arm["starts"].as_u64().unwrap() >= 1, "{last}");
+    assert!(
+        last["stop"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|s| s["ok"] == true),
+        "{last}"
+    );
+}
+
+#[test]
+fn sigint_on_the_emulated_rig_quick_stops_the_drives_returns_the_krc_to_monitor_and_lands() {
+    let config = rig_file(
+        "wire.toml",
+        "[base]\nbackend = \"ethercat\"\n[arm]\nbackend = \"fri\"\n[drone]\nbackend = \"ardrone\"\n",
+    );
+    let (mut child, mut lines) = spawn_run(&config, &["--emulate", "--duration", "60"]);
+    // Wait until the rig is engaged and the camera drone airborne.
+    let flying = lines
+        .by_ref()
+        .find(|s| {
+            s["mode"] == "engaged" && matches!(s["drone"].as_str(), Some("Hovering" | "Flying"))
+        })
+        .expect("engaged with the drone in the air");
+    for link in ["base", "arm", "drone"] {
+        assert!(
+            flying["links"][link]["received"].as_u64().unwrap() > 0,
+            "{link}: {flying}"
+        );
+    }
+    let pid = nix::unistd::Pid::from_raw(i32::try_from(child.id()).unwrap());
+    nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGINT).unwrap();
+    let last = lines.last().expect("a final report");
+    assert_eq!(child.wait().unwrap().code(), Some(0), "{last}");
+    assert!(last["fault"].is_null(), "{last}");
+    let steps = last["stop"].as_array().unwrap();
+    assert!(steps.iter().all(|s| s["ok"] == true), "{last}");
+    let drives = last["emulators"]["base"]["drives"].as_array().unwrap();
+    assert_eq!(drives.len(), 3, "{last}");
+    assert!(
+        drives.iter().all(|d| d["quick_stopped"] == true),
+        "the drives end quick-stopped: {last}"
+    );
+    assert_eq!(last["emulators"]["arm"]["state"], "MON", "{last}");
+    assert_eq!(last["emulators"]["drone"]["flight"], "landed", "{last}");
+}
+
+#[test]
+fn a_killed_emulator_faults_the_supervisor_and_the_rest_stops_safely() {
+    let config = rig_file(
+        "killed.toml",
+        "[base]\nbackend = \"ethercat\"\n[arm]\nbackend = \"fri\"\n[drone]\nbackend = \"ardrone\"\n",
+    );
+    let (mut child, lines) = spawn_run(
+        &config,
+        &["--emulate", "--duration", "12", "--kill-emulator", "arm:4"],
+    );
+    let statuses: Vec<serde_json::Value> = lines.collect();
+    let last = statuses.last().expect("a final report");
+    assert_eq!(
+        child.wait().unwrap().code(),
+        Some(3),
+        "a fault exits 3: {last}"
+    );
+    let fault = &last["fault"];
+    let cause = fault["cause"].as_str().unwrap();
+    assert!(cause.contains("arm"), "{fault}");
+    // After the kill (at 4 s), before the run's end: the watchdog caught it.
+    let at = fault["t"].as_f64().unwrap();
+    assert!((4.0..12.0).contains(&at), "faulted at {at} s");
+    let steps = last["stop"].as_array().unwrap();
+    let step = |name: &str| steps.iter().find(|s| s["step"] == name).unwrap();
+    assert_eq!(step("base")["ok"], true, "{last}");
+    assert_eq!(step("drone")["ok"], true, "{last}");
+    let drives = last["emulators"]["base"]["drives"].as_array().unwrap();
+    assert!(drives.iter().all(|d| d["quick_stopped"] == true), "{last}");
+    assert_eq!(last["emulators"]["drone"]["flight"], "landed", "{last}");
+    assert_eq!(last["emulators"]["arm"]["killed"], true, "{last}");
 }

@@ -204,7 +204,12 @@ impl FailureLog {
         match result {
             Ok(value) => {
                 if let Some(kind) = slot.take() {
-                    tracing::info!(link = link.as_str(), was = kind.as_str(), "{}", self.recovered);
+                    tracing::info!(
+                        link = link.as_str(),
+                        was = kind.as_str(),
+                        "{}",
+                        self.recovered
+                    );
                 }
                 Ok(value)
             }
@@ -344,36 +349,45 @@ where
     fn send(&mut self, outputs: &TeleopOutputs) {
         let mut errors = [None; 4];
         let base = match outputs.base {
-            BaseCommand::Twist(t) => self.command_failing.note(Link::Base, self.devices.base.set_twist(t)).err(),
+            BaseCommand::Twist(t) => self
+                .command_failing
+                .note(Link::Base, self.devices.base.set_twist(t))
+                .err(),
             // The quick stop is an edge: once commanded, the drives ramp down by themselves.
             BaseCommand::QuickStop if self.last_base == Some(BaseCommand::QuickStop) => None,
             BaseCommand::QuickStop => self
                 .command_failing
-                .note(Link::Base, self.devices.base.quick_stop()).err(),
+                .note(Link::Base, self.devices.base.quick_stop())
+                .err(),
         };
         self.last_base = Some(outputs.base);
         let arm = match outputs.arm {
             Some(q) => self
                 .command_failing
-                .note(Link::Arm, self.devices.arm.command_positions(q)).err(),
+                .note(Link::Arm, self.devices.arm.command_positions(q))
+                .err(),
             None => None,
         };
         let drone = match outputs.drone {
             DroneCommand::Idle => None,
             DroneCommand::Hover => self
                 .command_failing
-                .note(Link::Drone, self.devices.drone.hover()).err(),
+                .note(Link::Drone, self.devices.drone.hover())
+                .err(),
             DroneCommand::Velocity(v) => self
                 .command_failing
-                .note(Link::Drone, self.devices.drone.set_velocity(v)).err(),
+                .note(Link::Drone, self.devices.drone.set_velocity(v))
+                .err(),
             // Take-off and landing are edges: repeating them would be refused mid-manoeuvre.
             c if c == self.last_drone => None,
             DroneCommand::TakeOff => self
                 .command_failing
-                .note(Link::Drone, self.devices.drone.takeoff()).err(),
+                .note(Link::Drone, self.devices.drone.takeoff())
+                .err(),
             DroneCommand::Land => self
                 .command_failing
-                .note(Link::Drone, self.devices.drone.land()).err(),
+                .note(Link::Drone, self.devices.drone.land())
+                .err(),
         };
         self.last_drone = outputs.drone;
         let force = self.devices.haptic.set_force(outputs.force);

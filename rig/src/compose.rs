@@ -10,6 +10,7 @@ use core::sync::atomic::{AtomicBool, Ordering};
 use core::time::Duration;
 use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, SocketAddr};
 
+use tandem_ardrone::ArDrone;
 use tandem_canopen::{CanOpenBase, SocketCanBus, UdpBus};
 use tandem_controller::runtime::{Devices, OperatorPanel, Runtime};
 use tandem_controller::supervisor::Link;
@@ -17,13 +18,12 @@ use tandem_ethercat::{EthercatBase, SyncMode, Transport};
 use tandem_fri::FriRemote;
 use tandem_hal::config::InvalidConfig;
 use tandem_hal::{
-    Clock, FlightState, FlyingCamera, HapticDevice, JointArm, LinkMode, ManualClock,
-    MonoTime, OmniBase, Twist2,
+    Clock, FlightState, FlyingCamera, HapticDevice, JointArm, LinkMode, ManualClock, MonoTime,
+    OmniBase, Twist2,
 };
 use tandem_haptics::falcon::Falcon;
 use tandem_haptics::haply::Haply;
 use tandem_haptics::rosbridge::RosbridgeOmni;
-use tandem_ardrone::ArDrone;
 use tandem_sim::SimWorld;
 
 use crate::devices::{DeviceError, RigArm, RigBase, RigDrone, RigHaptic, WallClock};
@@ -102,7 +102,7 @@ pub enum RigError {
         what: String,
         /// The driver's error.
         #[source]
-        source: DeviceError,
+        source: Box<DeviceError>,
     },
     /// A device connected but did not become ready in time.
     #[error("{link} ({backend}) not ready after {waited:.1?}: {problem}; {hint}")]
@@ -281,7 +281,7 @@ impl Rig {
                 link,
                 backend,
                 what,
-                source,
+                source: Box::new(source),
             }
         };
 
@@ -307,7 +307,7 @@ impl Rig {
                     c.port,
                     c.firmware.display()
                 );
-                let falcon = Falcon::connect(c, wall.clone())
+                let falcon = Falcon::connect(c, wall)
                     .and_then(Falcon::spawn)
                     .map_err(DeviceError::from)
                     .map_err(connect_error("haptic", "falcon", what))?;
@@ -323,7 +323,7 @@ impl Rig {
             HapticBackend::Haply => {
                 let c = &config.haptic.haply;
                 let what = format!("connecting to the Haply service at {}", c.url);
-                let haply = Haply::connect(c.clone(), wall.clone())
+                let haply = Haply::connect(c.clone(), wall)
                     .map_err(DeviceError::from)
                     .map_err(connect_error("haptic", "haply", what))?;
                 let id = format!("Haply Inverse3 {} at {}", haply.device_id(), c.url);
@@ -339,7 +339,7 @@ impl Rig {
             HapticBackend::Rosbridge => {
                 let c = &config.haptic.rosbridge;
                 let what = format!("connecting to rosbridge at {}", c.url);
-                let omni = RosbridgeOmni::connect(c, wall.clone())
+                let omni = RosbridgeOmni::connect(c, wall)
                     .map_err(DeviceError::from)
                     .map_err(connect_error("haptic", "rosbridge", what))?;
                 (
@@ -377,11 +377,8 @@ impl Rig {
                         format!("interface {}", c.interface),
                     ),
                 };
-                let what = format!(
-                    "bringing {} CiA 402 drives to OP on {on}",
-                    c.drives.len()
-                );
-                let base = EthercatBase::connect(transport, wall.clone(), c)
+                let what = format!("bringing {} CiA 402 drives to OP on {on}", c.drives.len());
+                let base = EthercatBase::connect(transport, wall, c)
                     .map_err(DeviceError::from)
                     .map_err(connect_error("base", "ethercat", what.clone()))?;
                 let drives: Vec<String> = base
@@ -421,14 +418,17 @@ impl Rig {
                         let bus = UdpBus::with_peers(any_local(peer), &[peer])
                             .map_err(|e| on_error(DeviceError::from(e)))?;
                         let what = format!("starting the CANopen master on UDP peer {peer}");
-                        let handle = CanOpenBase::connect(bus, wall.clone(), c)
+                        let handle = CanOpenBase::connect(bus, wall, c)
                             .and_then(|b| b.spawn(pump))
                             .map_err(DeviceError::from)
                             .map_err(connect_error("base", "canopen", what))?;
                         (
                             RigBase::CanOpenUdp(handle),
                             format!("CANopen over UDP to {peer}: nodes {:?}", c.nodes),
-                            format!("is the UDP bus at {peer} up and are nodes {:?} on it (`tandem canopen scan --udp-peer {peer}`)?", c.nodes),
+                            format!(
+                                "is the UDP bus at {peer} up and are nodes {:?} on it (`tandem canopen scan --udp-peer {peer}`)?",
+                                c.nodes
+                            ),
                         )
                     }
                     None => {
@@ -437,7 +437,7 @@ impl Rig {
                         let bus = SocketCanBus::open(&c.interface)
                             .map_err(|e| on_error(DeviceError::from(e)))?;
                         let what = format!("starting the CANopen master on {}", c.interface);
-                        let handle = CanOpenBase::connect(bus, wall.clone(), c)
+                        let handle = CanOpenBase::connect(bus, wall, c)
                             .and_then(|b| b.spawn(pump))
                             .map_err(DeviceError::from)
                             .map_err(connect_error("base", "canopen", what))?;
@@ -461,7 +461,9 @@ impl Rig {
                     link: "arm",
                     backend: "sim",
                 })?;
-                let a = w.add_lwr(&config.arm.sim).map_err(|e| e.within("arm.sim"))?;
+                let a = w
+                    .add_lwr(&config.arm.sim)
+                    .map_err(|e| e.within("arm.sim"))?;
                 (
                     RigArm::Sim(a),
                     format!("simulated LWR 4+ (seed {seed})"),
@@ -471,7 +473,7 @@ impl Rig {
             ArmBackend::Fri => {
                 let c = &config.arm.fri;
                 let what = format!("binding the FRI remote on {}:{}", c.bind, c.port);
-                let remote = FriRemote::connect(c, wall.clone())
+                let remote = FriRemote::connect(c, wall)
                     .and_then(FriRemote::spawn)
                     .map_err(DeviceError::from)
                     .map_err(connect_error("arm", "fri", what))?;
@@ -516,7 +518,7 @@ impl Rig {
             DroneBackend::Ardrone => {
                 let c = &config.drone.ardrone;
                 let what = format!("opening the AR.Drone link to {}", c.address);
-                let drone = ArDrone::connect(c, wall.clone())
+                let drone = ArDrone::connect(c, wall)
                     .and_then(ArDrone::spawn)
                     .map_err(DeviceError::from)
                     .map_err(connect_error("drone", "ardrone", what))?;
@@ -536,7 +538,7 @@ impl Rig {
 
         let clock = match (&world, options.lockstep) {
             (Some(w), true) => RigClock::Manual(w.clock().clone()),
-            _ => RigClock::Wall(wall.clone()),
+            _ => RigClock::Wall(wall),
         };
         let devices = Devices {
             haptic,
@@ -544,8 +546,8 @@ impl Rig {
             arm,
             drone,
         };
-        let runtime = Runtime::new(config.controller, devices, clock)
-            .map_err(|e| e.within("controller"))?;
+        let runtime =
+            Runtime::new(config.controller, devices, clock).map_err(|e| e.within("controller"))?;
         let identities = [
             (backends[0], haptic_id),
             (backends[1], base_id),
@@ -611,7 +613,12 @@ impl Rig {
 
     /// Lets time pass until `deadline` on the runtime's clock: in real time, sleeps until it
     /// and steps the simulated devices to the wall clock; in lockstep, steps the world to it.
-    fn pass_until(world: &mut Option<SimWorld>, wall: &WallClock, lockstep: bool, deadline: MonoTime) {
+    fn pass_until(
+        world: &mut Option<SimWorld>,
+        wall: &WallClock,
+        lockstep: bool,
+        deadline: MonoTime,
+    ) {
         if !lockstep {
             sleep_until(wall, deadline);
         }
@@ -637,7 +644,11 @@ impl Rig {
     /// [`RigError::NotReady`] naming the first device not ready, the last problem seen and what
     /// to check; [`RigError::Interrupted`] when `interrupted` is set; [`RigError::Start`] when
     /// the base refuses to enable.
-    pub fn wait_ready(&mut self, timeout: Duration, interrupted: &AtomicBool) -> Result<(), RigError> {
+    pub fn wait_ready(
+        &mut self,
+        timeout: Duration,
+        interrupted: &AtomicBool,
+    ) -> Result<(), RigError> {
         self.runtime.devices_mut().arm.request_command_mode();
         let start = self.runtime.clock().now();
         let mut enabled = false;
@@ -723,7 +734,11 @@ impl Rig {
                 s.pose.translation.vector.x,
                 s.pose.translation.vector.y,
                 s.pose.translation.vector.z,
-                if s.buttons.primary { "pressed" } else { "released" }
+                if s.buttons.primary {
+                    "pressed"
+                } else {
+                    "released"
+                }
             ),
             Err(e) => format!("error: {e}"),
         };
@@ -731,7 +746,11 @@ impl Rig {
             Ok(s) => format!(
                 "{} wheels, drives {}{}, odometry ({:.3} m, {:.3} m, {:.1} deg)",
                 s.wheels.len(),
-                if s.drive.enabled { "enabled" } else { "disabled" },
+                if s.drive.enabled {
+                    "enabled"
+                } else {
+                    "disabled"
+                },
                 match s.drive.fault {
                     Some(f) => format!(", fault {f:?}"),
                     None => String::new(),
@@ -851,7 +870,8 @@ impl Rig {
                 ok: false,
                 outcome: format!(
                     "quick stop refused: {e}{}",
-                    p.map(|p| format!(" (while ramping: {p})")).unwrap_or_default()
+                    p.map(|p| format!(" (while ramping: {p})"))
+                        .unwrap_or_default()
                 ),
             },
         }
@@ -874,10 +894,7 @@ impl Rig {
                     return StopStep {
                         step: "arm",
                         ok: true,
-                        outcome: format!(
-                            "held, the controller is back in {:?} mode",
-                            s.link.mode
-                        ),
+                        outcome: format!("held, the controller is back in {:?} mode", s.link.mode),
                     };
                 }
                 Ok(_) => {}

@@ -6,18 +6,18 @@
 //! own type, so the runtime can log its full message and still reduce it to its
 //! [`ErrorKind`](tandem_hal::ErrorKind).
 
+use tandem_ardrone::{ArDroneError, ArDroneHandle};
 use tandem_canopen::{CanOpenBaseHandle, CanOpenError, SocketCanBus, UdpBus};
 use tandem_ethercat::{EthercatBaseHandle, EthercatError};
 use tandem_fri::{FriError, FriRemoteHandle};
 use tandem_hal::{
-    ArmState, BaseLimits, BaseState, CameraLimits, DroneState, DroneVelocity, ErrorKind,
-    ErrorType, FlyingCamera, HapticDevice, HapticInfo, HapticSample, JointArm, JointLimits,
-    MonotonicClock, OmniBase, Twist2, Vector3,
+    ArmState, BaseLimits, BaseState, CameraLimits, DroneState, DroneVelocity, ErrorKind, ErrorType,
+    FlyingCamera, HapticDevice, HapticInfo, HapticSample, JointArm, JointLimits, MonotonicClock,
+    OmniBase, Twist2, Vector3,
 };
 use tandem_haptics::falcon::{FalconError, FalconHandle};
 use tandem_haptics::haply::{Haply, HaplyError};
 use tandem_haptics::rosbridge::{RosbridgeError, RosbridgeOmni};
-use tandem_ardrone::{ArDroneError, ArDroneHandle};
 use tandem_sim::{SimDrone, SimError, SimHaptic, SimLwr, SimOmniBase};
 
 /// The clock every real driver of a rig shares (one epoch, so that their timestamps compare).
@@ -270,13 +270,7 @@ impl JointArm<7> for RigArm {
     }
 }
 
-/// tandem's KRL handshake (`docs/protocols/fri.md` §2.4): the remote's request in
-/// `$FRI_FRM_INT[16]`.
-const KRL_REQUEST: usize = 15;
-/// ... asking the KRL program for command mode (`friStart`).
-const KRL_REQUEST_COMMAND: i32 = 10;
-/// ... asking it for monitor mode (`friStop`).
-const KRL_REQUEST_MONITOR: i32 = 20;
+use tandem_fri::handshake::{KRL_REQUEST_COMMAND, KRL_REQUEST_INDEX, KRL_REQUEST_MONITOR};
 
 impl RigArm {
     /// Asks the arm's controller for command mode (FRI: the KRL handshake); a simulated arm
@@ -284,7 +278,7 @@ impl RigArm {
     pub fn request_command_mode(&mut self) {
         if let RigArm::Fri(d) = self {
             d.with(|s| {
-                if let Some(slot) = s.krl_out().int.get_mut(KRL_REQUEST) {
+                if let Some(slot) = s.krl_out().int.get_mut(KRL_REQUEST_INDEX) {
                     *slot = KRL_REQUEST_COMMAND;
                 }
             });
@@ -296,7 +290,7 @@ impl RigArm {
     pub fn request_monitor_mode(&mut self) {
         if let RigArm::Fri(d) = self {
             d.with(|s| {
-                if let Some(slot) = s.krl_out().int.get_mut(KRL_REQUEST) {
+                if let Some(slot) = s.krl_out().int.get_mut(KRL_REQUEST_INDEX) {
                     *slot = KRL_REQUEST_MONITOR;
                 }
             });

@@ -3,8 +3,8 @@
 
 use std::io::Write;
 
-use serde::Serialize;
 use nalgebra::{Isometry3, Vector3};
+use serde::Serialize;
 use tandem_controller::mapping::MappingOutput;
 use tandem_controller::supervisor::Mode;
 use tandem_hal::camera::yaw_of;

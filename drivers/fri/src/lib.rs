@@ -5,6 +5,7 @@ pub mod codec;
 mod config;
 mod driver;
 mod error;
+pub mod handshake;
 pub mod session;
 
 pub use config::FriRemoteConfig;

@@ -16,18 +16,10 @@ use tandem_sim::SimLwrConfig;
 use crate::report::ArmReport;
 use crate::{EmulateError, EmulatedLink, Shared, boxed};
 
-/// `$FRI_FRM_INT[16]` (`krl_out().int[15]` on the remote): the remote's request.
-pub const KRL_REQUEST_INDEX: usize = 15;
-/// `$FRI_TO_INT[16]` (`krl_to_remote().int[15]` on the KRC): the KRL program's acknowledgement.
-pub const KRL_ACK_INDEX: usize = 15;
-/// The remote's request "command mode, please": the KRL program calls `friStart`.
-pub const KRL_REQUEST_COMMAND: i32 = 10;
-/// The remote's request "monitor mode, please": the KRL program calls `friStop`.
-pub const KRL_REQUEST_MONITOR: i32 = 20;
-/// The acknowledgement "in command mode".
-pub const KRL_ACK_COMMAND: i32 = 20;
-/// The acknowledgement "in monitor mode" (also set at `friOpen`).
-pub const KRL_ACK_MONITOR: i32 = 10;
+use tandem_fri::handshake::{
+    KRL_ACK_COMMAND, KRL_ACK_INDEX, KRL_ACK_MONITOR, KRL_REQUEST_COMMAND, KRL_REQUEST_INDEX,
+    KRL_REQUEST_MONITOR,
+};
 
 /// The longest wait between two pumps (the emulator's own housekeeping is 20 ms).
 const MAX_WAIT: Duration = Duration::from_millis(20);

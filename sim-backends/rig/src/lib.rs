@@ -16,12 +16,12 @@ use tandem_hal::{Clock as _, MonotonicClock};
 use tandem_io::Worker;
 use tandem_rig::{ArmBackend, BaseBackend, DroneBackend, HapticBackend, RigConfig};
 
-pub use arm::{
-    KRL_ACK_COMMAND, KRL_ACK_INDEX, KRL_ACK_MONITOR, KRL_REQUEST_COMMAND, KRL_REQUEST_INDEX,
-    KRL_REQUEST_MONITOR,
-};
 pub use report::{
     ArmReport, BaseReport, DriveReport, DroneReport, EmulatorReport, HapticReport, WorldView,
+};
+pub use tandem_fri::handshake::{
+    KRL_ACK_COMMAND, KRL_ACK_INDEX, KRL_ACK_MONITOR, KRL_REQUEST_COMMAND, KRL_REQUEST_INDEX,
+    KRL_REQUEST_MONITOR,
 };
 
 /// How [`EmulatedRig::start`] emulates.
