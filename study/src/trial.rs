@@ -394,49 +394,6 @@ impl SimRig {
         (mode, mapping, view)
     }
 
-    /// Runs until the controller has engaged and the camera is at its pose of Eq. 2.
-    fn settle(&mut self, observer: &mut impl TrialObserver) -> Result<f64, TrialError> {
-        let start = self.world.now();
-        let mut last = (false, f64::INFINITY, f64::INFINITY);
-        loop {
-            let elapsed = self
-                .world
-                .now()
-                .saturating_duration_since(start)
-                .as_secs_f64();
-            if elapsed > self.study.settle_timeout {
-                return Err(TrialError::NotSettled {
-                    timeout: self.study.settle_timeout,
-                    engaged: last.0,
-                    distance: last.1,
-                    heading: last.2,
-                });
-            }
-            let (mode, mapping, _) = self.cycle(false);
-            observer.settling(elapsed);
-            if mode == Mode::Fault {
-                return Err(TrialError::Fault {
-                    time: -elapsed,
-                    cause: self
-                        .runtime
-                        .last_outputs()
-                        .and_then(|o| o.diagnostics.fault),
-                });
-            }
-            last.0 = mode == Mode::Engaged;
-            if let Some(target) = mapping.map(|m| m.camera) {
-                let camera = self.drone.true_camera_pose();
-                let distance = (camera.translation.vector - target.translation.vector).norm();
-                let heading = wrap_angle(yaw_of(&camera) - yaw_of(&target)).abs();
-                last.1 = distance;
-                last.2 = heading;
-                if distance <= self.study.settle_distance && heading <= self.study.settle_heading {
-                    return Ok(elapsed);
-                }
-            }
-        }
-    }
-
     /// Runs one trial: settles, then scores `[study] duration` of pursuit.
     ///
     /// # Errors
@@ -445,57 +402,220 @@ impl SimRig {
         &mut self,
         observer: &mut impl TrialObserver,
     ) -> Result<TrialSummary, TrialError> {
-        let settle_time = self.settle(observer)?;
-        self.operator.with(SimOperator::begin_task);
-        let dt = self.dt.as_secs_f64();
-        let cycles = (self.study.duration / dt).round() as u64;
-        let mut score = ScoreAccumulator::default();
-        let mut position = 0_u64;
-        let mut rate = 0_u64;
-        let mut base_distance = 0.0;
-        let mut camera_yaw_travel = 0.0;
-        let mut base_before = self.base.true_pose();
-        let mut yaw_before = yaw_of(&self.drone.true_camera_pose());
-        for n in 1..=cycles {
-            let (mode, mapping, view) = self.cycle(true);
-            let time = n as f64 * dt;
-            if mode == Mode::Fault {
-                return Err(TrialError::Fault {
-                    time,
-                    cause: self
-                        .runtime
-                        .last_outputs()
-                        .and_then(|o| o.diagnostics.fault),
-                });
-            }
-            let View {
-                camera,
-                tcp,
-                sphere,
-            } = view;
-            let index = task_index(&self.study.index, &tcp, &sphere);
-            score.add(&index);
-            match mapping.map(|m| m.mode) {
-                Some(MappingMode::Position) => position += 1,
-                Some(MappingMode::Rate) => rate += 1,
-                None => {}
-            }
-            let base_now = self.base.true_pose();
-            base_distance += (base_now.x - base_before.x).hypot(base_now.y - base_before.y);
-            base_before = base_now;
-            let yaw_now = yaw_of(&camera);
-            camera_yaw_travel += wrap_angle(yaw_now - yaw_before).abs();
-            yaw_before = yaw_now;
-            observer.sample(&Sample {
-                time,
-                tcp,
-                sphere,
-                camera,
-                index,
+        let mut scorer = TrialScorer::new(&self.study, self.kind, self.seed, self.dt);
+        loop {
+            let (mode, mapping, view) = self.cycle(scorer.scoring());
+            let cycle = ScoredCycle {
                 mode,
                 mapping,
+                fault: self
+                    .runtime
+                    .last_outputs()
+                    .and_then(|o| o.diagnostics.fault),
+                view,
+                base: self.base.true_pose(),
+            };
+            if let TrialProgress::Done(summary) =
+                scorer.observe(&cycle, &self.operator, observer)?
+            {
+                return Ok(summary);
+            }
+        }
+    }
+}
+
+/// What one control cycle showed, for [`TrialScorer::observe`]: the controller's mode and
+/// mapping, and the ground truth of the rig.
+#[derive(Clone, Copy, Debug)]
+pub struct ScoredCycle {
+    /// The supervisor's mode after the cycle.
+    pub mode: Mode,
+    /// The mapping of the cycle (engaged only).
+    pub mapping: Option<MappingOutput>,
+    /// The latched fault, if any.
+    pub fault: Option<FaultCause>,
+    /// What the operator sees: the real camera pose, the real TCP, the sphere (world frame `s`).
+    pub view: View,
+    /// The base's real pose in `s`.
+    pub base: tandem_hal::Pose2,
+}
+
+/// Where a trial is after a cycle.
+#[derive(Clone, Debug, PartialEq)]
+pub enum TrialProgress {
+    /// Waiting for the controller to engage and the camera to reach its pose.
+    Settling,
+    /// Scoring: the sphere moves.
+    Scoring,
+    /// The scored part is over.
+    Done(TrialSummary),
+}
+
+/// The scoring of one trial, cycle by cycle, whatever runs the rig: the simulated devices in
+/// lockstep ([`SimRig`]) or real drivers on emulators in real time. The caller runs a cycle,
+/// moves the sphere while [`TrialScorer::scoring`], shows the operator the view, and passes
+/// what the cycle showed to [`TrialScorer::observe`].
+#[derive(Clone, Debug)]
+pub struct TrialScorer {
+    study: StudyConfig,
+    kind: OperatorKind,
+    seed: u64,
+    dt: f64,
+    period: Duration,
+    /// Cycles run while settling.
+    settle_cycles: u64,
+    /// While settling: engaged, last distance, last heading error.
+    last: (bool, f64, f64),
+    settle_time: Option<f64>,
+    cycles: u64,
+    n: u64,
+    score: ScoreAccumulator,
+    position: u64,
+    rate: u64,
+    base_distance: f64,
+    camera_yaw_travel: f64,
+    base_before: tandem_hal::Pose2,
+    yaw_before: f64,
+}
+
+impl TrialScorer {
+    /// The scoring of a trial of `study` for `kind` and `seed`, at one cycle per `dt`.
+    pub fn new(study: &StudyConfig, kind: OperatorKind, seed: u64, period: Duration) -> Self {
+        let dt = period.as_secs_f64();
+        TrialScorer {
+            study: study.clone(),
+            kind,
+            seed,
+            dt,
+            period,
+            settle_cycles: 0,
+            last: (false, f64::INFINITY, f64::INFINITY),
+            settle_time: None,
+            cycles: (study.duration / dt).round() as u64,
+            n: 0,
+            score: ScoreAccumulator::default(),
+            position: 0,
+            rate: 0,
+            base_distance: 0.0,
+            camera_yaw_travel: 0.0,
+            base_before: tandem_hal::Pose2::default(),
+            yaw_before: 0.0,
+        }
+    }
+
+    /// Whether the scored part has begun (the sphere moves from the next cycle on).
+    pub fn scoring(&self) -> bool {
+        self.settle_time.is_some()
+    }
+
+    /// Takes one cycle into account; `operator` is told when the task begins, `observer` sees
+    /// the progress and every scored sample.
+    ///
+    /// # Errors
+    /// [`TrialError::NotSettled`] after `[study] settle_timeout`, [`TrialError::Fault`] when
+    /// the controller latched a fault.
+    pub fn observe(
+        &mut self,
+        cycle: &ScoredCycle,
+        operator: &OperatorHandle,
+        observer: &mut impl TrialObserver,
+    ) -> Result<TrialProgress, TrialError> {
+        match self.settle_time {
+            None => self.settling(cycle, operator, observer),
+            Some(settle_time) => self.scored(cycle, settle_time, observer),
+        }
+    }
+
+    fn settling(
+        &mut self,
+        cycle: &ScoredCycle,
+        operator: &OperatorHandle,
+        observer: &mut impl TrialObserver,
+    ) -> Result<TrialProgress, TrialError> {
+        let elapsed = self
+            .period
+            .saturating_mul(u32::try_from(self.settle_cycles).unwrap_or(u32::MAX))
+            .as_secs_f64();
+        self.settle_cycles += 1;
+        if elapsed > self.study.settle_timeout {
+            return Err(TrialError::NotSettled {
+                timeout: self.study.settle_timeout,
+                engaged: self.last.0,
+                distance: self.last.1,
+                heading: self.last.2,
             });
         }
+        observer.settling(elapsed);
+        if cycle.mode == Mode::Fault {
+            return Err(TrialError::Fault {
+                time: -elapsed,
+                cause: cycle.fault,
+            });
+        }
+        self.last.0 = cycle.mode == Mode::Engaged;
+        if let Some(target) = cycle.mapping.map(|m| m.camera) {
+            let camera = cycle.view.camera;
+            let distance = (camera.translation.vector - target.translation.vector).norm();
+            let heading = wrap_angle(yaw_of(&camera) - yaw_of(&target)).abs();
+            self.last.1 = distance;
+            self.last.2 = heading;
+            if distance <= self.study.settle_distance && heading <= self.study.settle_heading {
+                self.settle_time = Some(elapsed);
+                operator.with(SimOperator::begin_task);
+                self.base_before = cycle.base;
+                self.yaw_before = yaw_of(&camera);
+                return Ok(TrialProgress::Scoring);
+            }
+        }
+        Ok(TrialProgress::Settling)
+    }
+
+    fn scored(
+        &mut self,
+        cycle: &ScoredCycle,
+        settle_time: f64,
+        observer: &mut impl TrialObserver,
+    ) -> Result<TrialProgress, TrialError> {
+        self.n += 1;
+        let time = self.n as f64 * self.dt;
+        if cycle.mode == Mode::Fault {
+            return Err(TrialError::Fault {
+                time,
+                cause: cycle.fault,
+            });
+        }
+        let View {
+            camera,
+            tcp,
+            sphere,
+        } = cycle.view;
+        let index = task_index(&self.study.index, &tcp, &sphere);
+        self.score.add(&index);
+        match cycle.mapping.map(|m| m.mode) {
+            Some(MappingMode::Position) => self.position += 1,
+            Some(MappingMode::Rate) => self.rate += 1,
+            None => {}
+        }
+        let base_now = cycle.base;
+        self.base_distance +=
+            (base_now.x - self.base_before.x).hypot(base_now.y - self.base_before.y);
+        self.base_before = base_now;
+        let yaw_now = yaw_of(&camera);
+        self.camera_yaw_travel += wrap_angle(yaw_now - self.yaw_before).abs();
+        self.yaw_before = yaw_now;
+        observer.sample(&Sample {
+            time,
+            tcp,
+            sphere,
+            camera,
+            index,
+            mode: cycle.mode,
+            mapping: cycle.mapping,
+        });
+        if self.n < self.cycles {
+            return Ok(TrialProgress::Scoring);
+        }
+        let cycles = self.cycles;
         let share = |n: u64| {
             if cycles == 0 {
                 0.0
@@ -503,20 +623,20 @@ impl SimRig {
                 n as f64 / cycles as f64
             }
         };
-        Ok(TrialSummary {
+        Ok(TrialProgress::Done(TrialSummary {
             seed: self.seed,
             operator: self.kind,
-            duration: cycles as f64 * dt,
-            samples: score.samples(),
-            score: score.score(),
-            mean_distance: score.mean_distance(),
-            mean_alpha: score.mean_alpha(),
-            position_share: share(position),
-            rate_share: share(rate),
-            base_distance,
-            camera_yaw_travel,
+            duration: cycles as f64 * self.dt,
+            samples: self.score.samples(),
+            score: self.score.score(),
+            mean_distance: self.score.mean_distance(),
+            mean_alpha: self.score.mean_alpha(),
+            position_share: share(self.position),
+            rate_share: share(self.rate),
+            base_distance: self.base_distance,
+            camera_yaw_travel: self.camera_yaw_travel,
             settle_time,
-        })
+        }))
     }
 }
 

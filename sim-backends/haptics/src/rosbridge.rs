@@ -160,6 +160,9 @@ impl MockRecord {
     }
 }
 
+/// The most forces [`MockRecord::forces`] holds (a minute at 1 kHz); older ones are dropped.
+pub const MAX_RECORDED_FORCES: usize = 60_000;
+
 /// An error starting the mock.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
@@ -307,6 +310,11 @@ impl<C: Clock + 'static> MockRosbridge<C> {
         for client in clients.drain(..) {
             let _ = client.send(Outgoing::Drop);
         }
+    }
+
+    /// The newest force a client sent, N in the Omni's ROS frame (without copying the record).
+    pub fn last_force(&self) -> Option<Vector3<f64>> {
+        self.shared.record.lock().last_force()
     }
 
     /// A copy of the record.
@@ -569,6 +577,10 @@ fn handle_client<C: Clock>(
             }
             match protocol::decode_msg::<OmniFeedback>(&topic, "OmniFeedback", msg) {
                 Ok(feedback) => note(shared, |r| {
+                    // A long run keeps the newest half of the cap, not every force it ever saw.
+                    if r.forces.len() >= MAX_RECORDED_FORCES {
+                        r.forces.drain(..MAX_RECORDED_FORCES / 2);
+                    }
                     r.forces.push(RecordedForce {
                         at: now,
                         force: feedback.force.to_na(),

@@ -4,13 +4,14 @@
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use tandem_hal::MonotonicClock;
+use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+use tandem_hal::{Buttons, MonotonicClock};
 use tandem_haptics::falcon::FalconConfig;
 use tandem_haptics::haply::HaplyConfig;
 use tandem_haptics::rosbridge::RosbridgeOmniConfig;
 use tandem_haptics_emulator::falcon::{EmulatorPhase, FalconEmulator, FalconEmulatorConfig};
 use tandem_haptics_emulator::haply::{EmulatedInverse3, HaplyEmulatorConfig, HaplyServiceEmulator};
-use tandem_haptics_emulator::rosbridge::{MockRosbridge, MockRosbridgeConfig};
+use tandem_haptics_emulator::rosbridge::{MockRosbridge, MockRosbridgeConfig, StylusState};
 
 use crate::report::HapticReport;
 use crate::{EmulateError, EmulatedLink, boxed};
@@ -42,11 +43,56 @@ pub(crate) enum HapticEmulator {
     },
     /// The Haply Inverse Service.
     Haply(HaplyServiceEmulator),
-    /// rosbridge with a Phantom Omni.
-    Rosbridge(MockRosbridge<MonotonicClock>),
+    /// rosbridge with a Phantom Omni, and how the driver maps its frame into `mo`.
+    Rosbridge {
+        /// The server.
+        mock: MockRosbridge<MonotonicClock>,
+        /// The ROS frame in `mo` (`[haptic.rosbridge] transform`).
+        t_mo_ros: Isometry3<f64>,
+        /// The tip's rotation in the stylus (`tip_rpy`).
+        r_tip: UnitQuaternion<f64>,
+        /// `position_scale`.
+        scale: f64,
+    },
 }
 
 impl HapticEmulator {
+    /// Puts the emulated stylus at `pose` (of `mi` in `mo`, as the driver will report it) with
+    /// `buttons` (primary = the grey deadman). Only the rosbridge Omni has a 6-DoF stylus to
+    /// hold; false for the others.
+    pub(crate) fn hold_stylus(&self, pose: &Isometry3<f64>, buttons: Buttons) -> bool {
+        let HapticEmulator::Rosbridge {
+            mock,
+            t_mo_ros,
+            r_tip,
+            scale,
+        } = self
+        else {
+            return false;
+        };
+        // The inverse of the driver's mapping into `mo` (`docs/protocols/haptics.md` §2.1):
+        // pose = T_mo_ros * (scale * p, q * r_tip).
+        let tip = t_mo_ros.inverse() * pose;
+        mock.set_stylus(StylusState {
+            position: tip.translation.vector / *scale,
+            velocity: Vector3::zeros(),
+            orientation: tip.rotation * r_tip.inverse(),
+            grey: buttons.primary,
+            white: buttons.secondary,
+        });
+        true
+    }
+
+    /// The newest force the driver rendered, N in `mo` (rosbridge only).
+    pub(crate) fn rendered_force(&self) -> Option<Vector3<f64>> {
+        match self {
+            HapticEmulator::Rosbridge { mock, t_mo_ros, .. } => {
+                mock.last_force().map(|f| t_mo_ros.rotation * f)
+            }
+            _ => None,
+        }
+    }
+
     pub(crate) fn report(&self) -> HapticReport {
         match self {
             HapticEmulator::Falcon { emulator, .. } => {
@@ -69,7 +115,7 @@ impl HapticEmulator {
                     killed: false,
                 }
             }
-            HapticEmulator::Rosbridge(mock) => {
+            HapticEmulator::Rosbridge { mock, .. } => {
                 let r = mock.record();
                 HapticReport {
                     device: "rosbridge",
@@ -150,5 +196,11 @@ pub(crate) fn rosbridge(
         EmulateError::start(EmulatedLink::Haptic, "rosbridge", "starting the server")(boxed(e))
     })?;
     rosbridge.url = mock.url();
-    Ok(HapticEmulator::Rosbridge(mock))
+    let [roll, pitch, yaw] = rosbridge.tip_rpy;
+    Ok(HapticEmulator::Rosbridge {
+        mock,
+        t_mo_ros: rosbridge.transform.isometry(),
+        r_tip: UnitQuaternion::from_euler_angles(roll, pitch, yaw),
+        scale: rosbridge.position_scale,
+    })
 }

@@ -282,6 +282,26 @@ impl EmulatedRig {
         self.shared.publish(|b| b.fri_remote = Some(remote));
     }
 
+    /// Puts the emulated stylus at `pose` (of `mi` in `mo`, as the driver reports it) with
+    /// `buttons`, for a simulated operator holding it. Only an emulated rosbridge Omni has a
+    /// 6-DoF stylus; false otherwise.
+    pub fn hold_stylus(
+        &self,
+        pose: &nalgebra::Isometry3<f64>,
+        buttons: tandem_hal::Buttons,
+    ) -> bool {
+        self.haptic
+            .as_ref()
+            .is_some_and(|h| h.hold_stylus(pose, buttons))
+    }
+
+    /// The newest force the haptic driver sent the emulated stylus, N in `mo` (rosbridge only).
+    pub fn rendered_force(&self) -> Option<nalgebra::Vector3<f64>> {
+        self.haptic
+            .as_ref()
+            .and_then(haptic::HapticEmulator::rendered_force)
+    }
+
     /// Which devices are emulated, in the order haptic, base, arm, drone.
     pub fn emulated(&self) -> &[EmulatedLink] {
         &self.emulated
