@@ -67,6 +67,10 @@ pub struct RunArgs {
     /// veth pair; `[base.ethercat] interface` names the other) instead of in process.
     #[arg(long, value_name = "IFACE", requires = "emulate")]
     ecat_iface: Option<String>,
+    /// With `--emulate`: the FRI cycle the emulated KRC opens with, ms (1 to 100; a longer
+    /// cycle tolerates a loaded machine).
+    #[arg(long, default_value_t = 1, value_name = "MS", requires = "emulate")]
+    fri_cycle_ms: u32,
     /// With `--emulate`: stop one emulator abruptly after this many seconds (`arm:3`), to see
     /// the supervisor fault and the rest of the rig stop safely.
     #[arg(long, value_name = "LINK:SECONDS", requires = "emulate")]
@@ -294,6 +298,14 @@ struct RunLog {
     engagements: u64,
 }
 
+/// `--fri-cycle-ms`, checked against FRI's range (`docs/protocols/fri.md` §2.5).
+pub(crate) fn fri_cycle(ms: u32) -> anyhow::Result<Duration> {
+    if !(1..=100).contains(&ms) {
+        bail!("--fri-cycle-ms: {ms} is outside FRI's 1 to 100 ms");
+    }
+    Ok(Duration::from_millis(u64::from(ms)))
+}
+
 fn parse_link(name: &str, flag: &str) -> anyhow::Result<EmulatedLink> {
     match name.trim() {
         "haptic" => Ok(EmulatedLink::Haptic),
@@ -309,6 +321,7 @@ fn start_emulators(
     config: &mut RigConfig,
     list: &str,
     ecat_iface: Option<&str>,
+    fri_cycle: Duration,
 ) -> anyhow::Result<EmulatedRig> {
     let wanted: Vec<EmulatedLink> = if list == "all" {
         vec![
@@ -340,6 +353,7 @@ fn start_emulators(
     let options = EmulateOptions {
         ecat_iface: ecat_iface.map(str::to_string),
         seed: config.rig.seed,
+        fri_cycle,
     };
     let emulated = EmulatedRig::start(&mut scratch, &options)?;
     for link in emulated.emulated() {
@@ -384,6 +398,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
             &mut config,
             list,
             args.ecat_iface.as_deref(),
+            fri_cycle(args.fri_cycle_ms)?,
         )?),
         None => None,
     };

@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use tandem_rig::RigConfig;
+use tandem_rig_emulator::wire::{WireOptions, WireTrialSummary, run_wire_trial};
 use tandem_study::report::{CsvRecorder, StudyReport};
 use tandem_study::{OperatorKind, Sample, SimRig, TrialObserver};
 
@@ -41,6 +42,20 @@ pub struct SimArgs {
     /// No progress bar (it is only drawn when standard error is a terminal).
     #[arg(long)]
     quiet: bool,
+    /// Run the trial in real time through the real drivers, each on its emulator in this
+    /// process (a rosbridge Omni held by the simulated operator, the base on EtherCAT or
+    /// CANopen, the arm on FRI, the AR.Drone), scored on the emulators' ground truth; the
+    /// report adds each link's traffic.
+    #[arg(long, conflicts_with = "realtime")]
+    wire: bool,
+    /// With `--wire`: serve the emulated EtherCAT drives on this raw interface (one end of a
+    /// veth pair; `[base.ethercat] interface` names the other) instead of in process.
+    #[arg(long, value_name = "IFACE", requires = "wire")]
+    ecat_iface: Option<String>,
+    /// With `--wire`: the FRI cycle the emulated KRC opens with, ms (1 to 100; a longer cycle
+    /// tolerates a loaded machine).
+    #[arg(long, default_value_t = 1, value_name = "MS", requires = "wire")]
+    fri_cycle_ms: u32,
 }
 
 /// Runs `tandem sim`.
@@ -71,6 +86,7 @@ pub fn run(args: &SimArgs) -> anyhow::Result<()> {
     let show_progress = !args.quiet && std::io::stderr().is_terminal();
     let study_rig = config.study_rig();
     let mut trials = Vec::new();
+    let mut wire_results = Vec::new();
     for i in 0..args.trials {
         let seed = first_seed.wrapping_add(u64::from(i));
         if let Some(recorder) = recorder.as_mut() {
@@ -83,9 +99,20 @@ pub fn run(args: &SimArgs) -> anyhow::Result<()> {
             recorder: recorder.as_mut(),
             settled_at: 0.0,
         };
-        let summary = SimRig::new(&study_rig, operator, seed)
-            .and_then(|mut rig| rig.run_trial(&mut observer))
-            .with_context(|| format!("trial {} (seed {seed})", i + 1))?;
+        let summary = if args.wire {
+            let mut options = WireOptions::default();
+            options.ecat_iface.clone_from(&args.ecat_iface);
+            options.fri_cycle = crate::run::fri_cycle(args.fri_cycle_ms)?;
+            let wired = run_wire_trial(&config, operator, seed, &options, &mut observer)
+                .with_context(|| format!("trial {} (seed {seed}) over the wire", i + 1))?;
+            let summary = wired.trial.clone();
+            wire_results.push(wired);
+            summary
+        } else {
+            SimRig::new(&study_rig, operator, seed)
+                .and_then(|mut rig| rig.run_trial(&mut observer))
+                .with_context(|| format!("trial {} (seed {seed})", i + 1))?
+        };
         if let Some(progress) = observer.progress.as_mut() {
             progress.clear();
         }
@@ -98,11 +125,48 @@ pub fn run(args: &SimArgs) -> anyhow::Result<()> {
     }
     let report = StudyReport::new(operator, trials);
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        let mut value = serde_json::to_value(&report)?;
+        if let Some(trials) = value.get_mut("trials").and_then(|t| t.as_array_mut()) {
+            for (trial, wired) in trials.iter_mut().zip(&wire_results) {
+                if let Some(object) = trial.as_object_mut() {
+                    object.insert("links".to_string(), serde_json::to_value(wired.links)?);
+                    object.insert("late_cycles".to_string(), wired.late_cycles.into());
+                    object.insert(
+                        "emulators".to_string(),
+                        serde_json::to_value(&wired.emulators)?,
+                    );
+                }
+            }
+        }
+        println!("{}", serde_json::to_string_pretty(&value)?);
     } else {
         print!("{}", report.to_text());
+        for (i, wired) in wire_results.iter().enumerate() {
+            print!("{}", wire_text(i + 1, wired));
+        }
     }
     Ok(())
+}
+
+/// The links of a wire trial, for people.
+fn wire_text(trial: usize, wired: &WireTrialSummary) -> String {
+    let l = &wired.links;
+    let mut out = format!(
+        "trial {trial} over the wire: {} late control cycles\n  link     sent  received  malformed  late  max age (ms)\n",
+        wired.late_cycles
+    );
+    for (name, s) in [
+        ("haptic", l.haptic),
+        ("base", l.base),
+        ("arm", l.arm),
+        ("drone", l.drone),
+    ] {
+        out.push_str(&format!(
+            "  {name:<6} {:>7} {:>9} {:>10} {:>5} {:>13.1}\n",
+            s.sent, s.received, s.malformed, s.late, s.max_age_ms
+        ));
+    }
+    out
 }
 
 /// Progress, pacing and recording of one trial.

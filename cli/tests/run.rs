@@ -146,6 +146,7 @@ fn spawn_run(
         ])
         .arg(config)
         .args(extra)
+        .args(["--fri-cycle-ms", "10"])
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())

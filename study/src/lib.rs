@@ -14,6 +14,6 @@ pub use scenario::{
     ScoreAccumulator, Sphere, TaskIndex, task_index,
 };
 pub use trial::{
-    OperatorKind, Sample, SimRig, StudyConfig, StudyRigConfig, TrialError, TrialObserver,
-    TrialSummary, run_trial, score_statistics,
+    OperatorKind, Sample, ScoredCycle, SimRig, StudyConfig, StudyRigConfig, TrialError,
+    TrialObserver, TrialProgress, TrialScorer, TrialSummary, run_trial, score_statistics,
 };

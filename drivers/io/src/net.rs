@@ -24,22 +24,18 @@ pub fn ignorable(e: &io::Error) -> bool {
 }
 
 /// Blocks until a datagram waits on `socket` (it is left for the next read) or `wait` has
-/// passed (at least `floor`), then makes the socket non-blocking again: the wait of an
-/// emulator's real-time loop, on a read timeout instead of a sleep.
+/// passed (at least `floor`): the wait of an emulator's real-time loop. `ppoll` takes its
+/// timeout on the high-resolution timer, so a 1 ms wait lasts about 1 ms; a socket read
+/// timeout would be rounded up to the kernel's tick (4 ms here).
 pub fn wait_readable(socket: &UdpSocket, wait: Duration, floor: Duration) -> io::Result<()> {
-    socket.set_nonblocking(false)?;
-    let waited = socket
-        .set_read_timeout(Some(wait.max(floor)))
-        .and_then(|()| {
-            let mut probe = [0u8; 1];
-            match socket.peek_from(&mut probe) {
-                Ok(_) => Ok(()),
-                Err(e) if would_block(&e) || ignorable(&e) => Ok(()),
-                // Windows reports a datagram larger than the probe this way.
-                Err(e) if e.raw_os_error() == Some(10040) => Ok(()),
-                Err(e) => Err(e),
-            }
-        });
-    socket.set_nonblocking(true)?;
-    waited
+    use nix::poll::{PollFd, PollFlags, ppoll};
+    use nix::sys::time::TimeSpec;
+    use std::os::fd::AsFd;
+
+    let timeout = TimeSpec::from_duration(wait.max(floor));
+    let mut fds = [PollFd::new(socket.as_fd(), PollFlags::POLLIN)];
+    match ppoll(&mut fds, Some(timeout), None) {
+        Ok(_) | Err(nix::errno::Errno::EINTR) => Ok(()),
+        Err(errno) => Err(io::Error::from(errno)),
+    }
 }

@@ -38,6 +38,7 @@ pub(crate) fn start(
     fri: &mut FriRemoteConfig,
     arm: &SimLwrConfig,
     seed: u64,
+    cycle: Duration,
     shared: &Arc<Shared>,
 ) -> Result<Worker<Shared>, EmulateError> {
     let mut config = KrcEmulatorConfig::default().ephemeral();
@@ -45,6 +46,7 @@ pub(crate) fn start(
     config.remote = PLACEHOLDER_REMOTE;
     config.arm = arm.clone();
     config.seed = seed;
+    config.cycle = cycle.as_secs_f64();
     let cycle = config.cycle_duration();
     let clock = MonotonicClock::new();
     let krc = KrcEmulator::bind(&config, clock.now()).map_err(|e| {

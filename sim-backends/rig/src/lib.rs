@@ -6,6 +6,7 @@ mod base;
 mod drone;
 mod haptic;
 mod report;
+pub mod wire;
 
 use core::time::Duration;
 use std::net::SocketAddr;
@@ -34,6 +35,10 @@ pub struct EmulateOptions {
     pub ecat_iface: Option<String>,
     /// The seed of the emulators' simulated worlds (default 1).
     pub seed: u64,
+    /// The cycle the emulated KRC's KRL program opens FRI with (`friOpen`), 1 to 100 ms
+    /// (default 1 ms). A longer cycle tolerates a loaded machine: the KRC falls back to
+    /// monitor mode when answers come later than one cycle too often.
+    pub fri_cycle: Duration,
 }
 
 impl Default for EmulateOptions {
@@ -41,6 +46,7 @@ impl Default for EmulateOptions {
         EmulateOptions {
             ecat_iface: None,
             seed: 1,
+            fri_cycle: Duration::from_millis(1),
         }
     }
 }
@@ -242,6 +248,7 @@ impl EmulatedRig {
                     &mut config.arm.fri,
                     &config.arm.sim,
                     options.seed,
+                    options.fri_cycle,
                     &rig.shared,
                 )?);
                 rig.emulated.push(EmulatedLink::Arm);
