@@ -436,7 +436,20 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     for id in rig.identities() {
         eprintln!("{:<6} {:<9} {}", id.link, id.backend, id.description);
     }
-    rig.wait_ready(Duration::from_secs_f64(args.connect_timeout), &interrupted)?;
+    if let Err(error) = rig.wait_ready(Duration::from_secs_f64(args.connect_timeout), &interrupted)
+    {
+        // Some devices may be up (the base enabled): bring them to rest before giving up.
+        eprintln!("start-up failed; safe stop:");
+        for step in rig.safe_stop(&SafeStopOptions::default()) {
+            eprintln!(
+                "  {:<9} {} {}",
+                step.step,
+                if step.ok { "ok  " } else { "FAIL" },
+                step.outcome
+            );
+        }
+        return Err(error.into());
+    }
     for (id, state) in rig.identities().clone().iter().zip(rig.state_lines()) {
         eprintln!("{:<6} ready     {state}", id.link);
     }

@@ -264,3 +264,76 @@ fn a_killed_emulator_faults_the_supervisor_and_the_rest_stops_safely() {
     assert_eq!(last["emulators"]["drone"]["flight"], "landed", "{last}");
     assert_eq!(last["emulators"]["arm"]["killed"], true, "{last}");
 }
+
+#[test]
+fn the_keys_on_a_terminal_latch_the_estop_reset_it_and_stop_safely() {
+    use std::io::Write;
+    // A pseudo-terminal as standard input: `tandem run` reads keys only from a terminal.
+    let pty = nix::pty::openpty(None, None).unwrap();
+    let mut keys = std::fs::File::from(pty.master);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_tandem"))
+        .args(["run", "--json-status", "--duration", "60"])
+        .stdin(Stdio::from(pty.slave))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut statuses = BufReader::new(child.stdout.take().unwrap())
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(&l.unwrap()).unwrap());
+    let mut wait_for = |mode: &str| {
+        statuses
+            .by_ref()
+            .find(|s| s["mode"] == mode || s["final"] == true)
+            .unwrap_or_else(|| panic!("no status in mode {mode}"))
+    };
+    assert_eq!(wait_for("disengaged")["mode"], "disengaged");
+    keys.write_all(b" ").unwrap();
+    assert_eq!(
+        wait_for("estop")["mode"],
+        "estop",
+        "space latches the E-stop"
+    );
+    keys.write_all(b"r").unwrap();
+    assert_eq!(wait_for("disengaged")["mode"], "disengaged", "r resets it");
+    keys.write_all(b"q").unwrap();
+    let last = statuses
+        .find(|s| s["final"] == true)
+        .expect("a final report");
+    assert_eq!(child.wait().unwrap().code(), Some(0), "{last}");
+    assert_eq!(last["estops"], 1, "{last}");
+    assert!(
+        last["stop"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|s| s["ok"] == true),
+        "{last}"
+    );
+}
+
+#[test]
+fn start_up_names_the_device_that_is_missing_and_what_to_check() {
+    // An FRI remote on loopback with no KRC sending to it.
+    let config = scratch("no-krc.toml");
+    std::fs::write(
+        &config,
+        "[arm]\nbackend = \"fri\"\n[arm.fri]\nbind = \"127.0.0.1\"\nport = 0\nkrc_address = \"127.0.0.1\"\n",
+    )
+    .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_tandem"))
+        .args(["run", "--connect-timeout", "0.5", "--config"])
+        .arg(&config)
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("arm (fri) not ready after"), "{stderr}");
+    assert!(
+        stderr.contains("is the KRL program running friOpen"),
+        "{stderr}"
+    );
+    // The devices that did come up were brought to rest.
+    assert!(stderr.contains("start-up failed; safe stop:"), "{stderr}");
+}
