@@ -262,6 +262,7 @@ impl LinkRates {
 const LINKS: [&str; 4] = ["haptic", "base", "arm", "drone"];
 
 /// One link's part of a status report.
+#[derive(Clone, Copy, Default)]
 struct LinkStatus {
     name: &'static str,
     age: Duration,
@@ -287,6 +288,138 @@ impl LinkStatus {
             self.age.as_secs_f64() * 1e3,
             self.rate_hz
         )
+    }
+}
+
+/// One status report, copied out of the control cycle.
+#[derive(Clone, Copy)]
+struct Status {
+    t: f64,
+    mode: Mode,
+    fault: Option<FaultCause>,
+    links: [LinkStatus; 4],
+    p99: Duration,
+    max: Duration,
+    late: u64,
+    skipped: u64,
+    force: f64,
+    base_speed: f64,
+    drone: Result<tandem_hal::FlightState, tandem_hal::ErrorKind>,
+}
+
+impl Status {
+    fn drone(&self) -> String {
+        match self.drone {
+            Ok(flight) => format!("{flight:?}"),
+            Err(kind) => format!("error ({})", kind.as_str()),
+        }
+    }
+
+    fn json(&self) -> serde_json::Value {
+        let links: serde_json::Map<String, serde_json::Value> = self
+            .links
+            .iter()
+            .map(|l| (l.name.to_string(), l.json()))
+            .collect();
+        json!({
+            "t": self.t,
+            "mode": self.mode.as_str(),
+            "fault": self.fault.map(|c| c.to_string()),
+            "links": links,
+            "loop": {
+                "p99_ms": self.p99.as_secs_f64() * 1e3,
+                "max_ms": self.max.as_secs_f64() * 1e3,
+                "late": self.late,
+                "skipped": self.skipped,
+            },
+            "force_n": self.force,
+            "base_speed": self.base_speed,
+            "drone": self.drone(),
+        })
+    }
+
+    fn text(&self) -> String {
+        let links: Vec<String> = self.links.iter().map(LinkStatus::text).collect();
+        format!(
+            "\r\x1b[2K{:<10} {} | loop p99 {:.2} ms, {} late | force {:.1} N | base {:.2} m/s | drone {}",
+            self.mode.as_str(),
+            links.join(" | "),
+            self.p99.as_secs_f64() * 1e3,
+            self.late + self.skipped,
+            self.force,
+            self.base_speed,
+            self.drone(),
+        )
+    }
+}
+
+/// The newest status, handed from the control thread to the thread that prints it.
+#[derive(Default)]
+struct StatusSlot {
+    newest: Option<Status>,
+    done: bool,
+}
+
+/// Prints status reports on its own thread, so that the control cycle never formats or
+/// writes them.
+struct StatusPrinter {
+    shared: Arc<(parking_lot::Mutex<StatusSlot>, parking_lot::Condvar)>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl StatusPrinter {
+    fn spawn(json: bool) -> anyhow::Result<Self> {
+        let shared = Arc::new((
+            parking_lot::Mutex::new(StatusSlot::default()),
+            parking_lot::Condvar::new(),
+        ));
+        let theirs = Arc::clone(&shared);
+        let thread = std::thread::Builder::new()
+            .name("status".to_string())
+            .spawn(move || {
+                let (slot, changed) = &*theirs;
+                loop {
+                    let (status, done) = {
+                        let mut guard = slot.lock();
+                        while guard.newest.is_none() && !guard.done {
+                            changed.wait(&mut guard);
+                        }
+                        (guard.newest.take(), guard.done)
+                    };
+                    if let Some(status) = status {
+                        if json {
+                            println!("{}", status.json());
+                        } else {
+                            eprint!("{}", status.text());
+                            let _ = std::io::stderr().flush();
+                        }
+                    }
+                    if done {
+                        break;
+                    }
+                }
+            })
+            .context("starting the status thread")?;
+        Ok(StatusPrinter {
+            shared,
+            thread: Some(thread),
+        })
+    }
+
+    fn publish(&self, status: Status) {
+        let (slot, changed) = &*self.shared;
+        slot.lock().newest = Some(status);
+        changed.notify_one();
+    }
+
+    /// Prints what is pending and ends the thread.
+    fn finish(mut self) {
+        let (slot, changed) = &*self.shared;
+        slot.lock().done = true;
+        changed.notify_one();
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
     }
 }
 
@@ -492,6 +625,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     let line_end = if interactive { "\r\n" } else { "\n" };
     let panel_ref = Arc::clone(&panel);
     let mut killed = false;
+    let status = StatusPrinter::spawn(args.json_status)?;
     rig.run(&panel, max_cycles, |runtime: &mut RigRuntime| {
         if interrupted.load(Ordering::Acquire) {
             panel_ref.request_stop();
@@ -558,60 +692,44 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
                 .devices_mut()
                 .drone
                 .state()
-                .map(|s| format!("{:?}", s.flight))
-                .unwrap_or_else(|e| format!("error: {e}"));
+                .map(|s| s.flight)
+                .map_err(|e| tandem_hal::Error::kind(&e));
             let base_speed = match outputs.base {
                 tandem_controller::teleop::BaseCommand::Twist(tw) => tw.vx.hypot(tw.vy),
                 tandem_controller::teleop::BaseCommand::QuickStop => 0.0,
             };
-            let ages = outputs.diagnostics.ages;
-            let links = LINKS
-                .iter()
-                .zip(ages)
+            let mut links = [LinkStatus::default(); 4];
+            for ((((link, name), age), rate_hz), traffic) in links
+                .iter_mut()
+                .zip(LINKS)
+                .zip(outputs.diagnostics.ages)
                 .zip(rates.rates)
                 .zip(traffic)
-                .map(|(((name, age), rate_hz), traffic)| LinkStatus {
+            {
+                *link = LinkStatus {
                     name,
                     age,
                     rate_hz,
                     traffic,
-                });
-            if args.json_status {
-                let links: serde_json::Map<String, serde_json::Value> =
-                    links.map(|l| (l.name.to_string(), l.json())).collect();
-                println!(
-                    "{}",
-                    json!({
-                        "t": t,
-                        "mode": outputs.mode.as_str(),
-                        "fault": outputs.diagnostics.fault.map(|c| c.to_string()),
-                        "links": links,
-                        "loop": {
-                            "p99_ms": timing.quantile(0.99).as_secs_f64() * 1e3,
-                            "max_ms": timing.max.as_secs_f64() * 1e3,
-                            "late": stats.late_cycles,
-                            "skipped": stats.skipped_deadlines,
-                        },
-                        "force_n": outputs.force.norm(),
-                        "base_speed": base_speed,
-                        "drone": drone,
-                    })
-                );
-            } else {
-                let links: Vec<String> = links.map(|l| l.text()).collect();
-                eprint!(
-                    "\r\x1b[2K{:<10} {} | loop p99 {:.2} ms, {} late | force {:.1} N | base {:.2} m/s | drone {drone}",
-                    outputs.mode.as_str(),
-                    links.join(" | "),
-                    timing.quantile(0.99).as_secs_f64() * 1e3,
-                    stats.late_cycles + stats.skipped_deadlines,
-                    outputs.force.norm(),
-                    base_speed,
-                );
-                let _ = std::io::stderr().flush();
+                };
             }
+            // Formatted and printed on the status thread: the control thread only copies.
+            status.publish(Status {
+                t,
+                mode: outputs.mode,
+                fault: outputs.diagnostics.fault,
+                links,
+                p99: timing.quantile(0.99),
+                max: timing.max,
+                late: stats.late_cycles,
+                skipped: stats.skipped_deadlines,
+                force: outputs.force.norm(),
+                base_speed,
+                drone,
+            });
         }
     });
+    status.finish();
     if status_to_terminal {
         eprint!("\r\x1b[2K");
     }
