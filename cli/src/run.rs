@@ -216,10 +216,10 @@ impl LoopTiming {
     }
 }
 
-/// New samples seen per link, for the rates of the status line: a link's age going down
-/// means a newer sample arrived.
+/// New samples seen per link, for the rates of the status line: a sample is new when its
+/// stamp (the cycle's time less the link's age) is later than the last one seen.
 struct LinkRates {
-    previous_age: [Duration; 4],
+    newest: [Option<MonoTime>; 4],
     fresh: [u64; 4],
     window_start: MonoTime,
     rates: [f64; 4],
@@ -228,32 +228,33 @@ struct LinkRates {
 impl LinkRates {
     fn new(now: MonoTime) -> Self {
         LinkRates {
-            previous_age: [Duration::MAX; 4],
+            newest: [None; 4],
             fresh: [0; 4],
             window_start: now,
             rates: [0.0; 4],
         }
     }
 
-    fn observe(&mut self, ages: &[Duration; 4], now: MonoTime) {
-        for ((previous, fresh), age) in self
-            .previous_age
-            .iter_mut()
-            .zip(self.fresh.iter_mut())
-            .zip(ages)
-        {
-            if *age < *previous {
+    /// `cycle` is the time of the cycle whose `ages` these are.
+    fn observe(&mut self, ages: &[Duration; 4], cycle: MonoTime) {
+        for ((newest, fresh), age) in self.newest.iter_mut().zip(&mut self.fresh).zip(ages) {
+            let stamp = MonoTime::from_nanos(
+                cycle
+                    .as_nanos()
+                    .saturating_sub(u64::try_from(age.as_nanos()).unwrap_or(u64::MAX)),
+            );
+            if newest.is_none_or(|n| stamp > n) {
                 *fresh += 1;
+                *newest = Some(stamp);
             }
-            *previous = *age;
         }
-        let window = now.saturating_duration_since(self.window_start);
+        let window = cycle.saturating_duration_since(self.window_start);
         if window >= Duration::from_secs(1) {
             for (rate, fresh) in self.rates.iter_mut().zip(self.fresh.iter_mut()) {
                 *rate = *fresh as f64 / window.as_secs_f64();
                 *fresh = 0;
             }
-            self.window_start = now;
+            self.window_start = cycle;
         }
     }
 }
@@ -611,7 +612,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     let start = rig.runtime().clock().now();
     let wall = *rig.wall_clock();
     let mut timing = LoopTiming::new();
-    let mut rates = LinkRates::new(wall.now());
+    let mut rates = LinkRates::new(rig.runtime().clock().now());
     let mut next_status = start;
     let status_every = if args.json_status {
         Duration::from_secs(1)
@@ -635,7 +636,9 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         let Some(outputs) = runtime.last_outputs().copied() else {
             return;
         };
-        rates.observe(&outputs.diagnostics.ages, wall.now());
+        if let Some(cycle) = runtime.last_cycle_time() {
+            rates.observe(&outputs.diagnostics.ages, cycle);
+        }
         let t = now.saturating_duration_since(start).as_secs_f64();
         if let (Some((link, at)), Some(e)) = (kill, emulated.as_mut())
             && t >= at

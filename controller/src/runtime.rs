@@ -470,6 +470,12 @@ where
         self.last_drone = DroneCommand::Idle;
     }
 
+    /// The time on the runtime's clock at which the last cycle read the devices (the `now`
+    /// its outputs' ages are measured from).
+    pub fn last_cycle_time(&self) -> Option<MonoTime> {
+        self.previous
+    }
+
     /// The outputs of the last cycle.
     pub fn last_outputs(&self) -> Option<&TeleopOutputs> {
         self.outputs.as_ref()
