@@ -135,7 +135,10 @@ fn rig_file(name: &str, backends: &str) -> PathBuf {
 fn spawn_run(
     config: &Path,
     extra: &[&str],
-) -> (std::process::Child, impl Iterator<Item = serde_json::Value>) {
+) -> (
+    std::process::Child,
+    impl Iterator<Item = serde_json::Value> + use<>,
+) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_tandem"))
         .args([
             "run",
@@ -238,9 +241,18 @@ fn a_killed_emulator_faults_the_supervisor_and_the_rest_stops_safely() {
         "killed.toml",
         "[base]\nbackend = \"ethercat\"\n[arm]\nbackend = \"fri\"\n[drone]\nbackend = \"ardrone\"\n",
     );
+    let log = scratch("killed.log");
     let (mut child, lines) = spawn_run(
         &config,
-        &["--emulate", "--duration", "12", "--kill-emulator", "arm:4"],
+        &[
+            "--emulate",
+            "--duration",
+            "12",
+            "--kill-emulator",
+            "arm:4",
+            "--log-file",
+            log.to_str().unwrap(),
+        ],
     );
     let statuses: Vec<serde_json::Value> = lines.collect();
     let last = statuses.last().expect("a final report");
@@ -263,6 +275,13 @@ fn a_killed_emulator_faults_the_supervisor_and_the_rest_stops_safely() {
     assert!(drives.iter().all(|d| d["quick_stopped"] == true), "{last}");
     assert_eq!(last["emulators"]["drone"]["flight"], "landed", "{last}");
     assert_eq!(last["emulators"]["arm"]["killed"], true, "{last}");
+    // The driver's error is logged with its full message, not only its kind.
+    let log = std::fs::read_to_string(&log).unwrap();
+    let line = log
+        .lines()
+        .find(|l| l.contains("read failed") && l.contains("link=\"arm\""))
+        .unwrap_or_else(|| panic!("no arm read failure in the log:\n{log}"));
+    assert!(line.contains("FRI:"), "{line}");
 }
 
 #[test]
