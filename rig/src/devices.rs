@@ -4,7 +4,7 @@
 //!
 //! Every variant forwards to its backend without allocating; an error keeps its backend's
 //! own type, so the runtime can log its full message and still reduce it to its
-//! [`ErrorKind`](tandem_hal::ErrorKind).
+//! [`tandem_hal::ErrorKind`].
 
 use tandem_ardrone::{ArDroneError, ArDroneHandle};
 use tandem_canopen::{CanOpenBaseHandle, CanOpenError, SocketCanBus, UdpBus};
