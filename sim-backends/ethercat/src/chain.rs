@@ -12,9 +12,12 @@
 //!   `i * 500` ns and port 1 at `(2 n - 2 - i) * 500` ns after the local time, so ethercrab
 //!   measures the propagation delays of a real line.
 //! - Every drive's wheel moves to `now` at every frame, connected or not.
+//! - [`EmulatedChain::target_changes`] logs the `now` of every frame that gave at least one
+//!   drive a new target velocity 0x60FF (a latency hook: when a new setpoint reached the line).
 
 use tandem_hal::MonoTime;
 
+use super::changes::ChangeLog;
 use super::drive::{CsvDrive, CsvDriveConfig};
 use super::frame::{Command, ETH_HEADER_LEN, ETHERTYPE_ETHERCAT, EcatFrame};
 
@@ -52,6 +55,7 @@ pub struct EmulatedChain {
     drives: Vec<CsvDrive>,
     connected: usize,
     stats: ChainStats,
+    target_changes: ChangeLog,
 }
 
 impl EmulatedChain {
@@ -64,6 +68,7 @@ impl EmulatedChain {
             drives,
             connected,
             stats: ChainStats::default(),
+            target_changes: ChangeLog::new(),
         };
         chain.wire();
         chain
@@ -132,6 +137,7 @@ impl EmulatedChain {
             self.stats.lost += 1;
             return false;
         }
+        let changes_before = self.drive_target_changes();
         for d in self.drives.iter_mut().take(self.connected) {
             let Ok(mut f) = EcatFrame::parse(frame) else {
                 break;
@@ -139,6 +145,9 @@ impl EmulatedChain {
             for mut pdu in f.pdus() {
                 d.process_pdu(&mut pdu);
             }
+        }
+        if self.drive_target_changes() != changes_before {
+            self.target_changes.record(now);
         }
         let Ok(mut f) = EcatFrame::parse(frame) else {
             self.stats.malformed += 1;
@@ -149,6 +158,22 @@ impl EmulatedChain {
         }
         self.stats.replies += 1;
         true
+    }
+
+    /// The sum of the drives' target velocity changes.
+    fn drive_target_changes(&self) -> u64 {
+        self.drives
+            .iter()
+            .map(CsvDrive::target_velocity_changes)
+            .sum()
+    }
+
+    /// The frames that gave at least one drive a new target velocity 0x60FF: their `now`
+    /// (the time given to [`EmulatedChain::process`]), the latest [`crate::CHANGE_LOG_LEN`]
+    /// kept. With the in-process link this is when the master's frame reached the emulated
+    /// line; a latency hook for measuring when a new wheel setpoint left the master.
+    pub fn target_changes(&self) -> &ChangeLog {
+        &self.target_changes
     }
 
     /// The number of drives.

@@ -564,6 +564,14 @@ pub struct CsvDrive {
     mbx_response: Vec<u8>,
     fault_persistent: bool,
     last_time: Option<MonoTime>,
+    /// The `now` of the last [`CsvDrive::advance`] (the frame being processed).
+    frame_time: MonoTime,
+    /// 0x60FF as it was after the last PDU, to see it change.
+    seen_target: i32,
+    /// When 0x60FF took a new value (by PDO or SDO), on the frames' clock.
+    target_changed_at: Option<MonoTime>,
+    /// How many times 0x60FF took a new value.
+    target_changes: u64,
     last_al_state: u8,
     stats: DriveStats,
 }
@@ -616,6 +624,10 @@ impl CsvDrive {
             mbx_response: vec![0; MAILBOX_LEN],
             fault_persistent: false,
             last_time: None,
+            frame_time: MonoTime::ZERO,
+            seen_target: 0,
+            target_changed_at: None,
+            target_changes: 0,
             last_al_state: 1,
             stats: DriveStats::default(),
         };
@@ -641,6 +653,19 @@ impl CsvDrive {
     /// The target velocity 0x60FF last received, increments/s.
     pub fn target_velocity(&self) -> i32 {
         self.od.target_velocity
+    }
+
+    /// When the target velocity 0x60FF last took a new value (a PDO, an SDO download, or 0 on
+    /// leaving OP): the time of the frame that carried it, as given to [`CsvDrive::advance`]
+    /// (the chain advances every drive to the frame's time before its PDUs). `None` while it
+    /// has kept its initial 0. A latency hook: when a new setpoint reached the drive.
+    pub fn target_velocity_changed_at(&self) -> Option<MonoTime> {
+        self.target_changed_at
+    }
+
+    /// How many times the target velocity 0x60FF took a new value.
+    pub fn target_velocity_changes(&self) -> u64 {
+        self.target_changes
     }
 
     /// The wheel's speed, increments/s (unrounded).
@@ -725,6 +750,7 @@ impl CsvDrive {
     /// Moves the drive to `now`: the ESC's local time, the wheel, and outside OP the automatic
     /// fault transition (14). Time going back counts as no time.
     pub fn advance(&mut self, now: MonoTime) {
+        self.frame_time = now;
         self.esc.set_time(now.as_nanos());
         let dt = self.last_time.map_or(0.0, |last| {
             now.saturating_duration_since(last).as_secs_f64()
@@ -772,6 +798,11 @@ impl CsvDrive {
         let hit = self.esc.process_pdu(pdu);
         if hit {
             self.after_pdu();
+            if self.od.target_velocity != self.seen_target {
+                self.seen_target = self.od.target_velocity;
+                self.target_changed_at = Some(self.frame_time);
+                self.target_changes += 1;
+            }
         }
         hit
     }

@@ -274,6 +274,59 @@ fn sdo_errors_come_back_as_aborts() {
 }
 
 #[test]
+fn the_frame_that_brings_a_new_target_velocity_is_logged_with_its_time() {
+    let rig = rig(3);
+    let group = to_op(&rig);
+    enable_all(&rig, &group, 3);
+    // Enabling sent 0x60FF = 0, its initial value: no change yet.
+    assert_eq!(rig.chain.lock().target_changes().count(), 0);
+    assert_eq!(
+        rig.chain
+            .lock()
+            .drive(1)
+            .unwrap()
+            .target_velocity_changed_at(),
+        None
+    );
+    let hold = |target: i32| {
+        move |i: usize, _| CsvRxPdo {
+            controlword: 0x000F,
+            target_velocity: if i == 1 { target } else { 0 },
+        }
+    };
+    cycle(&rig, &group, hold(0));
+    // A new target for drive 1: the frame's time is logged, once.
+    cycle(&rig, &group, hold(5_000));
+    let first = rig.clock.now();
+    for _ in 0..3 {
+        cycle(&rig, &group, hold(5_000));
+    }
+    {
+        let chain = rig.chain.lock();
+        assert_eq!(chain.target_changes().count(), 1);
+        assert_eq!(chain.target_changes().last(), Some(first));
+        let d = chain.drive(1).unwrap();
+        assert_eq!(d.target_velocity_changed_at(), Some(first));
+        assert_eq!(d.target_velocity_changes(), 1);
+        assert_eq!(chain.drive(0).unwrap().target_velocity_changed_at(), None);
+    }
+    // Back to 0: a second change, found as the first one after a time between the two.
+    cycle(&rig, &group, hold(0));
+    let second = rig.clock.now();
+    let chain = rig.chain.lock();
+    assert_eq!(chain.target_changes().count(), 2);
+    assert_eq!(
+        chain.target_changes().first_at_or_after(first + CYCLE),
+        Some(second)
+    );
+    assert_eq!(chain.target_changes().first_at_or_after(first), Some(first));
+    assert_eq!(
+        chain.drive(1).unwrap().target_velocity_changed_at(),
+        Some(second)
+    );
+}
+
+#[test]
 fn three_drives_run_csv_to_operation_enabled_and_follow() {
     let rig = rig(3);
     let group = to_op(&rig);

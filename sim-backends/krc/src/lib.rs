@@ -1,6 +1,7 @@
 #![doc = include_str!("../README.md")]
 #![deny(missing_docs)]
 
+mod changes;
 mod config;
 mod events;
 mod kinematics;
@@ -20,6 +21,7 @@ use tandem_fri::codec::{
 };
 use tandem_hal::{ArmLink, Clock, JointArm as _, JointLimits, LinkMode, LinkQuality, MonoTime};
 
+pub use changes::{CHANGE_LOG_LEN, ChangeLog};
 pub use config::{
     KRC_DEFAULT_PORT, KrcEmulatorConfig, MAX_CYCLE, MAX_WINDOW, MIN_CYCLE, QualityModel,
 };
@@ -215,6 +217,8 @@ pub struct KrcEmulator {
     delayed: VecDeque<Delayed>,
     events: EventLog,
     stats: KrcStats,
+    /// When a command with new jntPos arrived.
+    command_changes: ChangeLog,
     recv_buffer: Box<[u8; RECV_BUFFER]>,
     send_buffer: Box<[u8; MSR_SIZE]>,
     /// The socket still had datagrams when the per-pump limit was reached.
@@ -330,6 +334,7 @@ impl KrcEmulator {
             delayed: VecDeque::with_capacity(MAX_DELAYED),
             events: EventLog::new(),
             stats: KrcStats::default(),
+            command_changes: ChangeLog::new(),
             recv_buffer: Box::new([0; RECV_BUFFER]),
             send_buffer: Box::new([0; MSR_SIZE]),
             input_backlog: false,
@@ -667,6 +672,14 @@ impl KrcEmulator {
         self.stats
     }
 
+    /// The commands whose jntPos differs from the previous command's (the first command
+    /// counts): the time each arrived, the latest [`CHANGE_LOG_LEN`] kept. A command arrives at
+    /// the [`pump`](Self::pump) that reads it (plus [`NetworkFaults::extra_latency`]), in any
+    /// state, before the checks. A latency hook: when new joint positions reached the KRC.
+    pub fn command_changes(&self) -> &ChangeLog {
+        &self.command_changes
+    }
+
     // ---- internals ----
 
     fn log(&mut self, kind: KrcEventKind) {
@@ -833,6 +846,12 @@ impl KrcEmulator {
             Answer::Stale => self.stats.cmd_stale += 1,
         }
         self.krl_from = cmd.krl;
+        if self
+            .last_cmd
+            .is_none_or(|last| last.cmd.jnt_pos != cmd.cmd.jnt_pos)
+        {
+            self.command_changes.record(at);
+        }
         self.last_cmd = Some(*cmd);
         if self.state == FriState::Command && self.powered {
             self.step_arm(at);

@@ -553,6 +553,33 @@ fn injected_latency_of_two_cycles_falls_back_to_monitor() {
 // ---- commanding ----
 
 #[test]
+fn a_command_with_new_joint_positions_is_logged_with_its_arrival() {
+    let mut rig = Rig::new();
+    rig.commanding();
+    let log = *rig.krc.command_changes();
+    // The mirrored answers repeat the setpoint: one change, the first command.
+    assert_eq!(log.count(), 1);
+    let held = rig.last.unwrap().commanded_joint_positions();
+    rig.commanded(5, |_, _| held);
+    assert_eq!(rig.krc.command_changes().count(), 1);
+    // New positions: logged at the pump that reads them, once while they are repeated.
+    let mut moved = held;
+    moved[3] += 1e-3;
+    rig.commanded(1, |_, _| moved);
+    rig.step();
+    let arrived = rig.now;
+    rig.commanded(3, |_, _| moved);
+    let log = *rig.krc.command_changes();
+    assert_eq!(log.count(), 2);
+    assert_eq!(log.last(), Some(arrived));
+    assert_eq!(
+        log.first_at_or_after(log.get(0).unwrap() + MS),
+        Some(arrived)
+    );
+    assert_eq!(rig.krc.state(), FriState::Command);
+}
+
+#[test]
 fn a_trajectory_moves_the_arm_in_command_mode_but_not_in_monitor() {
     let initial = SimLwrConfig::default().initial_positions;
     let wave = |k: usize, j: usize| {
