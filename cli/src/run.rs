@@ -340,6 +340,7 @@ fn start_emulators(
     let options = EmulateOptions {
         ecat_iface: ecat_iface.map(str::to_string),
         seed: config.rig.seed,
+        ..EmulateOptions::default()
     };
     let emulated = EmulatedRig::start(&mut scratch, &options)?;
     for link in emulated.emulated() {

@@ -470,6 +470,12 @@ where
         self.last_drone = DroneCommand::Idle;
     }
 
+    /// When the last cycle started, on the runtime's clock: the time it read before the
+    /// devices' states (its `now`). For latency and jitter measurements.
+    pub fn last_cycle_start(&self) -> Option<MonoTime> {
+        self.previous
+    }
+
     /// The outputs of the last cycle.
     pub fn last_outputs(&self) -> Option<&TeleopOutputs> {
         self.outputs.as_ref()

@@ -10,7 +10,7 @@
 
 mod compose;
 pub mod devices;
-mod pace;
+pub mod pace;
 
 pub use compose::{
     ConnectOptions, DeviceIdentity, Rig, RigClock, RigError, RigRuntime, SafeStopOptions, StopStep,

@@ -1,11 +1,13 @@
 //! Waiting for a deadline on the drivers' clock with an absolute kernel deadline
 //! (`clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)`), so that being preempted between
-//! computing the wait and sleeping does not make the wake-up late.
+//! computing the wait and sleeping does not make the wake-up late. [`sleep_until`] is the
+//! sleep of [`crate::Rig::run`]'s real-time pacer, public so that a bare loop can be measured
+//! with the very same wait (`sim-backends/rig/examples/wire_latency.rs`).
 
 use tandem_hal::{Clock, MonoTime, MonotonicClock};
 
 /// Sleeps until `deadline` on `clock`; returns at once when it has passed.
-pub(crate) fn sleep_until(clock: &MonotonicClock, deadline: MonoTime) {
+pub fn sleep_until(clock: &MonotonicClock, deadline: MonoTime) {
     use nix::sys::time::TimeSpec;
     use nix::time::{ClockId, ClockNanosleepFlags, clock_gettime, clock_nanosleep};
 

@@ -13,7 +13,9 @@
 //!   measures the propagation delays of a real line.
 //! - Every drive's wheel moves to `now` at every frame, connected or not.
 //! - [`EmulatedChain::target_changes`] logs the `now` of every frame that gave at least one
-//!   drive a new target velocity 0x60FF (a latency hook: when a new setpoint reached the line).
+//!   drive a new target velocity 0x60FF, by more than
+//!   [`EmulatedChain::set_target_change_threshold`] (default 0: any change); a latency hook:
+//!   when a new setpoint reached the line.
 
 use tandem_hal::MonoTime;
 
@@ -56,6 +58,7 @@ pub struct EmulatedChain {
     connected: usize,
     stats: ChainStats,
     target_changes: ChangeLog,
+    target_change_threshold: u32,
 }
 
 impl EmulatedChain {
@@ -69,6 +72,7 @@ impl EmulatedChain {
             connected,
             stats: ChainStats::default(),
             target_changes: ChangeLog::new(),
+            target_change_threshold: 0,
         };
         chain.wire();
         chain
@@ -137,7 +141,6 @@ impl EmulatedChain {
             self.stats.lost += 1;
             return false;
         }
-        let changes_before = self.drive_target_changes();
         for d in self.drives.iter_mut().take(self.connected) {
             let Ok(mut f) = EcatFrame::parse(frame) else {
                 break;
@@ -146,7 +149,12 @@ impl EmulatedChain {
                 d.process_pdu(&mut pdu);
             }
         }
-        if self.drive_target_changes() != changes_before {
+        let threshold = self.target_change_threshold;
+        if self
+            .drives
+            .iter()
+            .any(|d| d.frame_target_step() > threshold)
+        {
             self.target_changes.record(now);
         }
         let Ok(mut f) = EcatFrame::parse(frame) else {
@@ -160,15 +168,15 @@ impl EmulatedChain {
         true
     }
 
-    /// The sum of the drives' target velocity changes.
-    fn drive_target_changes(&self) -> u64 {
-        self.drives
-            .iter()
-            .map(CsvDrive::target_velocity_changes)
-            .sum()
+    /// Only a step of a drive's target velocity of more than `counts_per_s` (from its value
+    /// before the frame) counts in [`EmulatedChain::target_changes`] (default 0: any change);
+    /// a measurement sets it to tell a new setpoint from the last digits of one converging.
+    pub fn set_target_change_threshold(&mut self, counts_per_s: u32) {
+        self.target_change_threshold = counts_per_s;
     }
 
-    /// The frames that gave at least one drive a new target velocity 0x60FF: their `now`
+    /// The frames that gave at least one drive a new target velocity 0x60FF (by more than
+    /// [`EmulatedChain::set_target_change_threshold`]): their `now`
     /// (the time given to [`EmulatedChain::process`]), the latest [`crate::CHANGE_LOG_LEN`]
     /// kept. With the in-process link this is when the master's frame reached the emulated
     /// line; a latency hook for measuring when a new wheel setpoint left the master.

@@ -572,6 +572,8 @@ pub struct CsvDrive {
     target_changed_at: Option<MonoTime>,
     /// How many times 0x60FF took a new value.
     target_changes: u64,
+    /// The largest step of 0x60FF in the frame being processed, increments/s.
+    frame_target_step: u32,
     last_al_state: u8,
     stats: DriveStats,
 }
@@ -628,6 +630,7 @@ impl CsvDrive {
             seen_target: 0,
             target_changed_at: None,
             target_changes: 0,
+            frame_target_step: 0,
             last_al_state: 1,
             stats: DriveStats::default(),
         };
@@ -666,6 +669,12 @@ impl CsvDrive {
     /// How many times the target velocity 0x60FF took a new value.
     pub fn target_velocity_changes(&self) -> u64 {
         self.target_changes
+    }
+
+    /// The largest step of the target velocity 0x60FF, increments/s, since the last
+    /// [`CsvDrive::advance`] (the frame being or last processed); 0 when it did not change.
+    pub fn frame_target_step(&self) -> u32 {
+        self.frame_target_step
     }
 
     /// The wheel's speed, increments/s (unrounded).
@@ -751,6 +760,7 @@ impl CsvDrive {
     /// fault transition (14). Time going back counts as no time.
     pub fn advance(&mut self, now: MonoTime) {
         self.frame_time = now;
+        self.frame_target_step = 0;
         self.esc.set_time(now.as_nanos());
         let dt = self.last_time.map_or(0.0, |last| {
             now.saturating_duration_since(last).as_secs_f64()
@@ -799,6 +809,8 @@ impl CsvDrive {
         if hit {
             self.after_pdu();
             if self.od.target_velocity != self.seen_target {
+                let step = self.od.target_velocity.abs_diff(self.seen_target);
+                self.frame_target_step = self.frame_target_step.max(step);
                 self.seen_target = self.od.target_velocity;
                 self.target_changed_at = Some(self.frame_time);
                 self.target_changes += 1;

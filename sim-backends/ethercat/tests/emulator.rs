@@ -324,6 +324,21 @@ fn the_frame_that_brings_a_new_target_velocity_is_logged_with_its_time() {
         chain.drive(1).unwrap().target_velocity_changed_at(),
         Some(second)
     );
+    drop(chain);
+    // With a threshold, a step of 50 inc/s does not count; one of 5000 does (the drive sees both).
+    rig.chain.lock().set_target_change_threshold(100);
+    cycle(&rig, &group, hold(50));
+    assert_eq!(rig.chain.lock().target_changes().count(), 2);
+    assert_eq!(
+        rig.chain.lock().drive(1).unwrap().target_velocity_changes(),
+        3
+    );
+    cycle(&rig, &group, hold(5_050));
+    assert_eq!(rig.chain.lock().target_changes().count(), 3);
+    assert_eq!(
+        rig.chain.lock().target_changes().last(),
+        Some(rig.clock.now())
+    );
 }
 
 #[test]

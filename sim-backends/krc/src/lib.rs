@@ -219,6 +219,8 @@ pub struct KrcEmulator {
     stats: KrcStats,
     /// When a command with new jntPos arrived.
     command_changes: ChangeLog,
+    /// How far (rad, any joint) a jntPos must move from the previous command's to count.
+    command_change_threshold: f64,
     recv_buffer: Box<[u8; RECV_BUFFER]>,
     send_buffer: Box<[u8; MSR_SIZE]>,
     /// The socket still had datagrams when the per-pump limit was reached.
@@ -335,6 +337,7 @@ impl KrcEmulator {
             events: EventLog::new(),
             stats: KrcStats::default(),
             command_changes: ChangeLog::new(),
+            command_change_threshold: 0.0,
             recv_buffer: Box::new([0; RECV_BUFFER]),
             send_buffer: Box::new([0; MSR_SIZE]),
             input_backlog: false,
@@ -672,8 +675,17 @@ impl KrcEmulator {
         self.stats
     }
 
+    /// Only a command whose jntPos moved more than `rad` in some joint from the previous
+    /// command's counts in [`command_changes`](Self::command_changes) (default 0: any
+    /// difference); a measurement sets it to tell a new target from the last digits of a
+    /// converging one.
+    pub fn set_command_change_threshold(&mut self, rad: f64) {
+        self.command_change_threshold = rad;
+    }
+
     /// The commands whose jntPos differs from the previous command's (the first command
-    /// counts): the time each arrived, the latest [`CHANGE_LOG_LEN`] kept. A command arrives at
+    /// counts; by more than [`set_command_change_threshold`](Self::set_command_change_threshold)
+    /// in some joint): the time each arrived, the latest [`CHANGE_LOG_LEN`] kept. A command arrives at
     /// the [`pump`](Self::pump) that reads it (plus [`NetworkFaults::extra_latency`]), in any
     /// state, before the checks. A latency hook: when new joint positions reached the KRC.
     pub fn command_changes(&self) -> &ChangeLog {
@@ -846,10 +858,18 @@ impl KrcEmulator {
             Answer::Stale => self.stats.cmd_stale += 1,
         }
         self.krl_from = cmd.krl;
-        if self
-            .last_cmd
-            .is_none_or(|last| last.cmd.jnt_pos != cmd.cmd.jnt_pos)
-        {
+        let threshold = self.command_change_threshold;
+        let moved = |last: &CmdData| {
+            last.cmd
+                .jnt_pos
+                .iter()
+                .zip(cmd.cmd.jnt_pos.iter())
+                .any(|(a, b)| {
+                    let step = f64::from(*b - *a).abs();
+                    a != b && (step > threshold || step.is_nan())
+                })
+        };
+        if self.last_cmd.as_ref().is_none_or(moved) {
             self.command_changes.record(at);
         }
         self.last_cmd = Some(*cmd);

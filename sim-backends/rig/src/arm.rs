@@ -38,6 +38,7 @@ pub(crate) fn start(
     fri: &mut FriRemoteConfig,
     arm: &SimLwrConfig,
     seed: u64,
+    command_threshold: f64,
     shared: &Arc<Shared>,
 ) -> Result<Worker<Shared>, EmulateError> {
     let mut config = KrcEmulatorConfig::default().ephemeral();
@@ -46,10 +47,11 @@ pub(crate) fn start(
     config.arm = arm.clone();
     config.seed = seed;
     let cycle = config.cycle_duration();
-    let clock = MonotonicClock::new();
-    let krc = KrcEmulator::bind(&config, clock.now()).map_err(|e| {
+    let clock = shared.clock;
+    let mut krc = KrcEmulator::bind(&config, clock.now()).map_err(|e| {
         EmulateError::start(EmulatedLink::Arm, "fri", "binding the KRC emulator")(boxed(e))
     })?;
+    krc.set_command_change_threshold(command_threshold);
     fri.bind = LOOPBACK;
     fri.port = 0;
     fri.krc_address = LOOPBACK;
@@ -182,8 +184,10 @@ fn run(
             killed: false,
         };
         let positions = krc.arm().true_positions();
+        let commands = *krc.command_changes();
         shared.publish(|b| {
             b.world.arm_positions = Some(positions);
+            b.fri_commands = Some(commands);
             b.report.arm = Some(report);
         });
         if error.is_some() {

@@ -184,6 +184,14 @@ impl BaseEmulator {
         }
     }
 
+    /// The EtherCAT line's target velocity changes (`None` for CANopen).
+    pub(crate) fn target_changes(&self) -> Option<tandem_ethercat_emulator::ChangeLog> {
+        match self {
+            BaseEmulator::Ethercat { chain, .. } => Some(*chain.lock().target_changes()),
+            BaseEmulator::Canopen { .. } => None,
+        }
+    }
+
     pub(crate) fn kill(&mut self) {
         match self {
             BaseEmulator::Ethercat {
@@ -241,6 +249,7 @@ fn train_error(
 pub(crate) fn ethercat(
     config: &mut EthercatBaseConfig,
     iface: Option<&str>,
+    target_threshold: u32,
     shared: &Arc<Shared>,
 ) -> Result<(BaseEmulator, Option<Transport>), EmulateError> {
     let train = tandem_drivetrain::drive_train_spec!(config, "drives", config.drives.len())
@@ -259,9 +268,11 @@ pub(crate) fn ethercat(
             ..defaults.clone()
         })
         .collect();
-    let chain = Arc::new(Mutex::new(EmulatedChain::new(drives)));
+    let mut chain = EmulatedChain::new(drives);
+    chain.set_target_change_threshold(target_threshold);
+    let chain = Arc::new(Mutex::new(chain));
     let truth = Arc::new(Mutex::new(BaseTruth::new(train)));
-    let clock = MonotonicClock::new();
+    let clock = shared.clock;
     let (transport, raw, bus) = match iface {
         None => {
             config.interface = "in-process".to_string();
@@ -410,7 +421,7 @@ struct CanopenBench {
 
 impl CanopenBench {
     fn run(&mut self, shared: &Shared, stop: &StopSignal) {
-        let clock = MonotonicClock::new();
+        let clock = shared.clock;
         while !stop.is_stopped() {
             let error = self.step(&clock).err();
             self.publish(shared, error.clone());

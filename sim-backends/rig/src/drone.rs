@@ -28,7 +28,7 @@ pub(crate) fn start(
     config.drone = dynamics.clone();
     config.tilt_drag = ardrone.tilt_drag;
     config.seed = seed;
-    let clock = MonotonicClock::new();
+    let clock = shared.clock;
     let emulator = ArDroneEmulator::bind(&config, clock.now()).map_err(|e| {
         EmulateError::start(
             EmulatedLink::Drone,

@@ -183,6 +183,7 @@ pub(crate) fn haply(haply: &mut HaplyConfig) -> Result<HapticEmulator, EmulateEr
 /// `rosbridge.url` points at it.
 pub(crate) fn rosbridge(
     rosbridge: &mut RosbridgeOmniConfig,
+    clock: MonotonicClock,
 ) -> Result<HapticEmulator, EmulateError> {
     let config = MockRosbridgeConfig {
         pose_topic: rosbridge.pose_topic.clone(),
@@ -192,7 +193,7 @@ pub(crate) fn rosbridge(
         auto_publish: true,
         ..MockRosbridgeConfig::default()
     };
-    let mock = MockRosbridge::bind(config, MonotonicClock::new()).map_err(|e| {
+    let mock = MockRosbridge::bind(config, clock).map_err(|e| {
         EmulateError::start(EmulatedLink::Haptic, "rosbridge", "starting the server")(boxed(e))
     })?;
     rosbridge.url = mock.url();

@@ -25,7 +25,7 @@ pub use tandem_fri::handshake::{
 };
 
 /// How [`EmulatedRig::start`] emulates.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug)]
 pub struct EmulateOptions {
     /// EtherCAT only: serve the emulated drives on this raw network interface (the emulator's
     /// end of a veth pair; needs CAP_NET_RAW) instead of in process. The driver's
@@ -34,6 +34,19 @@ pub struct EmulateOptions {
     pub ecat_iface: Option<String>,
     /// The seed of the emulators' simulated worlds (default 1).
     pub seed: u64,
+    /// The clock every emulator runs on (default: a new one). Give the emulators the drivers'
+    /// clock (`tandem_rig::ConnectOptions::clock`) and the times of [`EmulatedRig::wire_marks`]
+    /// compare with the controller's: a `MonotonicClock` counts from its own epoch, so two
+    /// clocks made apart do not.
+    pub clock: Option<MonotonicClock>,
+    /// How much a drive's target velocity must step in one frame to count in
+    /// [`WireMarks::ethercat_targets`], increments/s (default 0: any change;
+    /// [`tandem_ethercat_emulator::EmulatedChain::set_target_change_threshold`]).
+    pub ethercat_target_threshold: u32,
+    /// How far a joint of an FRI command must move from the previous command's to count in
+    /// [`WireMarks::fri_commands`], rad (default 0: any difference;
+    /// [`tandem_krc_emulator::KrcEmulator::set_command_change_threshold`]).
+    pub fri_command_threshold: f64,
 }
 
 impl Default for EmulateOptions {
@@ -41,6 +54,9 @@ impl Default for EmulateOptions {
         EmulateOptions {
             ecat_iface: None,
             seed: 1,
+            clock: None,
+            ethercat_target_threshold: 0,
+            fri_command_threshold: 0.0,
         }
     }
 }
@@ -126,11 +142,13 @@ impl EmulateError {
     }
 }
 
-/// What the emulator threads publish, under one lock, notified on `changed`.
+/// What the emulator threads publish, under one lock, notified on `changed`, and the clock
+/// they all run on.
 #[derive(Debug, Default)]
 pub(crate) struct Shared {
     pub(crate) board: Mutex<Board>,
     pub(crate) changed: Condvar,
+    pub(crate) clock: MonotonicClock,
 }
 
 /// The emulators' newest state.
@@ -140,6 +158,24 @@ pub(crate) struct Board {
     pub(crate) report: EmulatorReport,
     /// Where the FRI remote listens, once known.
     pub(crate) fri_remote: Option<SocketAddr>,
+    /// The emulated KRC's [`tandem_krc_emulator::KrcEmulator::command_changes`], after its
+    /// last pump.
+    pub(crate) fri_commands: Option<tandem_krc_emulator::ChangeLog>,
+}
+
+/// When new setpoints reached the emulated devices, on the emulators' clock
+/// ([`EmulateOptions::clock`]): latency hooks, read with [`EmulatedRig::wire_marks`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct WireMarks {
+    /// EtherCAT (in process or raw): the frames that gave at least one emulated drive a new
+    /// target velocity 0x60FF, stamped when the frame reached the emulated line
+    /// ([`tandem_ethercat_emulator::EmulatedChain::target_changes`]). `None` without an
+    /// emulated EtherCAT base.
+    pub ethercat_targets: Option<tandem_ethercat_emulator::ChangeLog>,
+    /// FRI: the commands whose jntPos differed from the previous one, stamped when the emulated
+    /// KRC's thread read them ([`tandem_krc_emulator::KrcEmulator::command_changes`]), as of its
+    /// last pump. `None` without an emulated arm, or before its first pump.
+    pub fri_commands: Option<tandem_krc_emulator::ChangeLog>,
 }
 
 impl Shared {
@@ -189,7 +225,10 @@ impl EmulatedRig {
     /// already started are stopped), or [`EmulateError::Unsupported`].
     pub fn start(config: &mut RigConfig, options: &EmulateOptions) -> Result<Self, EmulateError> {
         let mut rig = EmulatedRig {
-            shared: Arc::new(Shared::default()),
+            shared: Arc::new(Shared {
+                clock: options.clock.unwrap_or_default(),
+                ..Shared::default()
+            }),
             emulated: Vec::new(),
             killed: Vec::new(),
             arm: None,
@@ -209,7 +248,10 @@ impl EmulatedRig {
                 rig.haptic = Some(haptic::haply(&mut config.haptic.haply)?);
             }
             HapticBackend::Rosbridge => {
-                rig.haptic = Some(haptic::rosbridge(&mut config.haptic.rosbridge)?);
+                rig.haptic = Some(haptic::rosbridge(
+                    &mut config.haptic.rosbridge,
+                    rig.shared.clock,
+                )?);
             }
             other => return Err(unsupported(EmulatedLink::Haptic, other)),
         }
@@ -222,6 +264,7 @@ impl EmulatedRig {
                 let (emulator, transport) = base::ethercat(
                     &mut config.base.ethercat,
                     options.ecat_iface.as_deref(),
+                    options.ethercat_target_threshold,
                     &rig.shared,
                 )?;
                 rig.base = Some(emulator);
@@ -242,6 +285,7 @@ impl EmulatedRig {
                     &mut config.arm.fri,
                     &config.arm.sim,
                     options.seed,
+                    options.fri_command_threshold,
                     &rig.shared,
                 )?);
                 rig.emulated.push(EmulatedLink::Arm);
@@ -300,6 +344,23 @@ impl EmulatedRig {
         self.haptic
             .as_ref()
             .and_then(haptic::HapticEmulator::rendered_force)
+    }
+
+    /// When new setpoints last reached the emulated EtherCAT drives and KRC (see
+    /// [`WireMarks`]). Copies two small fixed rings under the emulators' locks; no allocation.
+    pub fn wire_marks(&self) -> WireMarks {
+        WireMarks {
+            ethercat_targets: self
+                .base
+                .as_ref()
+                .and_then(base::BaseEmulator::target_changes),
+            fri_commands: self.shared.board.lock().fri_commands,
+        }
+    }
+
+    /// The clock the emulators run on ([`EmulateOptions::clock`]).
+    pub fn clock(&self) -> MonotonicClock {
+        self.shared.clock
     }
 
     /// Which devices are emulated, in the order haptic, base, arm, drone.
