@@ -456,6 +456,7 @@ fn start_emulators(
     list: &str,
     ecat_iface: Option<&str>,
     fri_cycle: Duration,
+    clock: tandem_hal::MonotonicClock,
 ) -> anyhow::Result<EmulatedRig> {
     let wanted: Vec<EmulatedLink> = if list == "all" {
         vec![
@@ -488,6 +489,8 @@ fn start_emulators(
         ecat_iface: ecat_iface.map(str::to_string),
         seed: config.rig.seed,
         fri_cycle,
+        clock: Some(clock),
+        ..EmulateOptions::default()
     };
     let emulated = EmulatedRig::start(&mut scratch, &options)?;
     for link in emulated.emulated() {
@@ -527,12 +530,15 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         }
         None => None,
     };
+    // One clock for the drivers and the emulators, so that their times compare.
+    let clock = tandem_hal::MonotonicClock::new();
     let mut emulated = match &args.emulate {
         Some(list) => Some(start_emulators(
             &mut config,
             list,
             args.ecat_iface.as_deref(),
             fri_cycle(args.fri_cycle_ms)?,
+            clock,
         )?),
         None => None,
     };
@@ -559,6 +565,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     }
     let mut options = ConnectOptions::default();
     options.lockstep = args.lockstep;
+    options.clock = Some(clock);
     options.ethercat_transport = emulated
         .as_mut()
         .and_then(EmulatedRig::take_ethercat_transport);
@@ -636,7 +643,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         let Some(outputs) = runtime.last_outputs().copied() else {
             return;
         };
-        if let Some(cycle) = runtime.last_cycle_time() {
+        if let Some(cycle) = runtime.last_cycle_start() {
             rates.observe(&outputs.diagnostics.ages, cycle);
         }
         let t = now.saturating_duration_since(start).as_secs_f64();

@@ -470,9 +470,9 @@ where
         self.last_drone = DroneCommand::Idle;
     }
 
-    /// The time on the runtime's clock at which the last cycle read the devices (the `now`
-    /// its outputs' ages are measured from).
-    pub fn last_cycle_time(&self) -> Option<MonoTime> {
+    /// When the last cycle started, on the runtime's clock: the time it read before the
+    /// devices' states (its `now`). For latency and jitter measurements.
+    pub fn last_cycle_start(&self) -> Option<MonoTime> {
         self.previous
     }
 

@@ -12,9 +12,14 @@
 //!   `i * 500` ns and port 1 at `(2 n - 2 - i) * 500` ns after the local time, so ethercrab
 //!   measures the propagation delays of a real line.
 //! - Every drive's wheel moves to `now` at every frame, connected or not.
+//! - [`EmulatedChain::target_changes`] logs the `now` of every frame that gave at least one
+//!   drive a new target velocity 0x60FF, by more than
+//!   [`EmulatedChain::set_target_change_threshold`] (default 0: any change); a latency hook:
+//!   when a new setpoint reached the line.
 
 use tandem_hal::MonoTime;
 
+use super::changes::ChangeLog;
 use super::drive::{CsvDrive, CsvDriveConfig};
 use super::frame::{Command, ETH_HEADER_LEN, ETHERTYPE_ETHERCAT, EcatFrame};
 
@@ -52,6 +57,8 @@ pub struct EmulatedChain {
     drives: Vec<CsvDrive>,
     connected: usize,
     stats: ChainStats,
+    target_changes: ChangeLog,
+    target_change_threshold: u32,
 }
 
 impl EmulatedChain {
@@ -64,6 +71,8 @@ impl EmulatedChain {
             drives,
             connected,
             stats: ChainStats::default(),
+            target_changes: ChangeLog::new(),
+            target_change_threshold: 0,
         };
         chain.wire();
         chain
@@ -140,6 +149,14 @@ impl EmulatedChain {
                 d.process_pdu(&mut pdu);
             }
         }
+        let threshold = self.target_change_threshold;
+        if self
+            .drives
+            .iter()
+            .any(|d| d.frame_target_step() > threshold)
+        {
+            self.target_changes.record(now);
+        }
         let Ok(mut f) = EcatFrame::parse(frame) else {
             self.stats.malformed += 1;
             return false;
@@ -149,6 +166,22 @@ impl EmulatedChain {
         }
         self.stats.replies += 1;
         true
+    }
+
+    /// Only a step of a drive's target velocity of more than `counts_per_s` (from its value
+    /// before the frame) counts in [`EmulatedChain::target_changes`] (default 0: any change);
+    /// a measurement sets it to tell a new setpoint from the last digits of one converging.
+    pub fn set_target_change_threshold(&mut self, counts_per_s: u32) {
+        self.target_change_threshold = counts_per_s;
+    }
+
+    /// The frames that gave at least one drive a new target velocity 0x60FF (by more than
+    /// [`EmulatedChain::set_target_change_threshold`]): their `now`
+    /// (the time given to [`EmulatedChain::process`]), the latest [`crate::CHANGE_LOG_LEN`]
+    /// kept. With the in-process link this is when the master's frame reached the emulated
+    /// line; a latency hook for measuring when a new wheel setpoint left the master.
+    pub fn target_changes(&self) -> &ChangeLog {
+        &self.target_changes
     }
 
     /// The number of drives.

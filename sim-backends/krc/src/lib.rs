@@ -1,6 +1,7 @@
 #![doc = include_str!("../README.md")]
 #![deny(missing_docs)]
 
+mod changes;
 mod config;
 mod events;
 mod kinematics;
@@ -20,6 +21,7 @@ use tandem_fri::codec::{
 };
 use tandem_hal::{ArmLink, Clock, JointArm as _, JointLimits, LinkMode, LinkQuality, MonoTime};
 
+pub use changes::{CHANGE_LOG_LEN, ChangeLog};
 pub use config::{
     KRC_DEFAULT_PORT, KrcEmulatorConfig, MAX_CYCLE, MAX_WINDOW, MIN_CYCLE, QualityModel,
 };
@@ -215,6 +217,10 @@ pub struct KrcEmulator {
     delayed: VecDeque<Delayed>,
     events: EventLog,
     stats: KrcStats,
+    /// When a command with new jntPos arrived.
+    command_changes: ChangeLog,
+    /// How far (rad, any joint) a jntPos must move from the previous command's to count.
+    command_change_threshold: f64,
     recv_buffer: Box<[u8; RECV_BUFFER]>,
     send_buffer: Box<[u8; MSR_SIZE]>,
     /// The socket still had datagrams when the per-pump limit was reached.
@@ -330,6 +336,8 @@ impl KrcEmulator {
             delayed: VecDeque::with_capacity(MAX_DELAYED),
             events: EventLog::new(),
             stats: KrcStats::default(),
+            command_changes: ChangeLog::new(),
+            command_change_threshold: 0.0,
             recv_buffer: Box::new([0; RECV_BUFFER]),
             send_buffer: Box::new([0; MSR_SIZE]),
             input_backlog: false,
@@ -667,6 +675,23 @@ impl KrcEmulator {
         self.stats
     }
 
+    /// Only a command whose jntPos moved more than `rad` in some joint from the previous
+    /// command's counts in [`command_changes`](Self::command_changes) (default 0: any
+    /// difference); a measurement sets it to tell a new target from the last digits of a
+    /// converging one.
+    pub fn set_command_change_threshold(&mut self, rad: f64) {
+        self.command_change_threshold = rad;
+    }
+
+    /// The commands whose jntPos differs from the previous command's (the first command
+    /// counts; by more than [`set_command_change_threshold`](Self::set_command_change_threshold)
+    /// in some joint): the time each arrived, the latest [`CHANGE_LOG_LEN`] kept. A command arrives at
+    /// the [`pump`](Self::pump) that reads it (plus [`NetworkFaults::extra_latency`]), in any
+    /// state, before the checks. A latency hook: when new joint positions reached the KRC.
+    pub fn command_changes(&self) -> &ChangeLog {
+        &self.command_changes
+    }
+
     // ---- internals ----
 
     fn log(&mut self, kind: KrcEventKind) {
@@ -833,6 +858,20 @@ impl KrcEmulator {
             Answer::Stale => self.stats.cmd_stale += 1,
         }
         self.krl_from = cmd.krl;
+        let threshold = self.command_change_threshold;
+        let moved = |last: &CmdData| {
+            last.cmd
+                .jnt_pos
+                .iter()
+                .zip(cmd.cmd.jnt_pos.iter())
+                .any(|(a, b)| {
+                    let step = f64::from(*b - *a).abs();
+                    a != b && (step > threshold || step.is_nan())
+                })
+        };
+        if self.last_cmd.as_ref().is_none_or(moved) {
+            self.command_changes.record(at);
+        }
         self.last_cmd = Some(*cmd);
         if self.state == FriState::Command && self.powered {
             self.step_arm(at);

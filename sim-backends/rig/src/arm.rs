@@ -39,6 +39,7 @@ pub(crate) fn start(
     arm: &SimLwrConfig,
     seed: u64,
     cycle: Duration,
+    command_threshold: f64,
     shared: &Arc<Shared>,
 ) -> Result<Worker<Shared>, EmulateError> {
     let mut config = KrcEmulatorConfig::default().ephemeral();
@@ -48,10 +49,11 @@ pub(crate) fn start(
     config.seed = seed;
     config.cycle = cycle.as_secs_f64();
     let cycle = config.cycle_duration();
-    let clock = MonotonicClock::new();
-    let krc = KrcEmulator::bind(&config, clock.now()).map_err(|e| {
+    let clock = shared.clock;
+    let mut krc = KrcEmulator::bind(&config, clock.now()).map_err(|e| {
         EmulateError::start(EmulatedLink::Arm, "fri", "binding the KRC emulator")(boxed(e))
     })?;
+    krc.set_command_change_threshold(command_threshold);
     fri.bind = LOOPBACK;
     fri.port = 0;
     fri.krc_address = LOOPBACK;
@@ -184,8 +186,10 @@ fn run(
             killed: false,
         };
         let positions = krc.arm().true_positions();
+        let commands = *krc.command_changes();
         shared.publish(|b| {
             b.world.arm_positions = Some(positions);
+            b.fri_commands = Some(commands);
             b.report.arm = Some(report);
         });
         if error.is_some() {

@@ -142,16 +142,21 @@ pub fn run_wire_trial(
     observer: &mut impl TrialObserver,
 ) -> Result<WireTrialSummary, WireTrialError> {
     let mut wire = wire_config(config, seed);
+    // One clock for the emulators and the drivers, so that their times compare.
+    let clock = tandem_hal::MonotonicClock::new();
     let mut emulated = EmulatedRig::start(
         &mut wire,
         &EmulateOptions {
             ecat_iface: options.ecat_iface.clone(),
             seed,
             fri_cycle: options.fri_cycle,
+            clock: Some(clock),
+            ..EmulateOptions::default()
         },
     )?;
     let mut connect = ConnectOptions::default();
     connect.ethercat_transport = emulated.take_ethercat_transport();
+    connect.clock = Some(clock);
     let mut rig = Rig::connect(&wire, connect)?;
     if let Some(remote) = rig.fri_local_addr() {
         emulated.attach_fri_remote(remote);
