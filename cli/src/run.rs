@@ -559,10 +559,16 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         );
     }
     let interrupted = interrupt_flag();
-    // Before the drivers start, so that their I/O threads take the I/O policy.
-    for warning in tandem_io::realtime::apply(&config.runtime) {
+    // The I/O policy before the drivers start, so that their I/O threads take it; the control
+    // thread's priority and CPU only once they have started, so that no other thread the
+    // drivers spawn inherits them.
+    let realtime = &config.runtime;
+    if realtime.lock_memory
+        && let Err(warning) = tandem_io::realtime::lock_memory()
+    {
         tracing::warn!("[runtime] {warning}");
     }
+    tandem_io::realtime::set_io_thread_policy(realtime.io_priority, &realtime.io_cpus);
     let mut options = ConnectOptions::default();
     options.lockstep = args.lockstep;
     options.clock = Some(clock);
@@ -595,6 +601,11 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         eprintln!("{:<6} ready     {state}", id.link);
     }
 
+    for warning in tandem_io::realtime::take_io_warnings().into_iter().chain(
+        tandem_io::realtime::apply_to_current_thread(realtime.priority, realtime.cpu),
+    ) {
+        tracing::warn!("[runtime] {warning}");
+    }
     let panel = Arc::new(OperatorPanel::new());
     let interactive = std::io::stdin().is_terminal() && !args.lockstep;
     let _raw = interactive.then(RawTerminal::enter);
