@@ -601,11 +601,6 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         eprintln!("{:<6} ready     {state}", id.link);
     }
 
-    for warning in tandem_io::realtime::take_io_warnings().into_iter().chain(
-        tandem_io::realtime::apply_to_current_thread(realtime.priority, realtime.cpu),
-    ) {
-        tracing::warn!("[runtime] {warning}");
-    }
     let panel = Arc::new(OperatorPanel::new());
     let interactive = std::io::stdin().is_terminal() && !args.lockstep;
     let _raw = interactive.then(RawTerminal::enter);
@@ -645,6 +640,13 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     let panel_ref = Arc::clone(&panel);
     let mut killed = false;
     let status = StatusPrinter::spawn(args.json_status)?;
+    // Last, once every other thread is up: none of them inherits the control thread's
+    // priority and CPU.
+    for warning in tandem_io::realtime::take_io_warnings().into_iter().chain(
+        tandem_io::realtime::apply_to_current_thread(realtime.priority, realtime.cpu),
+    ) {
+        tracing::warn!("[runtime] {warning}");
+    }
     rig.run(&panel, max_cycles, |runtime: &mut RigRuntime| {
         if interrupted.load(Ordering::Acquire) {
             panel_ref.request_stop();
