@@ -15,7 +15,7 @@ use anyhow::{Context, bail};
 use serde_json::json;
 use tandem_controller::runtime::OperatorPanel;
 use tandem_controller::supervisor::{FaultCause, Mode};
-use tandem_hal::{Clock, FlyingCamera, MonoTime};
+use tandem_hal::{Clock, MonoTime};
 use tandem_rig::{ConnectOptions, Rig, RigConfig, RigRuntime, SafeStopOptions};
 use tandem_rig_emulator::{EmulateOptions, EmulatedLink, EmulatedRig};
 use tandem_study::report::CsvRecorder;
@@ -689,9 +689,9 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         }
         if let Some(r) = recorder.as_mut() {
             let tcp = runtime.teleop().body().tcp(&outputs.diagnostics.q);
-            let camera = match runtime.devices_mut().drone.state() {
-                Ok(s) => drone_origin * s.pose * s.camera_mount,
-                Err(_) => nalgebra::Isometry3::identity(),
+            let camera = match runtime.last_inputs().map(|i| i.drone) {
+                Some(Ok(s)) => drone_origin * s.pose * s.camera_mount,
+                _ => nalgebra::Isometry3::identity(),
             };
             r.cycle(
                 t,
@@ -712,11 +712,10 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
                 devices.drone.traffic(),
             ];
             let drone = runtime
-                .devices_mut()
-                .drone
-                .state()
-                .map(|s| s.flight)
-                .map_err(|e| tandem_hal::Error::kind(&e));
+                .last_inputs()
+                .map_or(Err(tandem_hal::ErrorKind::Disconnected), |i| {
+                    i.drone.map(|s| s.flight)
+                });
             let base_speed = match outputs.base {
                 tandem_controller::teleop::BaseCommand::Twist(tw) => tw.vx.hypot(tw.vy),
                 tandem_controller::teleop::BaseCommand::QuickStop => 0.0,

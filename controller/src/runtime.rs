@@ -238,6 +238,7 @@ pub struct Runtime<H, B, A, D, C> {
     command_failing: FailureLog,
     last_drone: DroneCommand,
     last_base: Option<BaseCommand>,
+    inputs: Option<TeleopInputs>,
     outputs: Option<TeleopOutputs>,
     stats: RuntimeStats,
 }
@@ -278,6 +279,7 @@ where
             command_failing: FailureLog::new("command failed", "command recovered"),
             last_drone: DroneCommand::Idle,
             last_base: None,
+            inputs: None,
             outputs: None,
             stats: RuntimeStats::default(),
         })
@@ -340,6 +342,7 @@ where
             *count += u64::from(failed);
         }
         let outputs = self.teleop.step(&inputs, dt);
+        self.inputs = Some(inputs);
         log_transition(&outputs);
         self.send(&outputs);
         self.stats.cycles += 1;
@@ -474,6 +477,12 @@ where
     /// devices' states (its `now`). For latency and jitter measurements.
     pub fn last_cycle_start(&self) -> Option<MonoTime> {
         self.previous
+    }
+
+    /// What the last cycle read from the devices (their states, or the kinds of error), for
+    /// displays and recordings that must not read the devices a second time.
+    pub fn last_inputs(&self) -> Option<&TeleopInputs> {
+        self.inputs.as_ref()
     }
 
     /// The outputs of the last cycle.

@@ -11,7 +11,7 @@ use core::time::Duration;
 use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, SocketAddr};
 
 use tandem_ardrone::ArDrone;
-use tandem_canopen::{CanOpenBase, SocketCanBus, UdpBus};
+use tandem_canopen::{BusError, CanBus, CanOpenBase, CanOpenBaseHandle, SocketCanBus, UdpBus};
 use tandem_controller::runtime::{Devices, OperatorPanel, Runtime};
 use tandem_controller::supervisor::Link;
 use tandem_ethercat::{EthercatBase, SyncMode, Transport};
@@ -170,35 +170,28 @@ const STOPPED_SPEED: f64 = 0.005;
 /// How often the waits of start-up and safe stop look at the devices.
 const POLL: Duration = Duration::from_millis(10);
 
-fn haptic_name(b: HapticBackend) -> &'static str {
-    match b {
-        HapticBackend::Sim => "sim",
-        HapticBackend::Falcon => "falcon",
-        HapticBackend::Haply => "haply",
-        HapticBackend::Rosbridge => "rosbridge",
-    }
-}
-
-fn base_name(b: BaseBackend) -> &'static str {
-    match b {
-        BaseBackend::Sim => "sim",
-        BaseBackend::Canopen => "canopen",
-        BaseBackend::Ethercat => "ethercat",
-    }
-}
-
-fn arm_name(b: ArmBackend) -> &'static str {
-    match b {
-        ArmBackend::Sim => "sim",
-        ArmBackend::Fri => "fri",
-    }
-}
-
-fn drone_name(b: DroneBackend) -> &'static str {
-    match b {
-        DroneBackend::Sim => "sim",
-        DroneBackend::Ardrone => "ardrone",
-    }
+/// The CANopen master on `bus` (as opened, on `on`), on its pump thread.
+fn start_canopen<B: CanBus + Send + 'static>(
+    bus: Result<B, BusError>,
+    on: String,
+    wall: WallClock,
+    config: &tandem_canopen::CanOpenBaseConfig,
+) -> Result<CanOpenBaseHandle<B, WallClock>, RigError> {
+    let error = |what: String| {
+        move |source: DeviceError| RigError::Connect {
+            link: "base",
+            backend: "canopen",
+            what,
+            source: Box::new(source),
+        }
+    };
+    let bus = bus
+        .map_err(DeviceError::from)
+        .map_err(error(format!("opening the bus on {on}")))?;
+    CanOpenBase::connect(bus, wall, config)
+        .and_then(|b| b.spawn(Duration::from_millis(1)))
+        .map_err(DeviceError::from)
+        .map_err(error(format!("starting the CANopen master on {on}")))
 }
 
 /// The whole system: the devices of a rig file, connected, bound to the controller.
@@ -261,10 +254,10 @@ impl Rig {
         config.validate()?;
         let wall = options.clock.take().unwrap_or_default();
         let backends = [
-            ("haptic", haptic_name(config.haptic.backend)),
-            ("base", base_name(config.base.backend)),
-            ("arm", arm_name(config.arm.backend)),
-            ("drone", drone_name(config.drone.backend)),
+            ("haptic", config.haptic.backend.as_str()),
+            ("base", config.base.backend.as_str()),
+            ("arm", config.arm.backend.as_str()),
+            ("drone", config.drone.backend.as_str()),
         ];
         if options.lockstep
             && let Some(&(link, backend)) = backends.iter().find(|(_, b)| *b != "sim")
@@ -410,46 +403,33 @@ impl Rig {
             }
             BaseBackend::Canopen => {
                 let c = &config.base.canopen;
-                let pump = Duration::from_millis(1);
                 match c.udp_peer {
-                    Some(peer) => {
-                        let what = format!("opening a UDP CANopen bus to {peer}");
-                        let on_error = connect_error("base", "canopen", what);
-                        let bus = UdpBus::with_peers(any_local(peer), &[peer])
-                            .map_err(|e| on_error(DeviceError::from(e)))?;
-                        let what = format!("starting the CANopen master on UDP peer {peer}");
-                        let handle = CanOpenBase::connect(bus, wall, c)
-                            .and_then(|b| b.spawn(pump))
-                            .map_err(DeviceError::from)
-                            .map_err(connect_error("base", "canopen", what))?;
-                        (
-                            RigBase::CanOpenUdp(handle),
-                            format!("CANopen over UDP to {peer}: nodes {:?}", c.nodes),
-                            format!(
-                                "is the UDP bus at {peer} up and are nodes {:?} on it (`tandem canopen scan --udp-peer {peer}`)?",
-                                c.nodes
-                            ),
-                        )
-                    }
-                    None => {
-                        let what = format!("opening SocketCAN interface {}", c.interface);
-                        let on_error = connect_error("base", "canopen", what);
-                        let bus = SocketCanBus::open(&c.interface)
-                            .map_err(|e| on_error(DeviceError::from(e)))?;
-                        let what = format!("starting the CANopen master on {}", c.interface);
-                        let handle = CanOpenBase::connect(bus, wall, c)
-                            .and_then(|b| b.spawn(pump))
-                            .map_err(DeviceError::from)
-                            .map_err(connect_error("base", "canopen", what))?;
-                        (
-                            RigBase::CanOpen(handle),
-                            format!("CANopen on {}: nodes {:?}", c.interface, c.nodes),
-                            format!(
-                                "is {} up at the drives' bit rate (`ip -details link show {}`) and are nodes {:?} powered?",
-                                c.interface, c.interface, c.nodes
-                            ),
-                        )
-                    }
+                    Some(peer) => (
+                        RigBase::CanOpenUdp(start_canopen(
+                            UdpBus::with_peers(any_local(peer), &[peer]),
+                            format!("UDP peer {peer}"),
+                            wall,
+                            c,
+                        )?),
+                        format!("CANopen over UDP to {peer}: nodes {:?}", c.nodes),
+                        format!(
+                            "is the UDP bus at {peer} up and are nodes {:?} on it (`tandem canopen scan --udp-peer {peer}`)?",
+                            c.nodes
+                        ),
+                    ),
+                    None => (
+                        RigBase::CanOpen(start_canopen(
+                            SocketCanBus::open(&c.interface),
+                            format!("SocketCAN interface {}", c.interface),
+                            wall,
+                            c,
+                        )?),
+                        format!("CANopen on {}: nodes {:?}", c.interface, c.nodes),
+                        format!(
+                            "is {} up at the drives' bit rate (`ip -details link show {}`) and are nodes {:?} powered?",
+                            c.interface, c.interface, c.nodes
+                        ),
+                    ),
                 }
             }
         };

@@ -139,6 +139,18 @@ pub enum HapticBackend {
     Rosbridge,
 }
 
+impl HapticBackend {
+    /// The name as written in the rig file (`sim`).
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            HapticBackend::Sim => "sim",
+            HapticBackend::Falcon => "falcon",
+            HapticBackend::Haply => "haply",
+            HapticBackend::Rosbridge => "rosbridge",
+        }
+    }
+}
+
 /// The backends a base can use.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -155,6 +167,17 @@ pub enum BaseBackend {
     Ethercat,
 }
 
+impl BaseBackend {
+    /// The name as written in the rig file (`sim`).
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            BaseBackend::Sim => "sim",
+            BaseBackend::Canopen => "canopen",
+            BaseBackend::Ethercat => "ethercat",
+        }
+    }
+}
+
 /// The backends an arm can use.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -167,6 +190,16 @@ pub enum ArmBackend {
     Fri,
 }
 
+impl ArmBackend {
+    /// The name as written in the rig file (`sim`).
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            ArmBackend::Sim => "sim",
+            ArmBackend::Fri => "fri",
+        }
+    }
+}
+
 /// The backends a drone can use.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -177,6 +210,16 @@ pub enum DroneBackend {
     Sim,
     /// A Parrot AR.Drone 2.0 ([`tandem_ardrone::ArDrone`]), configured by `[drone.ardrone]`.
     Ardrone,
+}
+
+impl DroneBackend {
+    /// The name as written in the rig file (`sim`).
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            DroneBackend::Sim => "sim",
+            DroneBackend::Ardrone => "ardrone",
+        }
+    }
 }
 
 /// `[haptic]`: the backend, and each backend's parameters in its own table, so that switching
@@ -264,11 +307,6 @@ pub struct RigConfig {
     pub study: StudyConfig,
     /// `[runtime]`: real-time scheduling, CPU pinning and memory locking of `tandem run`.
     pub runtime: tandem_io::RealtimeConfig,
-}
-
-/// A backend's name as written in the file (`sim`).
-fn backend_name(backend: impl core::fmt::Debug) -> String {
-    format!("{backend:?}").to_lowercase()
 }
 
 /// Byte offset to 1-based line and column.
@@ -422,10 +460,10 @@ impl RigConfig {
             self.rig.name,
             self.rig.seed,
             self.controller.rate_hz,
-            backend_name(self.haptic.backend),
-            backend_name(self.base.backend),
-            backend_name(self.arm.backend),
-            backend_name(self.drone.backend)
+            self.haptic.backend.as_str(),
+            self.base.backend.as_str(),
+            self.arm.backend.as_str(),
+            self.drone.backend.as_str()
         )
     }
 

@@ -9,6 +9,7 @@ use tandem_controller::mapping::MappingOutput;
 use tandem_controller::supervisor::Mode;
 use tandem_hal::camera::yaw_of;
 
+use crate::scenario::{Sphere, TaskIndex};
 use crate::trial::{OperatorKind, Sample, TrialObserver, TrialSummary, score_statistics};
 
 /// Every trial of one `tandem sim` run, with the mean and standard deviation of the scores (the
@@ -152,22 +153,37 @@ impl<W: Write> CsvRecorder<W> {
         mode: Mode,
         mapping: Option<&MappingOutput>,
     ) {
+        self.row(time, tcp, None, camera, mode, mapping);
+    }
+
+    /// One row; `task` is the sphere and the index of a trial's sample.
+    fn row(
+        &mut self,
+        time: f64,
+        tcp: &Vector3<f64>,
+        task: Option<(&Sphere, &TaskIndex)>,
+        camera: &Isometry3<f64>,
+        mode: Mode,
+        mapping: Option<&MappingOutput>,
+    ) {
         if self.error.is_some() {
             return;
         }
         let c = camera.translation.vector;
         let result = writeln!(
             self.out,
-            "{},{:.3},{:.5},{:.5},{:.5},,,,,{:.5},{:.5},{:.5},{:.5},,,,{},{}{}",
+            "{},{:.3},{:.5},{:.5},{:.5}{},{:.5},{:.5},{:.5},{:.5}{},{},{}{}",
             self.seed,
             time,
             tcp.x,
             tcp.y,
             tcp.z,
+            SphereColumns(task.map(|(sphere, _)| sphere)),
             c.x,
             c.y,
             c.z,
             yaw_of(camera),
+            IndexColumns(task.map(|(_, index)| index)),
             mode.as_str(),
             mapping.map_or("", |m| m.mode.as_str()),
             MappingColumns(mapping),
@@ -180,35 +196,41 @@ impl<W: Write> CsvRecorder<W> {
 
 impl<W: Write> TrialObserver for CsvRecorder<W> {
     fn sample(&mut self, s: &Sample) {
-        if self.error.is_some() {
-            return;
-        }
-        let c = s.camera.translation.vector;
-        let result = writeln!(
-            self.out,
-            "{},{:.3},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{},{}{}",
-            self.seed,
+        self.row(
             s.time,
-            s.tcp.x,
-            s.tcp.y,
-            s.tcp.z,
-            s.sphere.centre.x,
-            s.sphere.centre.y,
-            s.sphere.centre.z,
-            s.sphere.spot_yaw,
-            c.x,
-            c.y,
-            c.z,
-            yaw_of(&s.camera),
-            s.index.alpha,
-            s.index.distance,
-            s.index.value,
-            s.mode.as_str(),
-            s.mapping.map_or("", |m| m.mode.as_str()),
-            MappingColumns(s.mapping.as_ref()),
+            &s.tcp,
+            Some((&s.sphere, &s.index)),
+            &s.camera,
+            s.mode,
+            s.mapping.as_ref(),
         );
-        if let Err(error) = result {
-            self.error = Some(error);
+    }
+}
+
+/// The sphere's columns of a row: empty without a task.
+struct SphereColumns<'a>(Option<&'a Sphere>);
+
+impl core::fmt::Display for SphereColumns<'_> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self.0 {
+            None => f.write_str(",,,,"),
+            Some(s) => write!(
+                f,
+                ",{:.5},{:.5},{:.5},{:.5}",
+                s.centre.x, s.centre.y, s.centre.z, s.spot_yaw
+            ),
+        }
+    }
+}
+
+/// The index's columns of a row: empty without a task.
+struct IndexColumns<'a>(Option<&'a TaskIndex>);
+
+impl core::fmt::Display for IndexColumns<'_> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self.0 {
+            None => f.write_str(",,,"),
+            Some(i) => write!(f, ",{:.5},{:.5},{:.5}", i.alpha, i.distance, i.value),
         }
     }
 }

@@ -19,9 +19,9 @@
 
 use tandem_hal::MonoTime;
 
-use super::changes::ChangeLog;
 use super::drive::{CsvDrive, CsvDriveConfig};
 use super::frame::{Command, ETH_HEADER_LEN, ETHERTYPE_ETHERCAT, EcatFrame};
+use tandem_io::ChangeLog;
 
 /// DC delay per hop (cable plus forwarding) of the model, ns.
 const HOP_NS: u32 = 500;

@@ -9,7 +9,6 @@
 //! - [`mailbox`]: the CoE SDO server.
 //! - [`drive`]: [`CsvDrive`], an ESC with a CiA 402 object dictionary, state machine and wheel.
 //! - [`chain`](mod@chain): [`EmulatedChain`], a line of drives processing whole frames.
-//! - [`changes`]: [`ChangeLog`], when the drives' target velocities changed (latency hooks).
 //! - [`inprocess`]: [`InProcessLink`], the pump between ethercrab's PduTx/PduRx and a chain.
 //! - [`raw`]: [`RawEthernet`] and [`serve_raw`], a chain behind an AF_PACKET socket on a
 //!   network interface (one end of a veth pair).
@@ -17,7 +16,6 @@
 #![deny(missing_docs)]
 
 pub mod chain;
-pub mod changes;
 pub mod drive;
 pub mod esc;
 pub mod frame;
@@ -27,7 +25,6 @@ pub mod raw;
 pub mod sii;
 
 pub use chain::{ChainStats, EmulatedChain};
-pub use changes::{CHANGE_LOG_LEN, ChangeLog};
 pub use drive::{CsvDrive, CsvDriveConfig, DriveStats};
 pub use esc::{AlChecks, Esc, EscConfig, FmmuRegs, SyncManagerRegs, chain};
 pub use frame::{Command, EcatFrame, FrameBuilder, FrameError, PduMut, physical};
@@ -35,3 +32,4 @@ pub use inprocess::InProcessLink;
 pub use mailbox::{MailboxStats, ObjectDictionary, SdoAbort, SdoServer};
 pub use raw::{RawEthernet, RawLinkError, RawServeStats, serve_raw};
 pub use sii::{SiiBuilder, SiiCategory, SiiMailbox, SiiSyncManager};
+pub use tandem_io::{CHANGE_LOG_LEN, ChangeLog};

@@ -1,7 +1,6 @@
 #![doc = include_str!("../README.md")]
 #![deny(missing_docs)]
 
-mod changes;
 mod config;
 mod events;
 mod kinematics;
@@ -21,13 +20,13 @@ use tandem_fri::codec::{
 };
 use tandem_hal::{ArmLink, Clock, JointArm as _, JointLimits, LinkMode, LinkQuality, MonoTime};
 
-pub use changes::{CHANGE_LOG_LEN, ChangeLog};
 pub use config::{
     KRC_DEFAULT_PORT, KrcEmulatorConfig, MAX_CYCLE, MAX_WINDOW, MIN_CYCLE, QualityModel,
 };
 use events::EventLog;
 pub use events::{EVENT_LOG_CAPACITY, KrcError, KrcEvent, KrcEventKind, KrcMessage};
 use quality::{Answer, Window};
+pub use tandem_io::{CHANGE_LOG_LEN, ChangeLog};
 use tandem_sim::SimLwr;
 use tandem_sim::SimWorld;
 

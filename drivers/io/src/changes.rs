@@ -1,8 +1,6 @@
 //! [`ChangeLog`]: when a value last changed, and the times of the changes before, kept in a
-//! fixed ring (no allocation), for latency measurements against the emulator (which command
-//! first carried new joint positions, on the clock the emulator runs on). The same type as the
-//! EtherCAT emulator's `tandem_ethercat_emulator::ChangeLog`; the two emulators share no crate
-//! but `tandem-hal`.
+//! fixed ring (no allocation), for latency measurements against an emulator (which EtherCAT
+//! frame or FRI command first carried a new value, on the clock the emulator runs on).
 
 use tandem_hal::MonoTime;
 
