@@ -9,12 +9,14 @@ use tandem_cli::kin;
 use tandem_controller::clik::Pseudoinverse;
 use tandem_rig::{DEFAULT_RIG, RigConfig};
 
+mod args;
 mod base;
 mod canopen;
 mod drone;
 mod ecat;
 mod fri;
 mod haptic;
+mod out;
 mod run;
 mod sim;
 mod term;
@@ -154,7 +156,7 @@ fn print_json(value: &impl serde::Serialize, compact: bool) -> anyhow::Result<()
     } else {
         serde_json::to_string_pretty(value)?
     };
-    println!("{text}");
+    out::outln!("{text}")?;
     Ok(())
 }
 
@@ -208,7 +210,7 @@ fn run(command: Command) -> anyhow::Result<()> {
         Command::Haptic(command) => haptic::run(command),
         Command::Base(command) => base::run(command),
         Command::Config(ConfigCommand::PrintDefault) => {
-            print!("{DEFAULT_RIG}");
+            out::out!("{DEFAULT_RIG}")?;
             Ok(())
         }
         Command::Config(ConfigCommand::Check { file, build }) => {
@@ -218,7 +220,7 @@ fn run(command: Command) -> anyhow::Result<()> {
                     .build_sim()
                     .map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
             }
-            println!("{}: ok: {}", file.display(), config.summary());
+            out::outln!("{}: ok: {}", file.display(), config.summary())?;
             Ok(())
         }
     }
@@ -234,11 +236,15 @@ fn main() -> ExitCode {
     match result {
         Ok(code) => code,
         Err(error) => {
-            eprintln!("error: {error}");
+            out::errln!("error: {error}");
             for cause in error.chain().skip(1) {
-                eprintln!("  caused by: {cause}");
+                out::errln!("  caused by: {cause}");
             }
-            ExitCode::FAILURE
+            if error.downcast_ref::<out::OutputError>().is_some() {
+                ExitCode::from(out::EXIT_OUTPUT_ERROR)
+            } else {
+                ExitCode::FAILURE
+            }
         }
     }
 }
