@@ -40,6 +40,12 @@ pub struct FriRemoteConfig {
     pub cartesian_stiffness: [f64; 6],
     /// Cartesian damping sent in Cartesian-impedance mode, normalised (default 0.7).
     pub cartesian_damping: [f64; 6],
+    /// The longest FRI cycle the remote steps over, s, in [0.001, 0.1] (default 0.01): set
+    /// it to the cycle KRL's `friOpen` names. One answer moves each joint at most its speed
+    /// limit times this, or times the KRC's `desiredCmdSampleTime` when that is shorter; a
+    /// sample time the KRC reports longer, zero, negative or not finite is not trusted
+    /// (`docs/protocols/fri.md` §2.6).
+    pub cycle: f64,
 }
 
 impl Default for FriRemoteConfig {
@@ -55,6 +61,7 @@ impl Default for FriRemoteConfig {
             joint_damping: [0.7; 7],
             cartesian_stiffness: [2000.0, 2000.0, 2000.0, 200.0, 200.0, 200.0],
             cartesian_damping: [0.7; 6],
+            cycle: 0.01,
         }
     }
 }
@@ -97,6 +104,7 @@ impl FriRemoteConfig {
                 "damping is normalised: at most 1.0",
             ));
         }
+        in_range("cycle", self.cycle, 0.001, 0.1)?;
         Ok(())
     }
 

@@ -13,7 +13,15 @@
 //! - 2.3, 5: targets are executed only in command mode with the drives on and the quality at
 //!   least OK, approached at no more than the joint speed limits per cycle ("excessive
 //!   commanded joint speed").
+//!
+//! What the session does not take on trust (section 2.6): the cycle the step is computed over
+//! is the configured one, or the KRC's `desiredCmdSampleTime` when that is a shorter positive
+//! number; a mirrored setpoint that is not finite or lies outside the joint limits is never
+//! sent back: the answer holds the last good position instead (and none is sent before a
+//! good one is known); with `krc_port = 0` the first valid measurement's source port is
+//! pinned.
 
+use core::net::SocketAddr;
 use core::time::Duration;
 
 use serde::Serialize;
@@ -46,6 +54,10 @@ pub struct RemoteStats {
     pub commanded: u64,
     /// Answers whose step toward the target was cut to the joint speed limits.
     pub speed_limited: u64,
+    /// Measurements whose setpoint (`cmdJntPos + cmdJntPosFriOffset`) was not finite or
+    /// outside the joint limits: the answer held the last good position instead, or was not
+    /// sent when there was none yet.
+    pub bad_setpoints: u64,
 }
 
 /// The FRI interface state as tandem's link mode.
@@ -81,6 +93,10 @@ pub struct Session {
     config: FriRemoteConfig,
     limits: JointLimits<7>,
     stale_after: Duration,
+    cycle: f64,
+    krc_port: Option<u16>,
+    /// The last `jnt_pos` answered, always finite and within the limits.
+    good: Option<[f32; 7]>,
     started: MonoTime,
     send_seq: u16,
     last: Option<MsrData>,
@@ -105,6 +121,9 @@ impl Session {
             config: config.clone(),
             limits: config.limits(),
             stale_after: config.stale_after(),
+            cycle: config.cycle,
+            krc_port: (config.krc_port != 0).then_some(config.krc_port),
+            good: None,
             started: now,
             send_seq: 0,
             last: None,
@@ -152,7 +171,7 @@ impl Session {
             // A gap of n means n - 1 measurements never arrived; a huge one is a KRC restart.
             if gap < u16::MAX / 2 {
                 self.stats.lost += u64::from(gap - 1);
-                let dt = f64::from(msr.intf.desired_msr_sample_time) * f64::from(gap);
+                let dt = self.sample_time(msr.intf.desired_msr_sample_time) * f64::from(gap);
                 if dt > 0.0 {
                     for ((v, new), old) in self
                         .velocity
@@ -165,39 +184,75 @@ impl Session {
                 }
             }
         }
-        self.answer(&msr);
-        self.answer.encode(out);
-        self.stats.measurements += 1;
+        let answered = self.answer(&msr);
+        if answered {
+            self.answer.encode(out);
+            self.stats.measurements += 1;
+        }
         self.last = Some(msr);
         self.last_at = Some(now);
-        Ok(true)
+        Ok(answered)
     }
 
-    /// Builds the answer to `msr` in `self.answer`.
-    fn answer(&mut self, msr: &MsrData) {
-        self.send_seq = self.send_seq.wrapping_add(1);
+    /// The KRC's sample time `reported`, s, as the remote uses it: never longer than the
+    /// configured `cycle`, and the configured one when the report is not a positive number.
+    fn sample_time(&self, reported: f32) -> f64 {
+        let reported = f64::from(reported);
+        if reported.is_finite() && reported > 0.0 {
+            reported.min(self.cycle)
+        } else {
+            self.cycle
+        }
+    }
+
+    /// `q` when it is finite and within the joint limits.
+    fn checked(&self, q: [f32; 7]) -> Option<[f32; 7]> {
+        self.limits.check_positions(&widen(q)).is_ok().then_some(q)
+    }
+
+    /// Builds the answer to `msr` in `self.answer`; whether there is one to send (not while
+    /// the KRC's setpoint is bad and no good position is known yet).
+    fn answer(&mut self, msr: &MsrData) -> bool {
         let state = msr.intf.state;
         let commanding = state == FriState::Command && msr.robot.powered();
         if state != FriState::Command {
             // Section 1.4: flags may change in monitor mode only.
             self.flags = CmdFlags::for_control(msr.robot.control);
         }
-        let mirror = msr.commanded_joint_positions();
-        let jnt_pos = match (commanding, self.target) {
-            (true, Some(target)) if link_quality(msr.intf.quality) >= LinkQuality::Ok => {
-                self.stats.commanded += 1;
-                let from = self.sent.unwrap_or(mirror);
-                self.step_toward(from, &target, f64::from(msr.intf.desired_cmd_sample_time))
-            }
-            // In command mode without a target (or with a poor link): hold what was sent.
-            (true, _) => self.sent.unwrap_or(mirror),
-            // Section 2.3: mirror the KRC; a target from before does not survive the switch.
-            (false, _) => {
-                self.target = None;
-                mirror
+        // Section 2.6: a setpoint that could not be the arm's is never echoed; the last good
+        // answer is held in its place.
+        let mirror = match self.checked(msr.commanded_joint_positions()) {
+            Some(mirror) => Some(mirror),
+            None => {
+                self.stats.bad_setpoints += 1;
+                self.good
             }
         };
+        let jnt_pos = if commanding {
+            let Some(from) = self.sent.or(mirror) else {
+                return false;
+            };
+            match self.target {
+                Some(target) if link_quality(msr.intf.quality) >= LinkQuality::Ok => {
+                    self.stats.commanded += 1;
+                    let dt = self.sample_time(msr.intf.desired_cmd_sample_time);
+                    self.step_toward(from, &target, dt)
+                }
+                // Without a target (or with a poor link): hold what was sent.
+                _ => from,
+            }
+        } else {
+            // Section 2.3: mirror the KRC; a target from before does not survive the switch.
+            self.target = None;
+            self.sent = None;
+            let Some(mirror) = mirror else {
+                return false;
+            };
+            mirror
+        };
         self.sent = if commanding { Some(jnt_pos) } else { None };
+        self.good = Some(jnt_pos);
+        self.send_seq = self.send_seq.wrapping_add(1);
         // The Cartesian setpoint is always the KRC's own: tandem commands joints only, and a
         // Cartesian-impedance KRC needs `cartPos` initialised (section 5, "cmd.cartPos not
         // properly initialized").
@@ -218,6 +273,7 @@ impl Session {
                 cart_damping: narrow(&c.cartesian_damping),
             },
         };
+        true
     }
 
     /// One cycle's step from `from` toward `target`, each joint at most `max_velocity * dt`
@@ -359,6 +415,28 @@ impl Session {
     /// Counts a datagram dropped by the transport for its source address.
     pub fn count_foreign(&mut self) {
         self.stats.foreign += 1;
+    }
+
+    /// Whether a datagram from `from` is the KRC's: the configured address, and the
+    /// configured port or, with `krc_port = 0`, the port pinned by
+    /// [`pin_krc_port`](Session::pin_krc_port) once one is.
+    pub fn is_from_krc(&self, from: SocketAddr) -> bool {
+        from.ip() == self.config.krc_address && self.krc_port.is_none_or(|p| p == from.port())
+    }
+
+    /// The KRC's source port: the configured one, or the one pinned from the first valid
+    /// measurement; `None` while any port of the KRC's address is accepted.
+    pub fn krc_port(&self) -> Option<u16> {
+        self.krc_port
+    }
+
+    /// Pins the KRC's source port to `port` unless one is already set: called by the
+    /// transport after the first measurement that decoded, so that no other port of the
+    /// KRC's address is answered for the rest of the session.
+    pub fn pin_krc_port(&mut self, port: u16) {
+        if self.krc_port.is_none() {
+            self.krc_port = Some(port);
+        }
     }
 
     /// Counts an answer the transport failed to send.

@@ -320,3 +320,127 @@ fn out_of_range_targets_name_the_joint() {
     let err = Session::new(&config, t(0)).unwrap_err();
     assert!(err.to_string().contains("velocity_scale"), "{err}");
 }
+
+/// The largest step of any joint between `a` and `b`, relative to its speed limit: the time
+/// in s that step takes at the limit.
+fn step_seconds(limits: &tandem_hal::JointLimits<7>, a: [f32; 7], b: [f32; 7]) -> f64 {
+    (0..7)
+        .map(|j| f64::from(b[j] - a[j]).abs() / limits.max_velocity[j])
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn the_step_never_spans_more_than_the_configured_cycle() {
+    for reported in [f32::INFINITY, f32::NAN, 0.0, -0.01, 0.05, 1e30] {
+        let mut krc = Krc::new(FriState::Command, FriQuality::Perfect);
+        let start = krc.cycle().unwrap().cmd.jnt_pos;
+        let target = start.map(|q| f64::from(q) + 0.46);
+        krc.session
+            .command_positions(target, t(krc.now_ms))
+            .unwrap();
+        krc.msr.intf.desired_cmd_sample_time = reported;
+        let limits = krc.session.limits();
+        let mut previous = start;
+        for _ in 0..3 {
+            let answer = krc.cycle().unwrap();
+            let span = step_seconds(&limits, previous, answer.cmd.jnt_pos);
+            // The configured cycle (0.01 s by default), never what the KRC claims beyond it.
+            assert!(
+                span <= 0.01 * (1.0 + 1e-4) + 1e-6,
+                "KRC sample time {reported}: one answer stepped {span} s of motion"
+            );
+            assert!(
+                span > 0.0,
+                "KRC sample time {reported}: the arm still moves"
+            );
+            previous = answer.cmd.jnt_pos;
+            krc.follow(&answer);
+        }
+    }
+}
+
+#[test]
+fn a_shorter_krc_sample_time_is_used_and_the_cycle_key_is_checked() {
+    let mut krc = Krc::new(FriState::Command, FriQuality::Perfect);
+    let start = krc.cycle().unwrap().cmd.jnt_pos;
+    krc.session
+        .command_positions(start.map(|q| f64::from(q) + 0.3), t(krc.now_ms))
+        .unwrap();
+    let limits = krc.session.limits();
+    let span = step_seconds(&limits, start, krc.cycle().unwrap().cmd.jnt_pos);
+    assert!(span <= 0.001 * (1.0 + 1e-4) + 1e-6, "{span}");
+    for bad in [0.0, 0.2, f64::NAN] {
+        let mut config = FriRemoteConfig::default();
+        config.cycle = bad;
+        let error = Session::new(&config, t(0)).unwrap_err();
+        assert!(error.to_string().contains("cycle"), "{error}");
+    }
+}
+
+#[test]
+fn a_bad_setpoint_is_not_mirrored_the_last_good_one_is_held() {
+    let mut krc = Krc::new(FriState::Monitor, FriQuality::Perfect);
+    let good = krc.cycle().unwrap().cmd.jnt_pos;
+    assert_eq!(good, krc.msr.commanded_joint_positions());
+    let mut count = 0;
+    for bad in [f32::NAN, f32::INFINITY, 3.5, -3.5] {
+        krc.msr.data.cmd_jnt_pos[3] = bad;
+        let answer = krc.cycle().unwrap();
+        count += 1;
+        assert_eq!(answer.cmd.jnt_pos, good, "setpoint {bad} echoed");
+        assert_eq!(krc.session.stats().bad_setpoints, count);
+    }
+    // An offset that takes a good setpoint out of the limits is as bad.
+    krc.msr.data.cmd_jnt_pos[3] = -0.4;
+    krc.msr.data.cmd_jnt_pos_fri_offset[1] = 2.5;
+    assert_eq!(krc.cycle().unwrap().cmd.jnt_pos, good);
+    assert_eq!(krc.session.stats().bad_setpoints, count + 1);
+    krc.msr.data.cmd_jnt_pos_fri_offset[1] = 0.02;
+    let answer = krc.cycle().unwrap();
+    assert_eq!(answer.cmd.jnt_pos, krc.msr.commanded_joint_positions());
+}
+
+#[test]
+fn no_answer_until_a_good_setpoint_is_known() {
+    let mut krc = Krc::new(FriState::Monitor, FriQuality::Perfect);
+    krc.msr.data.cmd_jnt_pos[0] = f32::NAN;
+    assert!(krc.cycle().is_none());
+    assert_eq!(krc.session.stats().bad_setpoints, 1);
+    assert_eq!(krc.session.stats().measurements, 0);
+    krc.msr.data.cmd_jnt_pos[0] = 0.1;
+    let answer = krc.cycle().unwrap();
+    assert_eq!(answer.cmd.jnt_pos, krc.msr.commanded_joint_positions());
+    assert_eq!(answer.head.send_seq, 1);
+}
+
+#[test]
+fn a_nan_on_entering_command_mode_is_not_held_and_the_hold_recovers() {
+    // Straight into command mode with a NaN setpoint: nothing good to hold, nothing sent.
+    let mut krc = Krc::new(FriState::Command, FriQuality::Perfect);
+    krc.msr.data.cmd_jnt_pos[2] = f32::NAN;
+    assert!(krc.cycle().is_none());
+    // The next finite setpoint becomes the hold, and stays it.
+    krc.msr.data.cmd_jnt_pos[2] = 0.3;
+    let expected = krc.msr.commanded_joint_positions();
+    for _ in 0..3 {
+        let answer = krc.cycle().unwrap();
+        assert_eq!(answer.cmd.jnt_pos, expected);
+        assert!(answer.cmd.jnt_pos.iter().all(|q| q.is_finite()));
+    }
+    // From monitor mode into command mode with a NaN: the last mirrored position is held.
+    let mut krc = Krc::new(FriState::Monitor, FriQuality::Perfect);
+    let mirrored = krc.cycle().unwrap().cmd.jnt_pos;
+    krc.msr.intf.state = FriState::Command;
+    krc.msr.data.cmd_jnt_pos[5] = f32::NAN;
+    assert_eq!(krc.cycle().unwrap().cmd.jnt_pos, mirrored);
+    krc.msr.data.cmd_jnt_pos[5] = 0.6;
+    assert_eq!(krc.cycle().unwrap().cmd.jnt_pos, mirrored);
+    // A target is approached from the held position, finite all the way.
+    let target = mirrored.map(|q| f64::from(q) + 0.01);
+    krc.session
+        .command_positions(target, t(krc.now_ms))
+        .unwrap();
+    let answer = krc.cycle().unwrap();
+    assert!(answer.cmd.jnt_pos.iter().all(|q| q.is_finite()));
+    assert_ne!(answer.cmd.jnt_pos, mirrored);
+}
