@@ -18,10 +18,9 @@ use crate::session::{RemoteStats, Session};
 /// How long the I/O thread blocks in one receive, so that it sees a stop promptly.
 const RECEIVE_TIMEOUT: Duration = Duration::from_millis(20);
 
-/// Whether `from` is the configured KRC.
-fn from_krc(config: &FriRemoteConfig, from: SocketAddr) -> bool {
-    from.ip() == config.krc_address && (config.krc_port == 0 || from.port() == config.krc_port)
-}
+/// The most datagrams one [`FriRemote::pump`] reads, so that a flood on the port cannot keep
+/// it from returning to its caller (as the emulators bound theirs).
+pub const MAX_DATAGRAMS_PER_PUMP: usize = 128;
 
 /// The FRI remote: a [`Session`] on the UDP port the KRC sends to.
 ///
@@ -30,7 +29,8 @@ fn from_krc(config: &FriRemoteConfig, from: SocketAddr) -> bool {
 /// single-threaded loops), or hand the remote to its own I/O thread with
 /// [`spawn`](FriRemote::spawn), which blocks on the socket and answers each measurement the
 /// moment it lands (what a 1 ms cycle needs). Datagrams from any address but the KRC's are
-/// dropped and counted.
+/// dropped and counted, and so are those from any other port of it once the KRC's port is
+/// known (configured, or pinned from the first valid measurement).
 pub struct FriRemote<C: Clock = MonotonicClock> {
     session: Session,
     clock: C,
@@ -80,9 +80,11 @@ impl<C: Clock> FriRemote<C> {
             .map_err(FriError::io("read the FRI socket's address"))
     }
 
-    /// Answers every measurement that has arrived. Never blocks; does not allocate.
+    /// Answers the measurements that have arrived, reading at most
+    /// [`MAX_DATAGRAMS_PER_PUMP`] datagrams (the rest wait for the next call). Never blocks;
+    /// does not allocate.
     pub fn pump(&mut self) {
-        loop {
+        for _ in 0..MAX_DATAGRAMS_PER_PUMP {
             match self.socket.recv_from(&mut self.buffer) {
                 Ok((len, from)) => {
                     let now = self.clock.now();
@@ -137,15 +139,16 @@ fn answer_one(
     now: tandem_hal::MonoTime,
     answer: &mut [u8; CMD_SIZE],
 ) {
-    if !from_krc(session.config(), from) {
+    if !session.is_from_krc(from) {
         session.count_foreign();
         return;
     }
-    // A malformed datagram is counted by the session and not answered.
-    if let Ok(true) = session.handle_measurement(datagram, now, answer)
-        && socket.send_to(answer, from).is_err()
-    {
-        session.count_send_error();
+    // A malformed datagram is counted by the session and not answered, and pins nothing.
+    if let Ok(answered) = session.handle_measurement(datagram, now, answer) {
+        session.pin_krc_port(from.port());
+        if answered && socket.send_to(answer, from).is_err() {
+            session.count_send_error();
+        }
     }
 }
 

@@ -9,6 +9,6 @@ pub mod handshake;
 pub mod session;
 
 pub use config::FriRemoteConfig;
-pub use driver::{FriRemote, FriRemoteHandle};
+pub use driver::{FriRemote, FriRemoteHandle, MAX_DATAGRAMS_PER_PUMP};
 pub use error::FriError;
 pub use session::{RemoteStats, Session};
