@@ -11,12 +11,26 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use serde_json::json;
-use tandem_fri::codec::{FriControl, FriQuality};
-use tandem_fri::{FriRemote, FriRemoteConfig, FriRemoteHandle};
+use tandem_fri::codec::{FriControl, FriQuality, FriState};
+use tandem_fri::handshake::{
+    KRL_ACK_COMMAND, KRL_ACK_INDEX, KRL_ACK_MONITOR, KRL_REQUEST_INDEX, KRL_REQUEST_MONITOR,
+};
+use tandem_fri::{FriError, FriRemote, FriRemoteConfig, FriRemoteHandle};
 use tandem_hal::{Clock, JointArm, LinkMode, LinkQuality, MonotonicClock};
 use tandem_krc_emulator::{KrcEmulator, KrcEmulatorConfig};
 
+use crate::args::{run_seconds, seconds_in};
 use crate::drone::interrupt_flag;
+use crate::out::{errln, outln};
+
+/// How long the safe stop of `tandem fri hold` waits for the KRL program to take the arm back
+/// (`friStop`): a few hundred cycles of the longest FRI cycle.
+const SAFE_STOP_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// The interval between status lines: 0.01 to 3600 s.
+fn status_interval(text: &str) -> Result<Duration, String> {
+    seconds_in(text, 0.01, 3_600.0)
+}
 
 /// `tandem fri` subcommands.
 #[derive(Debug, clap::Subcommand)]
@@ -54,11 +68,11 @@ pub struct RemoteArgs {
     #[arg(long, value_name = "IP")]
     krc: Option<IpAddr>,
     /// Stop after this many seconds (default: run until Ctrl-C).
-    #[arg(long = "for", value_name = "SECONDS")]
-    run_for: Option<f64>,
-    /// Seconds between status lines.
-    #[arg(long, default_value_t = 0.5, value_name = "SECONDS")]
-    every: f64,
+    #[arg(long = "for", value_name = "SECONDS", value_parser = run_seconds)]
+    run_for: Option<Duration>,
+    /// Seconds between status lines (0.01 to 3600).
+    #[arg(long, default_value = "0.5", value_name = "SECONDS", value_parser = status_interval)]
+    every: Duration,
 }
 
 /// `tandem fri emulate` arguments.
@@ -83,8 +97,8 @@ pub struct EmulateArgs {
     #[arg(long)]
     start: bool,
     /// Stop after this many seconds (default: until `quit`, end of input or Ctrl-C).
-    #[arg(long = "for", value_name = "SECONDS")]
-    run_for: Option<f64>,
+    #[arg(long = "for", value_name = "SECONDS", value_parser = run_seconds)]
+    run_for: Option<Duration>,
 }
 
 /// Runs a `tandem fri` subcommand.
@@ -93,14 +107,6 @@ pub fn run(command: FriCommand) -> anyhow::Result<()> {
         FriCommand::Emulate(args) => emulate(&args),
         FriCommand::Monitor { remote, json } => monitor(&remote, json),
         FriCommand::Hold { remote } => hold(&remote),
-    }
-}
-
-fn duration(value: Option<f64>, flag: &str) -> anyhow::Result<Option<Duration>> {
-    match value {
-        None => Ok(None),
-        Some(v) if v.is_finite() && v >= 0.0 => Ok(Some(Duration::from_secs_f64(v))),
-        Some(v) => bail!("{flag}: `{v}` is not a number of seconds"),
     }
 }
 
@@ -159,7 +165,7 @@ fn emulate(args: &EmulateArgs) -> anyhow::Result<()> {
         bail!("--cycle-ms: {} is outside FRI's 1 to 100 ms", args.cycle_ms);
     }
     let cycle = Duration::from_millis(u64::from(args.cycle_ms));
-    let limit = duration(args.run_for, "--for")?;
+    let limit = args.run_for;
     let mut config = KrcEmulatorConfig::default();
     config.bind = args.bind;
     config.port = args.port;
@@ -167,7 +173,7 @@ fn emulate(args: &EmulateArgs) -> anyhow::Result<()> {
     config.cycle = cycle.as_secs_f64();
     let clock = MonotonicClock::new();
     let mut krc = KrcEmulator::bind(&config, clock.now()).context("starting the KRC emulator")?;
-    eprintln!(
+    errln!(
         "KRC emulator on {} (UDP), measurements to {} every {} ms; type open, start, stop, close, status, quit",
         krc.local_addr(),
         args.remote,
@@ -187,7 +193,7 @@ fn emulate(args: &EmulateArgs) -> anyhow::Result<()> {
         .context("reading standard input")?;
     if args.open || args.start {
         let state = krc.fri_open(cycle, clock.now())?;
-        eprintln!("friOpen: {}", state.as_str());
+        errln!("friOpen: {}", state.as_str());
     }
     let mut start_pending = args.start;
     let interrupted = interrupt_flag();
@@ -203,8 +209,11 @@ fn emulate(args: &EmulateArgs) -> anyhow::Result<()> {
             && krc.quality().at_least(FriQuality::Ok)
             && let Ok(state) = krc.fri_start(now)
         {
-            eprintln!("friStart: {}", state.as_str());
+            errln!("friStart: {}", state.as_str());
             start_pending = false;
+        }
+        if let Some(text) = krl_handshake(&mut krc) {
+            outln!("{text}")?;
         }
         while let Ok(line) = inbox.try_recv() {
             let line = line.trim();
@@ -231,18 +240,18 @@ fn emulate(args: &EmulateArgs) -> anyhow::Result<()> {
                 Ok(KrlCall::Status) => Ok(emulator_status(&krc)),
                 Ok(KrlCall::Quit) => return Ok(()),
                 Err(message) => {
-                    println!("{message}");
+                    outln!("{message}")?;
                     continue;
                 }
             };
             match outcome {
-                Ok(text) => println!("{text}"),
-                Err(error) => println!("error: {error}"),
+                Ok(text) => outln!("{text}")?,
+                Err(error) => outln!("error: {error}")?,
             }
         }
         let events = krc.events();
         for event in events.iter().skip(last_events.min(events.len())) {
-            println!("{event}");
+            outln!("{event}")?;
         }
         last_events = events.len();
         // Wake up for the remote's answers as they arrive, not only for the next send: the
@@ -256,8 +265,35 @@ fn emulate(args: &EmulateArgs) -> anyhow::Result<()> {
                 .context("waiting for the remote")?;
         }
     }
-    eprintln!("{}", emulator_status(&krc));
+    errln!("{}", emulator_status(&krc));
     Ok(())
+}
+
+/// The part of tandem's KRL program (`docs/protocols/fri.md` §2.4) the emulator runs by itself:
+/// a remote's request for monitor mode is a `friStop`, and the acknowledgement follows the
+/// state. Command mode stays the operator's call (`start`, `--start`). What was done, if
+/// anything.
+fn krl_handshake(krc: &mut KrcEmulator) -> Option<String> {
+    let request = krc.krl_from_remote().int.get(KRL_REQUEST_INDEX).copied();
+    let done = if request == Some(KRL_REQUEST_MONITOR) && krc.state() == FriState::Command {
+        krc.fri_stop().ok().map(|s| {
+            format!(
+                "friStop: {} (the remote asked for monitor mode)",
+                s.as_str()
+            )
+        })
+    } else {
+        None
+    };
+    let ack = match krc.state() {
+        FriState::Command => KRL_ACK_COMMAND,
+        FriState::Monitor => KRL_ACK_MONITOR,
+        _ => 0,
+    };
+    if let Some(slot) = krc.krl_to_remote().int.get_mut(KRL_ACK_INDEX) {
+        *slot = ack;
+    }
+    done
 }
 
 impl RemoteArgs {
@@ -280,15 +316,13 @@ impl RemoteArgs {
 
     fn start(&self) -> anyhow::Result<(FriRemoteHandle, Option<Duration>, Duration)> {
         let config = self.remote_config()?;
-        let limit = duration(self.run_for, "--for")?;
-        let every = duration(Some(self.every), "--every")?.unwrap_or(Duration::from_millis(500));
         let remote = FriRemote::connect(&config, MonotonicClock::new())?.spawn()?;
-        eprintln!(
+        errln!(
             "FRI remote on {}, waiting for the KRC at {} (KRL: friOpen)",
             remote.local_addr(),
             config.krc_address
         );
-        Ok((remote, limit, every.max(Duration::from_millis(10))))
+        Ok((remote, self.run_for, self.every))
     }
 }
 
@@ -311,11 +345,11 @@ fn status_json(remote: &mut FriRemoteHandle) -> serde_json::Value {
     })
 }
 
-fn print_line(report: &serde_json::Value) {
+fn print_line(report: &serde_json::Value) -> anyhow::Result<()> {
     let link = &report["link"];
     if link.is_null() {
-        println!("{}", report["error"].as_str().unwrap_or("no link"));
-        return;
+        outln!("{}", report["error"].as_str().unwrap_or("no link"))?;
+        return Ok(());
     }
     let joints: Vec<String> = report["measured_deg"]
         .as_array()
@@ -326,7 +360,7 @@ fn print_line(report: &serde_json::Value) {
         })
         .unwrap_or_default();
     let s = &report["statistics"];
-    println!(
+    outln!(
         "{} {} drives {} | answer {:.3} latency {:.2} ms miss {} | q [{}] deg",
         link["mode"].as_str().unwrap_or("?"),
         link["quality"].as_str().unwrap_or("?"),
@@ -339,74 +373,167 @@ fn print_line(report: &serde_json::Value) {
         s["latency"].as_f64().unwrap_or(0.0) * 1e3,
         s["miss_counter"],
         joints.join(" ")
-    );
+    )?;
+    Ok(())
 }
 
-/// Runs `each` every `every` until Ctrl-C or `limit`.
-fn every_tick(limit: Option<Duration>, every: Duration, mut each: impl FnMut()) {
+/// Runs `each` every `every` until Ctrl-C (or SIGTERM, SIGHUP) or `limit`, or its first
+/// error.
+fn every_tick(
+    limit: Option<Duration>,
+    every: Duration,
+    mut each: impl FnMut() -> anyhow::Result<()>,
+) -> anyhow::Result<()> {
     let interrupted = interrupt_flag();
     let began = Instant::now();
     while !interrupted.load(Ordering::Acquire) && limit.is_none_or(|l| began.elapsed() < l) {
-        each();
+        each()?;
         std::thread::sleep(every);
     }
+    Ok(())
 }
 
 fn monitor(args: &RemoteArgs, json: bool) -> anyhow::Result<()> {
+    interrupt_flag();
     let (mut remote, limit, every) = args.start()?;
     every_tick(limit, every, || {
         let report = status_json(&mut remote);
         if json {
-            println!("{report}");
+            outln!("{report}")?;
+            Ok(())
         } else {
-            print_line(&report);
+            print_line(&report)
         }
-    });
+    })?;
     let stats = remote.stats();
-    eprintln!(
-        "{} measurements answered, {} lost, {} malformed, {} foreign",
-        stats.measurements, stats.lost, stats.malformed, stats.foreign
+    errln!(
+        "{} measurements answered, {} lost, {} malformed, {} foreign, {} bad setpoints held over",
+        stats.measurements,
+        stats.lost,
+        stats.malformed,
+        stats.foreign,
+        stats.bad_setpoints
     );
     Ok(())
 }
 
+/// The remote of `tandem fri hold`, which takes the arm's safe stop with it: when dropped
+/// (the run's end, an error, a signal, a closed terminal, a panic), it holds the position the
+/// remote last sent and asks the KRL program for monitor mode (`docs/protocols/fri.md` §2.4),
+/// waiting up to [`SAFE_STOP_TIMEOUT`] for the KRC to take the arm back; then the remote's
+/// I/O thread stops.
+struct SafeStop {
+    remote: FriRemoteHandle,
+}
+
+impl Drop for SafeStop {
+    fn drop(&mut self) {
+        // The target stays the held position: the answers keep holding while the KRL
+        // program switches over.
+        self.remote.with(|s| {
+            if let Some(slot) = s.krl_out().int.get_mut(KRL_REQUEST_INDEX) {
+                *slot = KRL_REQUEST_MONITOR;
+            }
+        });
+        let began = Instant::now();
+        loop {
+            match self.remote.state() {
+                Ok(state) if state.link.mode != LinkMode::Command => {
+                    errln!(
+                        "safe stop: the KRC is in {:?} mode and holds the arm itself",
+                        state.link.mode
+                    );
+                    return;
+                }
+                Ok(_) => {}
+                Err(error) => {
+                    errln!("safe stop: no state after asking for monitor mode: {error}");
+                    return;
+                }
+            }
+            if began.elapsed() >= SAFE_STOP_TIMEOUT {
+                errln!(
+                    "safe stop: still in command mode after {:.1} s; the arm was held until the remote stopped, and the KRC falls back to monitor mode without answers",
+                    SAFE_STOP_TIMEOUT.as_secs_f64()
+                );
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+}
+
 fn hold(args: &RemoteArgs) -> anyhow::Result<()> {
-    let (mut remote, limit, every) = args.start()?;
+    // Before the remote starts, so that no signal finds the arm held without its safe stop.
+    let interrupted = interrupt_flag();
+    let (remote, limit, every) = args.start()?;
+    let mut guard = SafeStop { remote };
+    let remote = &mut guard.remote;
+    let limits = remote.limits();
     let mut held: Option<[f64; 7]> = None;
     let mut last_mode = None;
-    let interrupted = interrupt_flag();
+    let mut refused_target = false;
     let began = Instant::now();
     let mut next_line = Instant::now();
     // Renew the target every millisecond or so: cheap, and a fresh target after every
     // reconnect.
     while !interrupted.load(Ordering::Acquire) && limit.is_none_or(|l| began.elapsed() < l) {
-        if let Ok(state) = remote.state() {
-            let commanding = state.link.mode == LinkMode::Command
-                && state.link.powered
-                && state.link.quality >= LinkQuality::Ok;
-            if commanding {
-                let target = *held.get_or_insert(state.measured);
-                if let Err(error) = remote.command_positions(target) {
-                    eprintln!("hold refused: {error}");
-                }
-            } else {
-                held = None;
-            }
-            if last_mode != Some((state.link.mode, commanding)) {
-                last_mode = Some((state.link.mode, commanding));
-                eprintln!(
-                    "link {:?}{}",
-                    state.link.mode,
-                    if commanding {
-                        ": holding the arm where it is"
-                    } else {
-                        ": mirroring the KRC"
+        match remote.state() {
+            Ok(state) => {
+                let commanding = state.link.mode == LinkMode::Command
+                    && state.link.powered
+                    && state.link.quality >= LinkQuality::Ok;
+                if !commanding {
+                    held = None;
+                } else if held.is_none() {
+                    // A measurement that is not finite or outside the limits is no place to
+                    // hold; the remote holds what it last sent until a good one comes.
+                    match limits.check_positions(&state.measured) {
+                        Ok(()) => {
+                            held = Some(state.measured);
+                            refused_target = false;
+                        }
+                        Err(error) if !refused_target => {
+                            errln!(
+                                "not holding at the measured position ({error}): waiting for the next"
+                            );
+                            refused_target = true;
+                        }
+                        Err(_) => {}
                     }
-                );
+                }
+                if let Some(target) = held {
+                    match remote.command_positions(target) {
+                        Ok(()) => {}
+                        // The KRC left command mode since the state was read.
+                        Err(FriError::NotCommanding { .. }) => held = None,
+                        Err(error) => {
+                            return Err(error).context("holding the arm");
+                        }
+                    }
+                }
+                let holding = held.is_some();
+                if last_mode != Some((state.link.mode, holding)) {
+                    last_mode = Some((state.link.mode, holding));
+                    errln!(
+                        "link {:?}{}",
+                        state.link.mode,
+                        if holding {
+                            ": holding the arm where it is"
+                        } else {
+                            ": mirroring the KRC"
+                        }
+                    );
+                }
             }
+            Err(error) if held.is_some() => {
+                return Err(error).context("lost the KRC while holding the arm");
+            }
+            // Before the KRC is in command mode, waiting for it is the job.
+            Err(_) => {}
         }
         if Instant::now() >= next_line {
-            print_line(&status_json(&mut remote));
+            print_line(&status_json(remote))?;
             next_line += every;
         }
         std::thread::sleep(Duration::from_millis(1));

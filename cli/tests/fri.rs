@@ -7,8 +7,8 @@
     clippy::indexing_slicing
 )]
 
-use std::io::{BufRead, BufReader, Write};
-use std::process::{Child, ChildStderr, Command, Stdio};
+use std::io::{BufRead, BufReader, Read, Write};
+use std::process::{Child, ChildStderr, ChildStdout, Command, Stdio};
 
 fn tandem() -> Command {
     Command::new(env!("CARGO_BIN_EXE_tandem"))
@@ -43,7 +43,16 @@ fn port_in_first_line(stderr: ChildStderr, needle: &str) -> (String, BufReader<C
 /// `tandem fri emulate` at a 2 ms cycle sending to the remote on `port`, calling friOpen and
 /// friStart as soon as the quality allows it.
 fn emulator_starting_for(port: &str) -> Running {
-    let child = tandem()
+    emulator_command(port)
+        .stdout(Stdio::null())
+        .spawn()
+        .map(Running)
+        .unwrap()
+}
+
+fn emulator_command(port: &str) -> Command {
+    let mut command = tandem();
+    command
         .args([
             "fri",
             "emulate",
@@ -58,11 +67,8 @@ fn emulator_starting_for(port: &str) -> Running {
             "20",
         ])
         .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    Running(child)
+        .stderr(Stdio::null());
+    command
 }
 
 #[test]
@@ -180,10 +186,136 @@ fn bad_arguments_are_named() {
             "--config",
             rig.to_str().unwrap(),
             "--for",
-            "0",
+            "1",
         ])
         .output()
         .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("velocity_scale"));
+}
+
+/// `tandem fri hold` against an emulated KRC, until it says it holds the arm: the hold (its
+/// stdout piped when `stdout` is), its stderr, and the emulator with its stdout.
+fn holding(
+    stdout: bool,
+) -> (
+    Running,
+    BufReader<ChildStderr>,
+    Running,
+    BufReader<ChildStdout>,
+) {
+    let mut hold = tandem()
+        .args([
+            "fri",
+            "hold",
+            "--port",
+            "0",
+            "--krc",
+            "127.0.0.1",
+            "--for",
+            "20",
+            "--every",
+            "0.05",
+        ])
+        .stdout(if stdout {
+            Stdio::piped()
+        } else {
+            Stdio::null()
+        })
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let (port, mut stderr) = port_in_first_line(hold.stderr.take().unwrap(), "remote on 0.0.0.0:");
+    let mut emulator = emulator_command(&port)
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let emulator_out = BufReader::new(emulator.stdout.take().unwrap());
+    let hold = Running(hold);
+    let emulator = Running(emulator);
+    let mut line = String::new();
+    loop {
+        line.clear();
+        assert!(
+            stderr.read_line(&mut line).unwrap() > 0,
+            "hold ended before it held"
+        );
+        if line.contains("holding the arm where it is") {
+            return (hold, stderr, emulator, emulator_out);
+        }
+    }
+}
+
+/// The rest of `stderr` (the process has ended or is ending).
+fn rest(mut stderr: BufReader<ChildStderr>) -> String {
+    let mut text = String::new();
+    stderr.read_to_string(&mut text).unwrap();
+    text
+}
+
+/// Whether the emulator reports that the remote's request took it to monitor mode.
+fn emulator_stopped_for_the_remote(stdout: BufReader<ChildStdout>) -> bool {
+    stdout
+        .lines()
+        .map_while(Result::ok)
+        .any(|l| l.contains("friStop: monitor (the remote asked for monitor mode)"))
+}
+
+fn signal(child: &Running, name: &str) {
+    let status = Command::new("kill")
+        .args(["-s", name, &child.0.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+}
+
+#[test]
+fn a_signal_while_holding_ends_in_the_safe_stop() {
+    for name in ["TERM", "INT", "HUP"] {
+        let (mut hold, stderr, emulator, emulator_out) = holding(false);
+        signal(&hold, name);
+        let status = hold.0.wait().unwrap();
+        let text = rest(stderr);
+        assert!(status.success(), "SIG{name}: {status}: {text}");
+        assert!(
+            text.contains("safe stop: the KRC is in Monitor mode"),
+            "SIG{name}: {text}"
+        );
+        assert!(emulator_stopped_for_the_remote(emulator_out), "SIG{name}");
+        drop(emulator);
+    }
+}
+
+#[test]
+fn a_closed_stdout_while_holding_ends_in_the_safe_stop() {
+    let (mut hold, stderr, _emulator, emulator_out) = holding(true);
+    // The reader goes away: the next status line cannot be written.
+    drop(hold.0.stdout.take());
+    let status = hold.0.wait().unwrap();
+    let text = rest(stderr);
+    assert_eq!(status.code(), Some(74), "{text}");
+    assert!(
+        text.contains("safe stop: the KRC is in Monitor mode"),
+        "{text}"
+    );
+    assert!(emulator_stopped_for_the_remote(emulator_out));
+}
+
+#[test]
+fn duration_flags_out_of_range_are_refused() {
+    for flag in [
+        "--for=0",
+        "--for=inf",
+        "--for=1e300",
+        "--every=0",
+        "--every=-1",
+    ] {
+        let out = tandem()
+            .args(["fri", "hold", "--port", "0", flag])
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{flag}");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains("accepted range"), "{flag}: {stderr}");
+    }
 }
