@@ -8,7 +8,17 @@
 )]
 
 use std::io::{BufRead, BufReader, Read, Write};
+use std::net::UdpSocket;
 use std::process::{Child, ChildStderr, ChildStdout, Command, Stdio};
+use std::sync::mpsc;
+use std::time::Duration;
+
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+use tandem_fri::codec::{
+    CMD_SIZE, CmdData, FriControl, FriQuality, FriState, Header, MSR_SIZE, MsrData,
+};
+use tandem_hal::{Clock, LWR4_LIMITS, MonotonicClock};
 
 fn tandem() -> Command {
     Command::new(env!("CARGO_BIN_EXE_tandem"))
@@ -261,27 +271,23 @@ fn emulator_stopped_for_the_remote(stdout: BufReader<ChildStdout>) -> bool {
         .any(|l| l.contains("friStop: monitor (the remote asked for monitor mode)"))
 }
 
-fn signal(child: &Running, name: &str) {
-    let status = Command::new("kill")
-        .args(["-s", name, &child.0.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(status.success());
+fn signal(child: &Running, signal: Signal) {
+    kill(Pid::from_raw(i32::try_from(child.0.id()).unwrap()), signal).unwrap();
 }
 
 #[test]
 fn a_signal_while_holding_ends_in_the_safe_stop() {
-    for name in ["TERM", "INT", "HUP"] {
+    for name in [Signal::SIGTERM, Signal::SIGINT, Signal::SIGHUP] {
         let (mut hold, stderr, emulator, emulator_out) = holding(false);
         signal(&hold, name);
         let status = hold.0.wait().unwrap();
         let text = rest(stderr);
-        assert!(status.success(), "SIG{name}: {status}: {text}");
+        assert!(status.success(), "{name}: {status}: {text}");
         assert!(
             text.contains("safe stop: the KRC is in Monitor mode"),
-            "SIG{name}: {text}"
+            "{name}: {text}"
         );
-        assert!(emulator_stopped_for_the_remote(emulator_out), "SIG{name}");
+        assert!(emulator_stopped_for_the_remote(emulator_out), "{name}");
         drop(emulator);
     }
 }
@@ -317,5 +323,91 @@ fn duration_flags_out_of_range_are_refused() {
         assert!(!out.status.success(), "{flag}");
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert!(stderr.contains("accepted range"), "{flag}: {stderr}");
+    }
+}
+
+#[test]
+fn a_nan_measurement_is_no_hold_target_and_the_hold_takes_the_next_good_one() {
+    let mut hold = tandem()
+        .args([
+            "fri",
+            "hold",
+            "--port",
+            "0",
+            "--krc",
+            "127.0.0.1",
+            "--for",
+            "20",
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let (port, stderr) = port_in_first_line(hold.stderr.take().unwrap(), "remote on 0.0.0.0:");
+    let _hold = Running(hold);
+    let (lines, said) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in stderr.lines().map_while(Result::ok) {
+            if lines.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    // A KRC in command mode from the first measurement, whose msrJntPos starts as NaN.
+    let krc = UdpSocket::bind("127.0.0.1:0").unwrap();
+    krc.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    let remote = format!("127.0.0.1:{port}");
+    let mut msr = MsrData::default();
+    msr.head = Header::msr(0, 0);
+    msr.intf.state = FriState::Command;
+    msr.intf.quality = FriQuality::Perfect;
+    msr.intf.desired_msr_sample_time = 0.002;
+    msr.intf.desired_cmd_sample_time = 0.002;
+    msr.robot.power = 0x7f;
+    msr.robot.control = FriControl::Position;
+    msr.data.cmd_jnt_pos = [0.1, 0.2, 0.3, -0.4, 0.5, 0.6, 0.7];
+    msr.data.msr_jnt_pos = msr.data.cmd_jnt_pos;
+    msr.data.msr_jnt_pos[2] = f32::NAN;
+    let wall = MonotonicClock::new();
+    let deadline = wall.now() + Duration::from_secs(15);
+    let (mut refused, mut held) = (false, false);
+    let mut answers_held = 0;
+    while answers_held < 50 {
+        assert!(
+            wall.now() < deadline,
+            "refused the NaN: {refused}, held: {held}"
+        );
+        msr.head.send_seq = msr.head.send_seq.wrapping_add(1);
+        let mut bytes = [0; MSR_SIZE];
+        msr.encode(&mut bytes);
+        krc.send_to(&bytes, &remote).unwrap();
+        let mut answer = [0; CMD_SIZE + 1];
+        let (len, _) = krc.recv_from(&mut answer).unwrap();
+        let answer = CmdData::decode(&answer[..len]).unwrap();
+        // Never a NaN or out-of-limit setpoint on the wire.
+        for (j, q) in answer.cmd.jnt_pos.iter().enumerate() {
+            let q = f64::from(*q);
+            assert!(
+                q.is_finite()
+                    && q >= LWR4_LIMITS.min_position[j]
+                    && q <= LWR4_LIMITS.max_position[j],
+                "joint {j}: {q}"
+            );
+        }
+        while let Ok(line) = said.try_recv() {
+            if line.contains("not holding at the measured position") {
+                refused = true;
+                // The next measurement is a good one.
+                msr.data.msr_jnt_pos[2] = msr.data.cmd_jnt_pos[2];
+            }
+            if line.contains("holding the arm where it is") {
+                held = true;
+            }
+        }
+        if held {
+            assert!(refused, "held before refusing the NaN");
+            assert_eq!(answer.cmd.jnt_pos, msr.data.cmd_jnt_pos);
+            answers_held += 1;
+        }
     }
 }
