@@ -446,6 +446,10 @@ impl Drop for SafeStop {
                     return;
                 }
                 Ok(_) => {}
+                Err(FriError::NotConnected { .. }) => {
+                    errln!("safe stop: the KRC never connected, nothing to stop");
+                    return;
+                }
                 Err(error) => {
                     errln!("safe stop: no state after asking for monitor mode: {error}");
                     return;

@@ -411,3 +411,26 @@ fn a_nan_measurement_is_no_hold_target_and_the_hold_takes_the_next_good_one() {
         }
     }
 }
+
+#[test]
+fn hold_without_a_krc_ends_saying_there_was_nothing_to_stop() {
+    let out = tandem()
+        .args([
+            "fri",
+            "hold",
+            "--port",
+            "0",
+            "--krc",
+            "127.0.0.1",
+            "--for",
+            "0.2",
+        ])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("safe stop: the KRC never connected"),
+        "{stderr}"
+    );
+}
