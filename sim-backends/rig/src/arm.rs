@@ -58,6 +58,8 @@ pub(crate) fn start(
     fri.port = 0;
     fri.krc_address = LOOPBACK;
     fri.krc_port = krc.local_addr().port();
+    // The remote's step limit spans one configured cycle (`docs/protocols/fri.md` §2.6).
+    fri.cycle = config.cycle;
     Worker::spawn("emu-krc", Arc::clone(shared), move |shared, stop| {
         run(shared, stop, krc, clock, cycle);
     })
