@@ -21,7 +21,7 @@ use tandem_hal::{
 };
 
 use crate::config::ControllerConfig;
-use crate::supervisor::{Link, Transition};
+use crate::supervisor::{Link, Mode, Transition};
 use crate::teleop::{BaseCommand, DeviceLimits, DroneCommand, Teleop, TeleopInputs, TeleopOutputs};
 
 /// The four devices of a rig.
@@ -237,7 +237,7 @@ pub struct Runtime<H, B, A, D, C> {
     read_failing: FailureLog,
     command_failing: FailureLog,
     last_drone: DroneCommand,
-    last_base: Option<BaseCommand>,
+    quick_stopped: bool,
     inputs: Option<TeleopInputs>,
     outputs: Option<TeleopOutputs>,
     stats: RuntimeStats,
@@ -278,7 +278,7 @@ where
             read_failing: FailureLog::new("read failed", "read recovered"),
             command_failing: FailureLog::new("command failed", "command recovered"),
             last_drone: DroneCommand::Idle,
-            last_base: None,
+            quick_stopped: false,
             inputs: None,
             outputs: None,
             stats: RuntimeStats::default(),
@@ -352,18 +352,24 @@ where
     fn send(&mut self, outputs: &TeleopOutputs) {
         let mut errors = [None; 4];
         let base = match outputs.base {
-            BaseCommand::Twist(t) => self
-                .command_failing
-                .note(Link::Base, self.devices.base.set_twist(t))
-                .err(),
-            // The quick stop is an edge: once commanded, the drives ramp down by themselves.
-            BaseCommand::QuickStop if self.last_base == Some(BaseCommand::QuickStop) => None,
-            BaseCommand::QuickStop => self
-                .command_failing
-                .note(Link::Base, self.devices.base.quick_stop())
-                .err(),
+            BaseCommand::Twist(t) => {
+                self.quick_stopped = false;
+                self.command_failing
+                    .note(Link::Base, self.devices.base.set_twist(t))
+                    .err()
+            }
+            // Once a quick stop is accepted the drives ramp down and latch by themselves, so it
+            // is not repeated; one that failed (a lost frame, a bus error) is sent again every
+            // cycle until the base accepts it.
+            BaseCommand::QuickStop if self.quick_stopped => None,
+            BaseCommand::QuickStop => {
+                let result = self
+                    .command_failing
+                    .note(Link::Base, self.devices.base.quick_stop());
+                self.quick_stopped = result.is_ok();
+                result.err()
+            }
         };
-        self.last_base = Some(outputs.base);
         let arm = match outputs.arm {
             Some(q) => self
                 .command_failing
@@ -407,7 +413,9 @@ where
     }
 
     /// Runs cycles at the configured rate until the panel requests a stop or `max_cycles` have
-    /// run, then puts every device in hold ([`Runtime::hold_all`]). Deadlines are absolute
+    /// run, then puts every device in hold ([`Runtime::hold_all`]). An E-stop the panel asserts
+    /// is acted on by the next cycle to start; one asserted with the stop request gets one
+    /// last cycle, so that it is latched and its stop outputs sent before the hold. Deadlines are absolute
     /// (`start + n * period`), so a late cycle does not shift the ones after it; deadlines that
     /// already passed when a cycle ends are skipped (counted in
     /// [`RuntimeStats::skipped_deadlines`]) rather than run back to back.
@@ -445,6 +453,12 @@ where
             pacer.wait_until(MonoTime::from_nanos(
                 start.as_nanos().saturating_add(offset),
             ));
+        }
+        // An E-stop asserted together with the stop request has not been seen by any cycle:
+        // one more cycle latches it, so the base quick-stops rather than only holding.
+        if panel.estop() && self.teleop.mode() != Mode::EStop {
+            self.cycle(true, false);
+            observe(self);
         }
         self.hold_all();
     }
