@@ -10,6 +10,7 @@
 
 mod compose;
 pub mod devices;
+pub mod estop;
 pub mod pace;
 
 pub use compose::{
@@ -307,6 +308,8 @@ pub struct RigConfig {
     pub study: StudyConfig,
     /// `[runtime]`: real-time scheduling, CPU pinning and memory locking of `tandem run`.
     pub runtime: tandem_io::RealtimeConfig,
+    /// `[estop]`: the hardware E-stop of `tandem run` (none by default).
+    pub estop: estop::EStopConfig,
 }
 
 /// Byte offset to 1-based line and column.
@@ -450,7 +453,8 @@ impl RigConfig {
             .validate()
             .map_err(|e| e.within("controller"))?;
         self.study.validate().map_err(|e| e.within("study"))?;
-        self.runtime.validate().map_err(|e| e.within("runtime"))
+        self.runtime.validate().map_err(|e| e.within("runtime"))?;
+        self.estop.validate().map_err(|e| e.within("estop"))
     }
 
     /// One line per device naming its backend, for `tandem config check`.
