@@ -20,7 +20,11 @@ use tandem_rig::{ConnectOptions, Rig, RigConfig, RigRuntime, SafeStopOptions};
 use tandem_rig_emulator::{EmulateOptions, EmulatedLink, EmulatedRig};
 use tandem_study::report::CsvRecorder;
 
+use tandem_rig::estop::{EStopPoller, EStopStatus, EStopWatch};
+
+use crate::args::{run_seconds, seconds_in, timeout_seconds};
 use crate::drone::interrupt_flag;
+use crate::out::{errln, outln};
 use crate::term::RawTerminal;
 
 /// `tandem run` arguments.
@@ -30,11 +34,11 @@ pub struct RunArgs {
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
     /// Stop (safely) after this many seconds.
-    #[arg(long, value_name = "SECONDS")]
-    duration: Option<f64>,
+    #[arg(long, value_name = "SECONDS", value_parser = run_seconds)]
+    duration: Option<Duration>,
     /// How long start-up waits for every device to be healthy, s.
-    #[arg(long, default_value_t = 10.0, value_name = "SECONDS")]
-    connect_timeout: f64,
+    #[arg(long, default_value = "10", value_name = "SECONDS", value_parser = timeout_seconds)]
+    connect_timeout: Duration,
     /// No status line.
     #[arg(long)]
     quiet: bool,
@@ -73,8 +77,8 @@ pub struct RunArgs {
     fri_cycle_ms: u32,
     /// With `--emulate`: stop one emulator abruptly after this many seconds (`arm:3`), to see
     /// the supervisor fault and the rest of the rig stop safely.
-    #[arg(long, value_name = "LINK:SECONDS", requires = "emulate")]
-    kill_emulator: Option<String>,
+    #[arg(long, value_name = "LINK:SECONDS", requires = "emulate", value_parser = kill_spec)]
+    kill_emulator: Option<(EmulatedLink, Duration)>,
     /// Log level of the driver and controller messages on standard error (`RUST_LOG`
     /// overrides it).
     #[arg(long, default_value = "info", value_name = "LEVEL")]
@@ -134,8 +138,10 @@ impl Write for Tee {
     }
 }
 
-/// The operator's keys, read on their own thread.
-fn read_keys(panel: Arc<OperatorPanel>) -> anyhow::Result<()> {
+/// The operator's keys, read on their own thread. With a hardware E-stop, `r` resets only
+/// once its button is released: a reset while it is held would let one cycle run before the
+/// poller latches it again.
+fn read_keys(panel: Arc<OperatorPanel>, estop: Option<EStopWatch>) -> anyhow::Result<()> {
     std::thread::Builder::new()
         .name("keys".to_string())
         .spawn(move || {
@@ -146,8 +152,12 @@ fn read_keys(panel: Arc<OperatorPanel>) -> anyhow::Result<()> {
                     // The E-stop latches: only `r` releases it.
                     b' ' => panel.set_estop(true),
                     b'r' | b'R' => {
-                        panel.set_estop(false);
-                        panel.request_reset();
+                        if estop.as_ref().is_some_and(|e| e.status().pressed) {
+                            errln!("\r\x1b[2KE-stop button still pressed (or its port lost): release it, then r\r");
+                        } else {
+                            panel.set_estop(false);
+                            panel.request_reset();
+                        }
                     }
                     // q, Ctrl-C and Ctrl-D in raw mode.
                     b'q' | b'Q' | 3 | 4 => {
@@ -306,6 +316,28 @@ struct Status {
     force: f64,
     base_speed: f64,
     drone: Result<tandem_hal::FlightState, tandem_hal::ErrorKind>,
+    /// The panel's E-stop is latched (a key or the button).
+    estop: bool,
+    /// The hardware E-stop's last reading, when one is configured.
+    button: Option<EStopStatus>,
+}
+
+/// A hardware E-stop's last reading, in words.
+fn button(status: &EStopStatus) -> &'static str {
+    if status.lost {
+        "lost"
+    } else if status.pressed {
+        "pressed"
+    } else {
+        "released"
+    }
+}
+
+/// Text on standard error without a newline (the status line); never panics.
+fn err_text(text: &str) {
+    let mut stderr = std::io::stderr().lock();
+    let _ = stderr.write_all(text.as_bytes());
+    let _ = stderr.flush();
 }
 
 impl Status {
@@ -336,13 +368,26 @@ impl Status {
             "force_n": self.force,
             "base_speed": self.base_speed,
             "drone": self.drone(),
+            "estop": {
+                "latched": self.estop,
+                "button": self.button.as_ref().map(button),
+            },
         })
     }
 
     fn text(&self) -> String {
         let links: Vec<String> = self.links.iter().map(LinkStatus::text).collect();
+        let estop = match (self.estop, &self.button) {
+            (latched, Some(b)) => format!(
+                " | E-stop {}, button {}",
+                if latched { "latched" } else { "off" },
+                button(b)
+            ),
+            (true, None) => " | E-stop latched".to_string(),
+            (false, None) => String::new(),
+        };
         format!(
-            "\r\x1b[2K{:<10} {} | loop p99 {:.2} ms, {} late | force {:.1} N | base {:.2} m/s | drone {}",
+            "\r\x1b[2K{:<10} {} | loop p99 {:.2} ms, {} late | force {:.1} N | base {:.2} m/s | drone {}{estop}",
             self.mode.as_str(),
             links.join(" | "),
             self.p99.as_secs_f64() * 1e3,
@@ -379,6 +424,9 @@ impl StatusPrinter {
             .name("status".to_string())
             .spawn(move || {
                 let (slot, changed) = &*theirs;
+                // A closed stdout (`| head`) ends the JSON lines, quietly: the run goes on
+                // and stops its devices as usual.
+                let mut stdout_open = true;
                 loop {
                     let (status, done) = {
                         let mut guard = slot.lock();
@@ -389,10 +437,11 @@ impl StatusPrinter {
                     };
                     if let Some(status) = status {
                         if json {
-                            println!("{}", status.json());
+                            if stdout_open && outln!("{}", status.json()).is_err() {
+                                stdout_open = false;
+                            }
                         } else {
-                            eprint!("{}", status.text());
-                            let _ = std::io::stderr().flush();
+                            err_text(&status.text());
                         }
                     }
                     if done {
@@ -438,6 +487,15 @@ pub(crate) fn fri_cycle(ms: u32) -> anyhow::Result<Duration> {
         bail!("--fri-cycle-ms: {ms} is outside FRI's 1 to 100 ms");
     }
     Ok(Duration::from_millis(u64::from(ms)))
+}
+
+/// `--kill-emulator LINK:SECONDS`, the seconds through [`seconds_in`] (at most a run's length).
+fn kill_spec(spec: &str) -> Result<(EmulatedLink, Duration), String> {
+    let (link, at) = spec
+        .split_once(':')
+        .ok_or_else(|| format!("`{spec}` is not LINK:SECONDS"))?;
+    let link = parse_link(link, "--kill-emulator").map_err(|e| e.to_string())?;
+    Ok((link, seconds_in(at, 0.0, crate::args::MAX_RUN_SECONDS)?))
 }
 
 fn parse_link(name: &str, flag: &str) -> anyhow::Result<EmulatedLink> {
@@ -514,24 +572,16 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         Some(path) => RigConfig::load(path)?,
         None => RigConfig::embedded_default()?,
     };
-    let kill = match &args.kill_emulator {
-        Some(spec) => {
-            let (link, at) = spec
-                .split_once(':')
-                .ok_or_else(|| anyhow::anyhow!("--kill-emulator: `{spec}` is not LINK:SECONDS"))?;
-            let at: f64 = at
-                .parse()
-                .ok()
-                .filter(|s: &f64| s.is_finite() && *s >= 0.0)
-                .ok_or_else(|| {
-                    anyhow::anyhow!("--kill-emulator: `{at}` is not a number of seconds")
-                })?;
-            Some((parse_link(link, "--kill-emulator")?, at))
-        }
-        None => None,
-    };
+    let kill = args
+        .kill_emulator
+        .map(|(link, at)| (link, at.as_secs_f64()));
     // One clock for the drivers and the emulators, so that their times compare.
     let clock = tandem_hal::MonotonicClock::new();
+    // The hardware E-stop before any device: a port that cannot be used refuses the start
+    // with nothing to stop, and a button pressed during start-up is latched already.
+    let panel = Arc::new(OperatorPanel::new());
+    let estop = EStopPoller::open(&config.estop, Arc::clone(&panel), clock)?;
+    let estop_watch = estop.as_ref().map(EStopPoller::watch);
     let mut emulated = match &args.emulate {
         Some(list) => Some(start_emulators(
             &mut config,
@@ -547,17 +597,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     {
         bail!("--kill-emulator: the {link} is not emulated");
     }
-    let duration = match args.duration {
-        Some(s) if s.is_finite() && s > 0.0 => Some(Duration::from_secs_f64(s)),
-        Some(s) => bail!("--duration: `{s}` must be a positive number of seconds"),
-        None => None,
-    };
-    if !(args.connect_timeout.is_finite() && args.connect_timeout > 0.0) {
-        bail!(
-            "--connect-timeout: `{}` must be a positive number of seconds",
-            args.connect_timeout
-        );
-    }
+    let duration = args.duration;
     let interrupted = interrupt_flag();
     // The I/O policy before the drivers start, so that their I/O threads take it; the control
     // thread's priority and CPU only once they have started, so that no other thread the
@@ -581,14 +621,16 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     }
     let status_to_terminal = !args.quiet && !args.json_status && std::io::stderr().is_terminal();
     for id in rig.identities() {
-        eprintln!("{:<6} {:<9} {}", id.link, id.backend, id.description);
+        errln!("{:<6} {:<9} {}", id.link, id.backend, id.description);
     }
-    if let Err(error) = rig.wait_ready(Duration::from_secs_f64(args.connect_timeout), &interrupted)
-    {
+    if let Some(e) = &estop {
+        errln!("{:<6} {:<9} {}", "estop", "serial", e.source());
+    }
+    if let Err(error) = rig.wait_ready(args.connect_timeout, &interrupted) {
         // Some devices may be up (the base enabled): bring them to rest before giving up.
-        eprintln!("start-up failed; safe stop:");
+        errln!("start-up failed; safe stop:");
         for step in rig.safe_stop(&SafeStopOptions::default()) {
-            eprintln!(
+            errln!(
                 "  {:<9} {} {}",
                 step.step,
                 if step.ok { "ok  " } else { "FAIL" },
@@ -598,16 +640,24 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         return Err(error.into());
     }
     for (id, state) in rig.identities().clone().iter().zip(rig.state_lines()) {
-        eprintln!("{:<6} ready     {state}", id.link);
+        errln!("{:<6} ready     {state}", id.link);
+    }
+    if let Some(watch) = &estop_watch {
+        errln!(
+            "{:<6} ready     button {}",
+            "estop",
+            button(&watch.status())
+        );
     }
 
-    let panel = Arc::new(OperatorPanel::new());
     let interactive = std::io::stdin().is_terminal() && !args.lockstep;
     let _raw = interactive.then(RawTerminal::enter);
+    // Raw mode: a line ends with CR LF (`errln!` adds the LF).
+    let cr = if interactive { "\r" } else { "" };
     if interactive {
-        read_keys(Arc::clone(&panel))?;
-        eprint!(
-            "running at {} Hz: deadman = stylus button, space = E-stop (latched), r = reset, q = stop\r\n",
+        read_keys(Arc::clone(&panel), estop_watch.clone())?;
+        errln!(
+            "running at {} Hz: deadman = stylus button, space = E-stop (latched), r = reset, q = stop{cr}",
             config.controller.rate_hz
         );
     }
@@ -636,7 +686,6 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     let max_cycles = duration.map(|d| (d.as_secs_f64() * config.controller.rate_hz).round() as u64);
     let mut log = RunLog::default();
     let mut previous_mode = Mode::Disengaged;
-    let line_end = if interactive { "\r\n" } else { "\n" };
     let panel_ref = Arc::clone(&panel);
     let mut killed = false;
     let status = StatusPrinter::spawn(args.json_status)?;
@@ -666,7 +715,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         {
             e.kill(link);
             killed = true;
-            eprint!("\r\x1b[2K{t:8.3} s  killed the {link} emulator{line_end}");
+            errln!("\r\x1b[2K{t:8.3} s  killed the {link} emulator{cr}");
         }
         if outputs.mode != previous_mode {
             match outputs.mode {
@@ -683,7 +732,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
                     .fault
                     .map(|c| format!(": {c}"))
                     .unwrap_or_default();
-                eprint!("\r\x1b[2K{t:8.3} s  {}{cause}{line_end}", outputs.mode);
+                errln!("\r\x1b[2K{t:8.3} s  {}{cause}{cr}", outputs.mode);
             }
             previous_mode = outputs.mode;
         }
@@ -748,12 +797,14 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
                 force: outputs.force.norm(),
                 base_speed,
                 drone,
+                estop: panel_ref.estop(),
+                button: estop_watch.as_ref().map(EStopWatch::status),
             });
         }
     });
     status.finish();
     if status_to_terminal {
-        eprint!("\r\x1b[2K");
+        err_text("\r\x1b[2K");
     }
     let ran = rig.runtime().clock().now().saturating_duration_since(start);
     // Landing is the default for every drone: a simulated one lands as a real one would.
@@ -761,11 +812,11 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         land: !args.no_land_on_exit,
         ..SafeStopOptions::default()
     };
-    eprint!("safe stop:{line_end}");
+    errln!("safe stop:{cr}");
     let steps = rig.safe_stop(&stop);
     for step in &steps {
-        eprint!(
-            "  {:<9} {} {}{line_end}",
+        errln!(
+            "  {:<9} {} {}{cr}",
             step.step,
             if step.ok { "ok  " } else { "FAIL" },
             step.outcome
@@ -783,14 +834,19 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     };
     let stop_ok = steps.iter().all(|s| s.ok);
     drop(rig);
-    eprint!("  links     ok   closed{line_end}");
+    let estop_report = estop.map(|mut e| {
+        e.stop();
+        let status = e.status();
+        json!({"source": e.source(), "button": button(&status), "presses": status.presses})
+    });
+    errln!("  links     ok   closed{cr}");
     let emulators = emulated.map(EmulatedRig::stop);
     if let Some(report) = &emulators
         && !args.json_status
     {
-        eprint!("emulators at exit:{line_end}");
+        errln!("emulators at exit:{cr}");
         for line in report.to_string().lines() {
-            eprint!("  {line}{line_end}");
+            errln!("  {line}{cr}");
         }
     }
     if let Some(r) = recorder {
@@ -800,7 +856,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         .first_fault
         .map(|(t, cause)| json!({"t": t, "cause": cause.map(|c| c.to_string())}));
     if args.json_status {
-        println!(
+        outln!(
             "{}",
             json!({
                 "final": true,
@@ -818,11 +874,12 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
                 },
                 "stop": steps,
                 "emulators": emulators,
+                "estop": estop_report,
             })
-        );
+        )?;
     } else {
-        eprint!(
-            "ran {:.1} s: {} cycles, {} late, {} engagement(s), {} E-stop(s){}{line_end}",
+        errln!(
+            "ran {:.1} s: {} cycles, {} late, {} engagement(s), {} E-stop(s){}{cr}",
             ran.as_secs_f64(),
             stats.cycles,
             stats.late_cycles + stats.skipped_deadlines,

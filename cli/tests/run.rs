@@ -308,11 +308,11 @@ fn the_keys_on_a_terminal_latch_the_estop_reset_it_and_stop_safely() {
     };
     assert_eq!(wait_for("disengaged")["mode"], "disengaged");
     keys.write_all(b" ").unwrap();
-    assert_eq!(
-        wait_for("estop")["mode"],
-        "estop",
-        "space latches the E-stop"
-    );
+    let estop = wait_for("estop");
+    assert_eq!(estop["mode"], "estop", "space latches the E-stop");
+    assert_eq!(estop["estop"]["latched"], true, "{estop}");
+    // No `[estop] serial`: no button to report.
+    assert!(estop["estop"]["button"].is_null(), "{estop}");
     keys.write_all(b"r").unwrap();
     assert_eq!(wait_for("disengaged")["mode"], "disengaged", "r resets it");
     keys.write_all(b"q").unwrap();
@@ -355,4 +355,74 @@ fn start_up_names_the_device_that_is_missing_and_what_to_check() {
     );
     // The devices that did come up were brought to rest.
     assert!(stderr.contains("start-up failed; safe stop:"), "{stderr}");
+}
+
+#[test]
+fn a_hardware_estop_port_that_does_not_exist_refuses_the_start_naming_the_key_and_the_path() {
+    let config = scratch("estop-missing.toml");
+    std::fs::write(&config, "[estop]\nserial = \"/nonexistent\"\n").unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_tandem"))
+        .args(["run", "--duration", "1", "--config"])
+        .arg(&config)
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("`estop.serial`"), "{stderr}");
+    assert!(stderr.contains("/nonexistent"), "{stderr}");
+    // Refused before any device was started: nothing to stop.
+    assert!(!stderr.contains("safe stop"), "{stderr}");
+}
+
+#[test]
+fn a_closed_stdout_ends_the_json_status_quietly_and_the_run_still_stops_safely() {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_tandem"))
+        .args(["run", "--json-status", "--duration", "2"])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The reader goes away before the first status line.
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(stderr.contains("safe stop:"), "{stderr}");
+    assert!(!stderr.contains("FAIL"), "{stderr}");
+    // The final report could not be written either: the output error's exit code.
+    assert_eq!(out.status.code(), Some(74), "{stderr}");
+    assert!(
+        stderr.contains("cannot write to standard output"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn duration_flags_out_of_range_are_refused_with_the_range() {
+    for (flag, value) in [
+        ("--duration", "-1"),
+        ("--duration", "1e300"),
+        ("--connect-timeout", "nan"),
+        ("--connect-timeout", "7200"),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_tandem"))
+            .args(["run", &format!("{flag}={value}")])
+            .stdin(Stdio::null())
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2), "{flag} {value}");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains(flag), "{flag} {value}: {stderr}");
+        assert!(!stderr.contains("panicked"), "{flag} {value}: {stderr}");
+    }
+    let out = Command::new(env!("CARGO_BIN_EXE_tandem"))
+        .args(["run", "--emulate", "--kill-emulator", "arm:-3"])
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("--kill-emulator"), "{stderr}");
 }

@@ -306,12 +306,30 @@ pub struct EStopStatus {
     pub presses: u64,
 }
 
+/// The status, and the notification of every reading.
+#[derive(Debug, Default)]
+struct StatusCell {
+    status: Mutex<EStopStatus>,
+    changed: Condvar,
+}
+
+/// A handle on the poller's status for other threads (a key reader, a display); it does not
+/// keep the poller running.
+#[derive(Clone, Debug)]
+pub struct EStopWatch(Arc<StatusCell>);
+
+impl EStopWatch {
+    /// What the poller has seen so far.
+    pub fn status(&self) -> EStopStatus {
+        *self.0.status.lock()
+    }
+}
+
 /// The state the poller thread shares with its handle.
 #[derive(Debug)]
 struct Shared {
     panel: Arc<OperatorPanel>,
-    status: Mutex<EStopStatus>,
-    changed: Condvar,
+    cell: Arc<StatusCell>,
 }
 
 impl Shared {
@@ -322,7 +340,7 @@ impl Shared {
             self.panel.set_estop(true);
         }
         {
-            let mut status = self.status.lock();
+            let mut status = self.cell.status.lock();
             if stops && !status.pressed {
                 status.presses += 1;
             }
@@ -330,7 +348,7 @@ impl Shared {
             status.lost = reading == Reading::Lost;
             status.polls += 1;
         }
-        self.changed.notify_all();
+        self.cell.changed.notify_all();
     }
 }
 
@@ -405,8 +423,7 @@ impl EStopPoller {
     {
         let shared = Arc::new(Shared {
             panel,
-            status: Mutex::new(EStopStatus::default()),
-            changed: Condvar::new(),
+            cell: Arc::new(StatusCell::default()),
         });
         let name = source.clone();
         let worker = Worker::spawn(
@@ -422,7 +439,12 @@ impl EStopPoller {
 
     /// What the poller has seen.
     pub fn status(&self) -> EStopStatus {
-        *self.worker.shared().status.lock()
+        *self.worker.shared().cell.status.lock()
+    }
+
+    /// A handle on the status for other threads.
+    pub fn watch(&self) -> EStopWatch {
+        EStopWatch(Arc::clone(&self.worker.shared().cell))
     }
 
     /// The port, line and polarity, for displays (`/dev/ttyUSB0 CTS (low)`).
@@ -433,8 +455,8 @@ impl EStopPoller {
     /// Blocks until `done` holds for the status, re-checking at every reading; `false` when no
     /// reading came for `idle` (wall time). For tests and tools, never the control cycle.
     pub fn wait_for(&self, idle: Duration, done: impl FnMut(&EStopStatus) -> bool) -> bool {
-        let shared = self.worker.shared();
-        tandem_io::wait::wait_until(&shared.status, &shared.changed, idle, done)
+        let cell = &self.worker.shared().cell;
+        tandem_io::wait::wait_until(&cell.status, &cell.changed, idle, done)
     }
 
     /// Stops the thread and waits for it.

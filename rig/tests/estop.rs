@@ -93,6 +93,7 @@ fn the_poller_latches_the_panel_and_a_lost_port_counts_as_pressed() {
     .unwrap();
     assert!(poller.wait_for(IDLE, |s| s.polls >= 2));
     assert!(!poller.status().pressed);
+    let watch = poller.watch();
     assert!(!panel.estop());
 
     // Pressed: the loop opens, CTS drops.
@@ -116,6 +117,7 @@ fn the_poller_latches_the_panel_and_a_lost_port_counts_as_pressed() {
     let status = poller.status();
     assert!(status.pressed && status.lost);
     assert_eq!(status.presses, 2);
+    assert_eq!(watch.status().presses, 2);
     assert!(panel.estop());
     poller.stop();
     let polls = poller.status().polls;
