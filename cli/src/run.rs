@@ -16,11 +16,10 @@ use serde_json::json;
 use tandem_controller::runtime::OperatorPanel;
 use tandem_controller::supervisor::{FaultCause, Mode};
 use tandem_hal::{Clock, MonoTime};
+use tandem_rig::estop::{EStopPoller, EStopStatus, EStopWatch};
 use tandem_rig::{ConnectOptions, Rig, RigConfig, RigRuntime, SafeStopOptions};
 use tandem_rig_emulator::{EmulateOptions, EmulatedLink, EmulatedRig};
 use tandem_study::report::CsvRecorder;
-
-use tandem_rig::estop::{EStopPoller, EStopStatus, EStopWatch};
 
 use crate::args::{run_seconds, seconds_in, timeout_seconds};
 use crate::drone::interrupt_flag;
@@ -494,7 +493,7 @@ fn kill_spec(spec: &str) -> Result<(EmulatedLink, Duration), String> {
     let (link, at) = spec
         .split_once(':')
         .ok_or_else(|| format!("`{spec}` is not LINK:SECONDS"))?;
-    let link = parse_link(link, "--kill-emulator").map_err(|e| e.to_string())?;
+    let link = parse_link(link, "LINK").map_err(|e| e.to_string())?;
     Ok((link, seconds_in(at, 0.0, crate::args::MAX_RUN_SECONDS)?))
 }
 
