@@ -351,6 +351,17 @@ where
 
     fn send(&mut self, outputs: &TeleopOutputs) {
         let mut errors = [None; 4];
+        // A reset is the operator's acknowledgement: the base leaves its quick stop (or fault)
+        // and is enabled again, standing still, so that the next engagement is not refused for
+        // drives left disabled (`docs/controller.md` §7.1).
+        let reenable = if outputs.diagnostics.transition == Transition::Reset {
+            self.quick_stopped = false;
+            self.command_failing
+                .note(Link::Base, self.devices.base.enable())
+                .err()
+        } else {
+            None
+        };
         let base = match outputs.base {
             BaseCommand::Twist(t) => {
                 self.quick_stopped = false;
@@ -370,6 +381,7 @@ where
                 result.err()
             }
         };
+        let base = base.or(reenable);
         let arm = match outputs.arm {
             Some(q) => self
                 .command_failing

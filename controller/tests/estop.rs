@@ -227,3 +227,24 @@ fn an_estop_asserted_with_the_stop_request_is_latched_before_the_loop_returns() 
     rig.world.step(rig.dt);
     assert!(rig.base.state().unwrap().drive.quick_stop);
 }
+
+#[test]
+fn a_reset_after_an_estop_enables_the_base_again_and_the_operator_can_engage() {
+    let mut rig = Rig::new(44);
+    assert_eq!(rig.engage().mode, Mode::Engaged);
+    rig.run(200);
+    assert_eq!(rig.cycle_with(true, false).mode, Mode::EStop);
+    rig.run(50);
+    rig.world.step(rig.dt);
+    assert!(rig.base.state().unwrap().drive.quick_stop);
+
+    // The deadman released, the E-stop released, then the reset.
+    rig.hold(|s| s.deadman = false);
+    rig.run(5);
+    assert_eq!(rig.cycle_with(false, true).mode, Mode::Disengaged);
+    // The simulated drives take their enable time, as CiA 402 drives walk their state machine.
+    rig.run(1000);
+    let drive = rig.base.state().unwrap().drive;
+    assert!(drive.enabled && !drive.quick_stop, "{drive:?}");
+    assert_eq!(rig.engage().mode, Mode::Engaged);
+}
