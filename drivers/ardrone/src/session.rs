@@ -38,6 +38,14 @@ const EMERGENCY_HOLD: Duration = Duration::from_secs(1);
 const MAX_INTEGRATION_STEP: f64 = 0.2;
 /// Time constant of the yaw-rate estimate's low-pass filter, s.
 const YAW_RATE_FILTER: f64 = 0.1;
+/// The hover PCMD: flag bit 0 clear, every argument 0 (`docs/protocols/ardrone.md` §2.4).
+const HOVER: AtCommand<'static> = AtCommand::Pcmd {
+    flags: PcmdFlags::HOVER,
+    roll: 0.0,
+    pitch: 0.0,
+    gaz: 0.0,
+    yaw: 0.0,
+};
 
 /// Where the link is in its life (`docs/protocols/ardrone.md` §3.1).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize)]
@@ -71,7 +79,8 @@ pub struct LinkStats {
     pub navdata_accepted: u64,
     /// Navdata packets dropped for a sequence number not above the last one.
     pub navdata_stale: u64,
-    /// Navdata packets dropped as malformed (bad header, checksum, option sizes).
+    /// Navdata packets dropped as malformed (bad header, checksum, option sizes, or a demo
+    /// value not finite or beyond physics, [`navdata::check_physics`]).
     pub navdata_malformed: u64,
     /// Datagrams dropped because they came from another address than the drone's navdata port.
     pub navdata_foreign: u64,
@@ -93,6 +102,9 @@ pub struct LinkStats {
     pub configs_failed: u64,
     /// `AT*COMWDG` sent (navdata showed the communication watchdog bit).
     pub comwdg_sent: u64,
+    /// PCMDs replaced by a hover because they failed the encoder's check (a value not
+    /// finite); the drone is never left on its previous command (§2.7).
+    pub pcmd_replaced: u64,
 }
 
 /// One configuration key on its way to the drone.
@@ -479,6 +491,10 @@ impl Session {
         self.last_navdata_seq = 0;
         self.next_wakeup = now;
         self.comwdg_due = false;
+        // The drone may have been restarted, moved or replaced meanwhile: dead reckoning
+        // across the gap would be a guess, so odom starts again at the next navdata.
+        self.estimate = Estimate::default();
+        self.integral = [0.0; 2];
         self.queue_startup();
     }
 
@@ -488,13 +504,15 @@ impl Session {
     /// # Errors
     /// The packet's [`NavdataError`]; it is counted and changes nothing else.
     pub fn handle_navdata(&mut self, packet: &[u8], now: MonoTime) -> Result<bool, NavdataError> {
-        let navdata = match navdata::decode(packet) {
-            Ok(navdata) => navdata,
-            Err(error) => {
-                self.stats.navdata_malformed += 1;
-                return Err(error);
-            }
-        };
+        // A value beyond physics is as malformed as a bad checksum: the estimate never sees it.
+        let navdata =
+            match navdata::decode(packet).and_then(|n| navdata::check_physics(&n).map(|()| n)) {
+                Ok(navdata) => navdata,
+                Err(error) => {
+                    self.stats.navdata_malformed += 1;
+                    return Err(error);
+                }
+            };
         let watchdog = navdata.state.contains(DroneStateFlags::COM_WATCHDOG);
         // Section 2.7 / 3.1: with the watchdog bit the drone restarts its numbering; the SDK
         // resets its tracking then, and answers with COMWDG.
@@ -710,16 +728,19 @@ impl Session {
     /// Sets the velocity command (heading frame; ignored on the ground).
     ///
     /// # Errors
-    /// [`ArDroneError::Command`] beyond the limits or not finite (the previous command stays);
-    /// the link error.
+    /// [`ArDroneError::Command`] beyond the limits or not finite: the command becomes a hover
+    /// (the previous one does not stay); the link error.
     pub fn set_velocity(
         &mut self,
         velocity: DroneVelocity,
         now: MonoTime,
     ) -> Result<(), ArDroneError> {
-        self.limits
-            .check(&velocity)
-            .map_err(ArDroneError::Command)?;
+        if let Err(error) = self.limits.check(&velocity) {
+            // A refused command must not leave the drone flying the previous one.
+            self.command = DroneVelocity::ZERO;
+            self.command_at = now;
+            return Err(ArDroneError::Command(error));
+        }
         if let Some(error) = self.link_error(now) {
             return Err(error);
         }
@@ -765,7 +786,11 @@ impl Session {
             },
         );
         let pcmd = self.pcmd(now, fresh);
-        self.push(out, &pcmd);
+        // §2.7: a datagram without a PCMD leaves the drone on its last one; whatever stops
+        // this one (a value the encoder refuses), the hover takes its place.
+        if !self.push(out, &pcmd) && self.push(out, &HOVER) {
+            self.stats.pcmd_replaced += 1;
+        }
         self.last_tick = Some(now);
         if !out.is_empty() {
             self.stats.at_datagrams += 1;
@@ -943,13 +968,7 @@ impl Session {
     /// error) for the horizontal axes, and the drone's own vertical-speed and yaw-rate loops
     /// scaled by their configured maxima (`docs/protocols/ardrone.md` §2.4; signs per the conventions).
     fn pcmd(&mut self, now: MonoTime, fresh: bool) -> AtCommand<'static> {
-        let hover = AtCommand::Pcmd {
-            flags: PcmdFlags::HOVER,
-            roll: 0.0,
-            pitch: 0.0,
-            gaz: 0.0,
-            yaw: 0.0,
-        };
+        let hover = HOVER;
         let timeout = ArDroneConfig::seconds(self.config.command_timeout);
         let silent = now.saturating_duration_since(self.command_at) > timeout;
         if !fresh || !self.flight.is_airborne() || silent || self.command.is_zero() {
@@ -983,12 +1002,91 @@ impl Session {
             *f = (tilt / max_tilt).clamp(-1.0, 1.0);
         }
         let [forward, left] = fraction;
-        AtCommand::Pcmd {
+        let pcmd = AtCommand::Pcmd {
             flags: PcmdFlags::PROGRESSIVE,
             roll: -left as f32,
             pitch: -forward as f32,
             gaz: (self.command.vz / c.control_vz_max).clamp(-1.0, 1.0) as f32,
             yaw: (-self.command.yaw_rate / c.control_yaw).clamp(-1.0, 1.0) as f32,
+        };
+        if pcmd.floats_finite() {
+            pcmd
+        } else {
+            // A NaN in the loop would stay in the integral for good: start it again.
+            self.integral = [0.0; 2];
+            hover
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::indexing_slicing)]
+
+    use super::*;
+    use crate::navdata::{Demo, encode};
+
+    fn t(ms: u64) -> MonoTime {
+        MonoTime::default() + Duration::from_millis(ms)
+    }
+
+    fn packet(sequence: u32, state: DroneStateFlags, control_state: ControlState) -> Vec<u8> {
+        let navdata = Navdata {
+            state,
+            sequence,
+            demo: Some(Demo {
+                control_state,
+                battery_percent: 80,
+                altitude_mm: 1000,
+                ..Demo::default()
+            }),
+            ..Navdata::default()
+        };
+        let mut out = vec![0; navdata::NAVDATA_MAX_SIZE];
+        let len = encode(&navdata, &mut out).unwrap();
+        out.truncate(len);
+        out
+    }
+
+    /// No navdata can make the velocity loop produce a NaN any more (`check_physics`), so the
+    /// estimate is poisoned from inside: whatever makes a PCMD unsendable, a hover goes out.
+    #[test]
+    fn a_pcmd_the_encoder_refuses_goes_out_as_a_hover() {
+        let mut session = Session::new(&ArDroneConfig::default(), t(0)).unwrap();
+        session.phase = LinkPhase::Ready;
+        session.startup_left = 0;
+        session.queue.clear();
+        let flying = DroneStateFlags::FLY.with(DroneStateFlags::NAVDATA_DEMO);
+        session
+            .handle_navdata(&packet(1, flying, ControlState::Flying), t(0))
+            .unwrap();
+        session
+            .set_velocity(
+                DroneVelocity {
+                    vx: 1.0,
+                    ..DroneVelocity::ZERO
+                },
+                t(0),
+            )
+            .unwrap();
+        session.estimate.velocity.x = f64::NAN;
+        let mut datagram = Datagram::new();
+        assert!(session.poll_transmit(t(0), &mut datagram));
+        let text = core::str::from_utf8(datagram.as_bytes()).unwrap();
+        let pcmd = text
+            .split('\r')
+            .find(|c| c.starts_with("AT*PCMD="))
+            .unwrap();
+        assert!(pcmd.ends_with(",0,0,0,0,0"), "{text}");
+        assert_eq!(
+            session.stats().pcmd_replaced,
+            0,
+            "the loop itself saw the NaN"
+        );
+        // The integral is not left poisoned for the next tick either.
+        session.estimate.velocity.x = 0.0;
+        assert!(session.poll_transmit(t(30), &mut datagram));
+        let text = core::str::from_utf8(datagram.as_bytes()).unwrap();
+        assert!(text.contains(",1,"), "progressive again: {text}");
     }
 }

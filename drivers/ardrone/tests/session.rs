@@ -761,3 +761,121 @@ fn a_stalled_caller_discards_old_navdata_and_reconnects() {
     assert!(!b.session.poll_link(b.now()));
     assert_eq!(b.session.stats().reconnects, 1);
 }
+
+#[test]
+fn navdata_beyond_physics_is_malformed_and_leaves_the_estimate_alone() {
+    let mut b = Bench::hovering();
+    let flying = |vx: f32| Demo {
+        vx_mm_s: vx,
+        altitude_mm: 2000,
+        ..demo(ControlState::Flying)
+    };
+    b.feed(DroneStateFlags::FLY, Some(flying(500.0)));
+    let before = b.session.state(b.now()).unwrap();
+    let malformed = b.session.stats().navdata_malformed;
+    let bad = [
+        Demo {
+            vx_mm_s: f32::NAN,
+            ..flying(500.0)
+        },
+        Demo {
+            psi_mdeg: f32::INFINITY,
+            ..flying(500.0)
+        },
+        // 1e6 m up, and 1 km/s: the checksum is right, the content cannot be.
+        Demo {
+            altitude_mm: 1_000_000_000,
+            ..flying(500.0)
+        },
+        flying(1.0e6),
+        Demo {
+            vz_mm_s: -50_000.0,
+            ..flying(500.0)
+        },
+    ];
+    for (i, demo) in bad.into_iter().enumerate() {
+        b.now_ms += 50;
+        b.seq += 1;
+        let p = packet(b.seq, DroneStateFlags::FLY, Some(demo));
+        let err = b.session.handle_navdata(&p, b.now()).unwrap_err();
+        assert!(
+            matches!(err, navdata::NavdataError::Implausible { .. }),
+            "{i}: {err}"
+        );
+        assert_eq!(tandem_hal::Error::kind(&err), ErrorKind::Protocol);
+    }
+    assert_eq!(b.session.stats().navdata_malformed, malformed + 5);
+    let after = b.session.state(b.now()).unwrap();
+    assert_eq!(after.pose, before.pose);
+    assert_eq!(after.velocity, before.velocity);
+    assert_eq!(after.stamp, before.stamp);
+    // The bounds themselves are physics, not a cage: a fast but real drone passes.
+    b.now_ms += 50;
+    assert!(b.feed(
+        DroneStateFlags::FLY,
+        Some(Demo {
+            vz_mm_s: -2000.0,
+            psi_mdeg: -179_999.0,
+            ..flying(5000.0)
+        })
+    ));
+    let err = navdata::NavdataError::Implausible {
+        field: "altitude",
+        value: 1e9,
+        limit: navdata::MAX_ALTITUDE_MM,
+        unit: "mm",
+    };
+    assert!(err.to_string().contains("altitude"), "{err}");
+}
+
+#[test]
+fn the_position_estimate_starts_again_after_a_reconnect() {
+    let mut b = Bench::hovering();
+    let flying = |psi: f32, vx: f32| Demo {
+        psi_mdeg: psi,
+        vx_mm_s: vx,
+        altitude_mm: 2000,
+        ..demo(ControlState::Flying)
+    };
+    for _ in 0..20 {
+        b.now_ms += 50;
+        b.feed(DroneStateFlags::FLY, Some(flying(30_000.0, 1000.0)));
+    }
+    let moved = b.session.state(b.now()).unwrap().pose.translation.vector;
+    assert!(moved.x > 0.5, "{moved:?}");
+    // The link goes silent and comes back: the old track and heading are no longer odom.
+    b.now_ms += 600;
+    b.tick();
+    assert_eq!(b.session.stats().reconnects, 1);
+    b.seq = 0;
+    b.feed(DroneStateFlags::FLY, Some(flying(-60_000.0, 0.0)));
+    let state = b.session.state(b.now()).unwrap();
+    let p = state.pose.translation.vector;
+    assert_eq!((p.x, p.y), (0.0, 0.0), "{p:?}");
+    assert!((p.z - 2.0).abs() < 1e-9);
+    assert!(tandem_hal::camera::yaw_of(&state.pose).abs() < 1e-9);
+    assert_eq!(state.yaw_rate, 0.0);
+}
+
+#[test]
+fn a_refused_velocity_command_hovers_instead_of_keeping_the_last() {
+    let mut b = Bench::hovering();
+    let now = b.now();
+    b.session
+        .set_velocity(
+            DroneVelocity {
+                vx: 0.5,
+                ..DroneVelocity::ZERO
+            },
+            now,
+        )
+        .unwrap();
+    assert!(matches!(b.pcmd(), Sent::Pcmd { flags: 1, .. }));
+    let now = b.now();
+    let nan = DroneVelocity {
+        vx: f64::NAN,
+        ..DroneVelocity::ZERO
+    };
+    assert!(b.session.set_velocity(nan, now).is_err());
+    assert!(matches!(b.pcmd(), Sent::Pcmd { flags: 0, .. }));
+}

@@ -2,7 +2,7 @@
 
 /// Why a packet cannot be decoded (`docs/protocols/ardrone.md` §3.2). Every variant carries the values that
 /// explain it; offsets are from the start of the packet.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+#[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
 #[non_exhaustive]
 pub enum NavdataError {
     /// Shorter than the 16-byte header.
@@ -84,6 +84,20 @@ pub enum NavdataError {
         size: u16,
         /// Bytes its layout needs, option header included.
         needed: u16,
+    },
+    /// A demo value the driver reads is not finite, or beyond what the drone can do
+    /// (`docs/protocols/ardrone.md` §3.5, the bounds table): the packet is framed well but its
+    /// content cannot be true.
+    #[error("navdata demo `{field}` is {value} {unit}, outside physics (at most {limit} {unit})")]
+    Implausible {
+        /// The demo field (`altitude`, `vx` ...).
+        field: &'static str,
+        /// Its value as sent, in `unit`.
+        value: f64,
+        /// The largest magnitude accepted, in `unit`.
+        limit: f64,
+        /// The wire unit (`mm`, `mm/s`, `mdeg`).
+        unit: &'static str,
     },
 }
 

@@ -35,6 +35,7 @@ mod encode;
 mod error;
 mod frame;
 mod option_types;
+mod physics;
 mod state;
 pub mod tag;
 mod wire;
@@ -50,5 +51,9 @@ pub use option_types::{
     Altitude, Demo, DroneTime, EulerAngles, Gps, GpsChannel, GpsFix, GpsFw247, GyrosOffsets,
     KalmanPressure, Magneto, Navdata, PhysMeasures, PressureRaw, Pwm, RawMeasures, Watchdog, Wifi,
     WindSpeed,
+};
+pub use physics::{
+    MAX_ALTITUDE_MM, MAX_ANGLE_MDEG, MAX_HORIZONTAL_SPEED_MM_S, MAX_VERTICAL_SPEED_MM_S,
+    check_physics,
 };
 pub use state::{ControlState, DroneStateFlags};
