@@ -26,6 +26,13 @@ const WAKEUP: [u8; 4] = 1i32.to_le_bytes();
 const CONTROL_CONNECT_TIMEOUT: Duration = Duration::from_secs(2);
 /// How long the configuration dump may take to arrive, on the driver's clock.
 const CONFIG_DUMP_TIMEOUT: Duration = Duration::from_secs(3);
+/// Most navdata datagrams one [`ArDrone::pump`] receives (or discards), as the emulators'
+/// 128: a flood (200 Hz full navdata is 6 per AT period; anything far beyond is not the drone)
+/// then waits in the socket, or is dropped by the kernel, instead of holding off the AT
+/// stream the drone's watchdog needs every 50 ms (`docs/protocols/ardrone.md` §2.7).
+pub const MAX_DATAGRAMS_PER_PUMP: usize = 128;
+/// Most control-port reads of 1 KiB one [`ArDrone::pump`] makes (the dump is a few KiB).
+const MAX_CONTROL_READS_PER_PUMP: usize = 64;
 
 /// A configuration dump being read from the control port (`docs/protocols/ardrone.md` §4).
 struct ControlRead {
@@ -108,9 +115,10 @@ impl<C: Clock> ArDrone<C> {
         })
     }
 
-    /// Does the pending I/O at the clock's time: receives navdata, sends the wake-up and the
-    /// AT datagram when due, reads the control port. Never blocks; does not allocate while no
-    /// configuration dump is being read.
+    /// Does the pending I/O at the clock's time: receives navdata (at most
+    /// [`MAX_DATAGRAMS_PER_PUMP`] datagrams), sends the wake-up and the AT datagram when due,
+    /// reads the control port. Never blocks; does not allocate while no configuration dump is
+    /// being read.
     pub fn pump(&mut self) {
         let now = self.clock.now();
         if self.session.poll_link(now) {
@@ -132,7 +140,7 @@ impl<C: Clock> ArDrone<C> {
     }
 
     fn receive_navdata(&mut self, now: MonoTime) {
-        loop {
+        for _ in 0..MAX_DATAGRAMS_PER_PUMP {
             match self.navdata_socket.recv_from(&mut self.buffer) {
                 Ok((len, from)) => {
                     if from != self.drone_navdata {
@@ -151,9 +159,14 @@ impl<C: Clock> ArDrone<C> {
         }
     }
 
-    /// Drops what waits in the navdata socket: packets from before a stall.
+    /// Drops what waits in the navdata socket: packets from before a stall. Bounded like
+    /// [`receive_navdata`](Self::receive_navdata); what is left of a flood is the next pump's.
     fn discard_navdata(&mut self) {
-        while self.navdata_socket.recv_from(&mut self.buffer).is_ok() {}
+        for _ in 0..MAX_DATAGRAMS_PER_PUMP {
+            if self.navdata_socket.recv_from(&mut self.buffer).is_err() {
+                break;
+            }
+        }
     }
 
     fn send_to_navdata_port(&mut self) {
@@ -171,7 +184,12 @@ impl<C: Clock> ArDrone<C> {
             return;
         };
         let mut chunk = [0u8; 1024];
+        let mut reads = 0;
         let outcome = loop {
+            if reads >= MAX_CONTROL_READS_PER_PUMP {
+                break None;
+            }
+            reads += 1;
             match control.stream.read(&mut chunk) {
                 Ok(0) => break Some(false),
                 Ok(n) => {

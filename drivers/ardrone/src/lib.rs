@@ -12,7 +12,7 @@ pub mod session;
 mod video;
 
 pub use config::{ArDroneConfig, GRAVITY};
-pub use driver::{ArDrone, ArDroneHandle};
+pub use driver::{ArDrone, ArDroneHandle, MAX_DATAGRAMS_PER_PUMP};
 pub use error::ArDroneError;
 pub use session::{LinkPhase, LinkStats, Session};
 pub use video::VideoStream;
