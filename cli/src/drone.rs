@@ -11,12 +11,16 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use serde_json::json;
+use tandem_ardrone::ArDroneError;
 use tandem_ardrone::navdata::{self, DroneStateFlags};
 use tandem_ardrone::pave;
 use tandem_ardrone::{ArDrone, ArDroneConfig, ArDroneHandle, LinkPhase};
 use tandem_ardrone_emulator::{ArDroneEmulator, ArDroneEmulatorConfig};
 use tandem_hal::camera::yaw_of;
 use tandem_hal::{FlightState, FlyingCamera, MonotonicClock};
+
+use crate::args::timeout_seconds;
+use crate::out::{errln, outln};
 
 /// How often the CLI looks at the driver while it waits.
 const POLL: Duration = Duration::from_millis(20);
@@ -37,27 +41,29 @@ pub enum DroneCommand {
         #[arg(long)]
         watch: bool,
     },
-    /// Take off, hover for `--for` seconds (or until Ctrl-C), then land.
+    /// Take off, hover for `--for` seconds, then land. Ctrl-C, SIGTERM, a closed terminal or
+    /// any error while airborne lands it at once (hover, then land).
     Takeoff {
         #[command(flatten)]
         link: LinkArgs,
-        /// Seconds to hover before landing.
-        #[arg(long = "for", default_value_t = 10.0, value_name = "SECONDS")]
-        hover_for: f64,
+        /// Seconds to hover before landing (at most 3600).
+        #[arg(long = "for", default_value = "10", value_name = "SECONDS", value_parser = timeout_seconds)]
+        hover_for: Duration,
     },
     /// Land, and wait until landed.
     Land {
         #[command(flatten)]
         link: LinkArgs,
     },
-    /// Take over a flying drone and hold it hovering for `--for` seconds (or until Ctrl-C);
-    /// it keeps hovering on its own afterwards until its link watchdog lands it.
+    /// Take over a flying drone and hold it hovering for `--for` seconds; it keeps hovering on
+    /// its own afterwards until its link watchdog lands it. Ctrl-C, SIGTERM, a closed terminal
+    /// or an error meanwhile lands it (hover, then land).
     Hover {
         #[command(flatten)]
         link: LinkArgs,
-        /// Seconds to hold.
-        #[arg(long = "for", default_value_t = 10.0, value_name = "SECONDS")]
-        hover_for: f64,
+        /// Seconds to hold (at most 3600).
+        #[arg(long = "for", default_value = "10", value_name = "SECONDS", value_parser = timeout_seconds)]
+        hover_for: Duration,
     },
     /// Cut the motors (the emergency toggle); `--reset` leaves the emergency state.
     Emergency {
@@ -124,9 +130,9 @@ pub struct LinkArgs {
     /// The control port (TCP; default 5559), for `config get`.
     #[arg(long, value_name = "PORT")]
     control_port: Option<u16>,
-    /// Seconds to wait for the link (and for each step) before giving up.
-    #[arg(long, default_value_t = 5.0, value_name = "SECONDS")]
-    timeout: f64,
+    /// Seconds to wait for the link (and for each step) before giving up (at most 3600).
+    #[arg(long, default_value = "5", value_name = "SECONDS", value_parser = timeout_seconds)]
+    timeout: Duration,
 }
 
 impl LinkArgs {
@@ -201,7 +207,8 @@ pub fn run(command: DroneCommand) -> anyhow::Result<()> {
     }
 }
 
-/// Sets `flag` on Ctrl-C (once per process; later calls share the first flag).
+/// Sets `flag` on SIGINT, SIGTERM and SIGHUP (a closed terminal), once per process; later
+/// calls share the first flag.
 pub(crate) fn interrupt_flag() -> Arc<AtomicBool> {
     static FLAG: std::sync::OnceLock<Arc<AtomicBool>> = std::sync::OnceLock::new();
     FLAG.get_or_init(|| {
@@ -213,13 +220,6 @@ pub(crate) fn interrupt_flag() -> Arc<AtomicBool> {
         flag
     })
     .clone()
-}
-
-fn seconds(value: f64, flag: &str) -> anyhow::Result<Duration> {
-    if !(value.is_finite() && value >= 0.0) {
-        bail!("{flag}: `{value}` is not a number of seconds");
-    }
-    Ok(Duration::from_secs_f64(value))
 }
 
 fn emulate(args: &EmulateArgs) -> anyhow::Result<()> {
@@ -235,22 +235,25 @@ fn emulate(args: &EmulateArgs) -> anyhow::Result<()> {
     let mut emulator = ArDroneEmulator::bind(&config, tandem_hal::Clock::now(&clock))
         .context("starting the AR.Drone emulator")?;
     let a = emulator.addresses();
-    eprintln!(
+    errln!(
         "AR.Drone emulator: AT {} (UDP), navdata {} (UDP), video {} (TCP), control {} (TCP); Ctrl-C stops it",
-        a.at, a.navdata, a.video, a.control
+        a.at,
+        a.navdata,
+        a.video,
+        a.control
     );
     let stop = interrupt_flag();
     emulator
         .run(&clock, &stop)
         .context("running the AR.Drone emulator")?;
     let stats = emulator.stats();
-    eprintln!("stopped: {stats:?}");
+    errln!("stopped: {stats:?}");
     Ok(())
 }
 
 /// A driver on its I/O thread, connected (navdata flowing, start-up configuration sent).
 fn connect(link: &LinkArgs) -> anyhow::Result<ArDroneHandle> {
-    let timeout = seconds(link.timeout, "--timeout")?;
+    let timeout = link.timeout;
     let config = link.driver_config()?;
     let drone = ArDrone::connect(&config, MonotonicClock::new())?.spawn()?;
     let ready = wait_until(timeout, || drone.phase() == LinkPhase::Ready);
@@ -331,9 +334,9 @@ fn status(link: &LinkArgs, json: bool, watch: bool) -> anyhow::Result<()> {
     loop {
         let report = status_json(&mut drone);
         if json {
-            println!("{}", serde_json::to_string(&report)?);
+            outln!("{}", serde_json::to_string(&report)?)?;
         } else {
-            print_status(&report);
+            print_status(&report)?;
         }
         if !watch || interrupted.load(Ordering::Acquire) {
             return Ok(());
@@ -345,17 +348,17 @@ fn status(link: &LinkArgs, json: bool, watch: bool) -> anyhow::Result<()> {
     }
 }
 
-fn print_status(report: &serde_json::Value) {
+fn print_status(report: &serde_json::Value) -> anyhow::Result<()> {
     let state = &report["state"];
-    println!("link      {}", report["link"].as_str().unwrap_or("?"));
+    outln!("link      {}", report["link"].as_str().unwrap_or("?"))?;
     if state.is_null() {
-        println!(
+        outln!(
             "state     {}",
             report["error"].as_str().unwrap_or("unknown")
-        );
+        )?;
     } else {
-        println!("flight    {}", state["flight"].as_str().unwrap_or("?"));
-        println!(
+        outln!("flight    {}", state["flight"].as_str().unwrap_or("?"))?;
+        outln!(
             "battery   {:.0} %{}",
             state["battery"].as_f64().unwrap_or(0.0) * 100.0,
             if state["battery_low"].as_bool() == Some(true) {
@@ -363,21 +366,21 @@ fn print_status(report: &serde_json::Value) {
             } else {
                 ""
             }
-        );
-        println!("position  {} m (odom)", state["position_m"]);
-        println!(
+        )?;
+        outln!("position  {} m (odom)", state["position_m"])?;
+        outln!(
             "yaw       {:.3} rad",
             state["yaw_rad"].as_f64().unwrap_or(0.0)
-        );
-        println!("velocity  {} m/s (heading frame)", state["velocity_m_s"]);
+        )?;
+        outln!("velocity  {} m/s (heading frame)", state["velocity_m_s"])?;
     }
     let flags: Vec<&str> = report["flags"]
         .as_array()
         .map(|a| a.iter().filter_map(|v| v.as_str()).collect())
         .unwrap_or_default();
-    println!("flags     {}", flags.join(" "));
+    outln!("flags     {}", flags.join(" "))?;
     let s = &report["stats"];
-    println!(
+    outln!(
         "navdata   {} accepted, {} stale, {} malformed, {} foreign; AT {} datagrams; {} reconnects",
         s["navdata_accepted"],
         s["navdata_stale"],
@@ -385,37 +388,79 @@ fn print_status(report: &serde_json::Value) {
         s["navdata_foreign"],
         s["at_datagrams"],
         s["reconnects"]
-    );
+    )?;
+    Ok(())
 }
 
-fn takeoff(link: &LinkArgs, hover_for: f64) -> anyhow::Result<()> {
-    let hold = seconds(hover_for, "--for")?;
-    let timeout = seconds(link.timeout, "--timeout")?;
-    let mut drone = connect(link)?;
-    drone.takeoff().context("take-off")?;
-    eprintln!("taking off");
-    if !wait_until(timeout.max(Duration::from_secs(10)), || {
-        flight(&mut drone) == Some(FlightState::Hovering)
-    }) {
-        let now = flight(&mut drone);
-        let _ = drone.land();
-        bail!("not hovering after take-off (flight state {now:?}); landing");
+/// How long the safe stop holds the hover before it lands: a few AT periods, so that the
+/// hover PCMD is what the drone flies when REF bit 9 drops (`docs/protocols/ardrone.md` §2.3).
+const SAFE_STOP_HOVER: Duration = Duration::from_millis(200);
+/// The shortest wait for a landing: the drone descends at about 0.5 m/s from up to 10 m.
+const LANDING_WAIT: Duration = Duration::from_secs(20);
+
+/// A drone this command has in the air. Dropping it, on every way out of the command (an
+/// error, Ctrl-C, SIGTERM, a closed terminal, a panic), makes the safe stop: hover, then land,
+/// then wait for the landing. [`land`](Airborne::land) does the same and reports how it went;
+/// [`leave_hovering`](Airborne::leave_hovering) is the one way out that does not land.
+struct Airborne {
+    drone: ArDroneHandle,
+    timeout: Duration,
+    armed: bool,
+}
+
+impl Airborne {
+    fn new(drone: ArDroneHandle, timeout: Duration) -> Self {
+        Airborne {
+            drone,
+            timeout,
+            armed: true,
+        }
     }
-    eprintln!("hovering; landing in {hold:?} (Ctrl-C lands now)");
-    wait_until(hold, || false);
-    land_and_wait(&mut drone, timeout)
+
+    fn drone(&mut self) -> &mut ArDroneHandle {
+        &mut self.drone
+    }
+
+    fn land(mut self) -> anyhow::Result<()> {
+        self.armed = false;
+        safe_stop(&mut self.drone, self.timeout)
+    }
+
+    fn leave_hovering(mut self) {
+        self.armed = false;
+    }
 }
 
-fn land_and_wait(drone: &mut ArDroneHandle, timeout: Duration) -> anyhow::Result<()> {
-    drone.land().context("landing")?;
-    eprintln!("landing");
-    // Ctrl-C already used to stop hovering must not cut the wait for the landing short.
+impl Drop for Airborne {
+    fn drop(&mut self) {
+        if self.armed
+            && let Err(error) = safe_stop(&mut self.drone, self.timeout)
+        {
+            errln!("safe stop: {error:#}");
+        }
+    }
+}
+
+/// Hover, then land, then wait until landed. Neither Ctrl-C nor a lost link cuts it short: the
+/// driver keeps sending the landing while it reconnects, until the wait runs out.
+fn safe_stop(drone: &mut ArDroneHandle, timeout: Duration) -> anyhow::Result<()> {
+    // A lost link is no reason to skip either: both are recorded and sent once it is back.
+    let _ = drone.hover();
+    std::thread::sleep(SAFE_STOP_HOVER);
+    if let Err(ArDroneError::NotReady { state, .. }) = drone.land() {
+        bail!("cannot land: the drone is in {}", state.as_str());
+    }
+    errln!("landing");
     let start = Instant::now();
-    let limit = timeout.max(Duration::from_secs(20));
+    let limit = timeout.max(LANDING_WAIT);
     while start.elapsed() < limit {
-        if flight(drone) == Some(FlightState::Landed) {
-            eprintln!("landed");
-            return Ok(());
+        match flight(drone) {
+            Some(FlightState::Landed) => {
+                errln!("landed");
+                return Ok(());
+            }
+            Some(FlightState::Emergency) => bail!("the drone went into emergency while landing"),
+            _ => {}
         }
         std::thread::sleep(POLL);
     }
@@ -425,26 +470,67 @@ fn land_and_wait(drone: &mut ArDroneHandle, timeout: Duration) -> anyhow::Result
     )
 }
 
-fn land(link: &LinkArgs) -> anyhow::Result<()> {
-    let timeout = seconds(link.timeout, "--timeout")?;
-    let mut drone = connect(link)?;
-    land_and_wait(&mut drone, timeout)
+/// Waits `hold`, or until a signal or a lost link; the lost link is the error.
+fn hold_or_link_lost(drone: &mut ArDroneHandle, hold: Duration) -> anyhow::Result<()> {
+    let mut lost = None;
+    wait_until(hold, || match drone.state() {
+        Ok(_) => false,
+        Err(error) => {
+            lost = Some(error);
+            true
+        }
+    });
+    match lost {
+        Some(error) => Err(error).context("the link to the flying drone"),
+        None => Ok(()),
+    }
 }
 
-fn hover(link: &LinkArgs, hover_for: f64) -> anyhow::Result<()> {
-    let hold = seconds(hover_for, "--for")?;
+fn takeoff(link: &LinkArgs, hold: Duration) -> anyhow::Result<()> {
+    let interrupted = interrupt_flag();
+    let timeout = link.timeout;
+    let mut drone = connect(link)?;
+    drone.takeoff().context("take-off")?;
+    let mut airborne = Airborne::new(drone, timeout);
+    errln!("taking off");
+    if !wait_until(timeout.max(Duration::from_secs(10)), || {
+        flight(airborne.drone()) == Some(FlightState::Hovering)
+    }) {
+        let now = flight(airborne.drone());
+        if interrupted.load(Ordering::Acquire) {
+            return airborne.land();
+        }
+        bail!("not hovering after take-off (flight state {now:?}); landing");
+    }
+    errln!("hovering; landing in {hold:?} (Ctrl-C lands now)");
+    hold_or_link_lost(airborne.drone(), hold)?;
+    airborne.land()
+}
+
+fn land(link: &LinkArgs) -> anyhow::Result<()> {
+    let mut drone = connect(link)?;
+    safe_stop(&mut drone, link.timeout)
+}
+
+fn hover(link: &LinkArgs, hold: Duration) -> anyhow::Result<()> {
+    let interrupted = interrupt_flag();
     let mut drone = connect(link)?;
     drone.hover().context("hover")?;
-    eprintln!(
-        "holding hover for {hold:?} (flight state {:?})",
-        flight(&mut drone)
+    let mut airborne = Airborne::new(drone, link.timeout);
+    errln!(
+        "holding hover for {hold:?} (flight state {:?}; Ctrl-C lands)",
+        flight(airborne.drone())
     );
-    wait_until(hold, || false);
+    hold_or_link_lost(airborne.drone(), hold)?;
+    if interrupted.load(Ordering::Acquire) {
+        return airborne.land();
+    }
+    airborne.leave_hovering();
     Ok(())
 }
 
 fn emergency(link: &LinkArgs, reset: bool) -> anyhow::Result<()> {
-    let timeout = seconds(link.timeout, "--timeout")?;
+    let timeout = link.timeout;
     let mut drone = connect(link)?;
     let wanted = if reset {
         drone.clear_emergency().context("leaving emergency")?;
@@ -466,19 +552,19 @@ fn emergency(link: &LinkArgs, reset: bool) -> anyhow::Result<()> {
             if wanted { "enter" } else { "leave" }
         );
     }
-    println!(
+    outln!(
         "{}",
         if wanted {
             "emergency: motors cut"
         } else {
             "emergency cleared: landed"
         }
-    );
+    )?;
     Ok(())
 }
 
 fn config_get(link: &LinkArgs, key: Option<&str>, json: bool) -> anyhow::Result<()> {
-    let timeout = seconds(link.timeout, "--timeout")?;
+    let timeout = link.timeout;
     let drone = connect(link)?;
     drone.with(|d| d.start_config_dump())?;
     let mut dump = None;
@@ -495,9 +581,9 @@ fn config_get(link: &LinkArgs, key: Option<&str>, json: bool) -> anyhow::Result<
                 .get(key)
                 .with_context(|| format!("the drone has no key `{key}`"))?;
             if json {
-                println!("{}", json!({ key: value }));
+                outln!("{}", json!({ key: value }))?;
             } else {
-                println!("{value}");
+                outln!("{value}")?;
             }
         }
         None if json => {
@@ -505,11 +591,11 @@ fn config_get(link: &LinkArgs, key: Option<&str>, json: bool) -> anyhow::Result<
                 .iter()
                 .map(|(k, v)| (k.to_string(), json!(v)))
                 .collect();
-            println!("{}", serde_json::to_string_pretty(&map)?);
+            outln!("{}", serde_json::to_string_pretty(&map)?)?;
         }
         None => {
             for (k, v) in dump.iter() {
-                println!("{k} = {v}");
+                outln!("{k} = {v}")?;
             }
         }
     }
@@ -517,7 +603,7 @@ fn config_get(link: &LinkArgs, key: Option<&str>, json: bool) -> anyhow::Result<
 }
 
 fn config_set(link: &LinkArgs, key: &str, value: &str) -> anyhow::Result<()> {
-    let timeout = seconds(link.timeout, "--timeout")?;
+    let timeout = link.timeout;
     let drone = connect(link)?;
     let before = drone.stats();
     drone.with(|d| d.set_config(key, value))?;
@@ -531,7 +617,7 @@ fn config_set(link: &LinkArgs, key: &str, value: &str) -> anyhow::Result<()> {
     if after.configs_failed > before.configs_failed {
         bail!("the drone never acknowledged `{key}` = `{value}`");
     }
-    println!("{key} = {value}: acknowledged");
+    outln!("{key} = {value}: acknowledged")?;
     Ok(())
 }
 
@@ -554,7 +640,7 @@ fn decode(file: &PathBuf, compact: bool) -> anyhow::Result<()> {
     } else {
         serde_json::to_string_pretty(&report)?
     };
-    println!("{text}");
+    outln!("{text}")?;
     Ok(())
 }
 

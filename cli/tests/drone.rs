@@ -149,6 +149,10 @@ impl Emulator {
     }
 
     fn run(&self, args: &[&str]) -> Output {
+        tandem(&self.args(args))
+    }
+
+    fn args<'a>(&'a self, args: &[&'a str]) -> Vec<&'a str> {
         let mut all: Vec<&str> = vec!["drone"];
         all.extend_from_slice(args);
         all.extend_from_slice(&[
@@ -161,7 +165,23 @@ impl Emulator {
             "--control-port",
             &self.ports[2],
         ]);
-        tandem(&all)
+        all
+    }
+
+    /// `tandem drone ARGS` in the background, its stderr piped.
+    fn spawn(&self, args: &[&str]) -> Child {
+        Command::new(env!("CARGO_BIN_EXE_tandem"))
+            .args(self.args(args))
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    }
+
+    fn flight(&self) -> String {
+        let status: serde_json::Value =
+            serde_json::from_str(&ok(&self.run(&["status", "--json"]))).unwrap();
+        status["state"]["flight"].as_str().unwrap().to_string()
     }
 }
 
@@ -221,7 +241,7 @@ fn bring_up_commands_work_against_the_emulator() {
     let status: serde_json::Value =
         serde_json::from_str(&ok(&emulator.run(&["status", "--json"]))).unwrap();
     assert_eq!(status["state"]["flight"], "emergency");
-    let refused = emulator.run(&["takeoff", "--for", "0"]);
+    let refused = emulator.run(&["takeoff", "--for", "0.5"]);
     assert!(!refused.status.success());
     assert!(String::from_utf8_lossy(&refused.stderr).contains("emergency"));
     assert!(ok(&emulator.run(&["emergency", "--reset"])).contains("cleared"));
@@ -260,4 +280,104 @@ fn a_bad_rig_file_names_the_key() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("command_period"), "{err}");
+}
+
+#[test]
+fn decode_into_a_closed_pipe_fails_cleanly_without_a_panic() {
+    // `tandem drone decode FILE | head` with head already gone: stdout is a pipe with no reader.
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let path = fixture("node-ar-drone_navdata.bin");
+    let out = Command::new(env!("CARGO_BIN_EXE_tandem"))
+        .args(["drone", "decode", path.to_str().unwrap()])
+        .stdout(writer)
+        .stderr(Stdio::piped())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+    assert_eq!(out.status.code(), Some(74), "{err}");
+    assert!(err.contains("standard output"), "{err}");
+}
+
+#[test]
+fn duration_flags_outside_their_range_are_refused_before_connecting() {
+    for bad in ["-1", "nan", "1e300", "0"] {
+        let flag = format!("--for={bad}");
+        let out = tandem(&["drone", "takeoff", "--addr", "127.0.0.1", &flag]);
+        assert_eq!(out.status.code(), Some(2), "--for {bad}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!err.contains("panicked"), "{err}");
+        assert!(err.contains("--for"), "{err}");
+        let flag = format!("--timeout={bad}");
+        let out = tandem(&["drone", "status", &flag]);
+        assert_eq!(out.status.code(), Some(2), "--timeout {bad}");
+    }
+}
+
+/// Reads a child's stderr up to the line holding `what`; the lines read.
+fn read_until(reader: &mut impl BufRead, what: &str) -> String {
+    let mut seen = String::new();
+    loop {
+        let mut line = String::new();
+        assert!(
+            reader.read_line(&mut line).unwrap() > 0,
+            "no `{what}` in {seen}"
+        );
+        seen.push_str(&line);
+        if line.contains(what) {
+            return seen;
+        }
+    }
+}
+
+fn signal(child: &Child, signal: nix::sys::signal::Signal) {
+    let pid = nix::unistd::Pid::from_raw(i32::try_from(child.id()).unwrap());
+    nix::sys::signal::kill(pid, signal).unwrap();
+}
+
+#[test]
+fn sigterm_while_hovering_hovers_then_lands() {
+    let emulator = Emulator::start();
+    let mut child = emulator.spawn(&["takeoff", "--for", "3600"]);
+    let mut stderr = BufReader::new(child.stderr.take().unwrap());
+    read_until(&mut stderr, "hovering");
+    signal(&child, nix::sys::signal::Signal::SIGTERM);
+    let log = read_until(&mut stderr, "landed");
+    assert!(log.contains("landing"), "{log}");
+    assert!(child.wait().unwrap().success());
+    assert_eq!(emulator.flight(), "landed");
+}
+
+#[test]
+fn a_closed_terminal_while_hovering_lands_the_drone() {
+    let emulator = Emulator::start();
+    let mut flying = emulator.spawn(&["takeoff", "--for", "3600"]);
+    let mut stderr = BufReader::new(flying.stderr.take().unwrap());
+    read_until(&mut stderr, "hovering");
+    // Its terminal goes away: stderr has no reader any more, and SIGHUP arrives.
+    drop(stderr);
+    signal(&flying, nix::sys::signal::Signal::SIGHUP);
+    let status = flying.wait().unwrap();
+    assert!(status.code().is_some(), "killed by the signal: {status:?}");
+    assert_eq!(emulator.flight(), "landed");
+}
+
+#[test]
+fn sigint_while_holding_a_hover_lands_the_drone() {
+    let emulator = Emulator::start();
+    // A flying drone, left hovering by a `hover --for` that ran out (the documented way out
+    // that does not land).
+    let mut flying = emulator.spawn(&["takeoff", "--for", "3600"]);
+    let mut stderr = BufReader::new(flying.stderr.take().unwrap());
+    read_until(&mut stderr, "hovering");
+    let _ = flying.kill();
+    let _ = flying.wait();
+    let mut hover = emulator.spawn(&["hover", "--for", "3600"]);
+    let mut stderr = BufReader::new(hover.stderr.take().unwrap());
+    read_until(&mut stderr, "holding hover");
+    signal(&hover, nix::sys::signal::Signal::SIGINT);
+    read_until(&mut stderr, "landed");
+    assert!(hover.wait().unwrap().success());
+    assert_eq!(emulator.flight(), "landed");
 }
