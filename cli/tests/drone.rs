@@ -366,8 +366,9 @@ fn a_closed_terminal_while_hovering_lands_the_drone() {
 #[test]
 fn sigint_while_holding_a_hover_lands_the_drone() {
     let emulator = Emulator::start();
-    // A flying drone, left hovering by a `hover --for` that ran out (the documented way out
-    // that does not land).
+    // A flying drone, left hovering by a client that died. (`hover` connects with REF bit 9
+    // clear, as every new session does, so the drone may already be descending when it takes
+    // over; what this shows is that SIGINT runs `hover`'s safe stop to the end.)
     let mut flying = emulator.spawn(&["takeoff", "--for", "3600"]);
     let mut stderr = BufReader::new(flying.stderr.take().unwrap());
     read_until(&mut stderr, "hovering");
@@ -379,5 +380,25 @@ fn sigint_while_holding_a_hover_lands_the_drone() {
     signal(&hover, nix::sys::signal::Signal::SIGINT);
     read_until(&mut stderr, "landed");
     assert!(hover.wait().unwrap().success());
+    assert_eq!(emulator.flight(), "landed");
+}
+
+#[test]
+fn a_lost_link_while_hovering_is_an_error_that_still_lands_the_drone() {
+    let emulator = Emulator::start();
+    let mut flying = emulator.spawn(&["takeoff", "--for", "3600"]);
+    let mut stderr = BufReader::new(flying.stderr.take().unwrap());
+    read_until(&mut stderr, "hovering");
+    // Another host's wake-up takes the navdata stream (the drone answers the newest one): the
+    // flying command's link goes stale. It sends no AT command, so it cannot land the drone.
+    let thief = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let navdata = format!("127.0.0.1:{}", emulator.ports[1]);
+    thief.send_to(&1i32.to_le_bytes(), &navdata).unwrap();
+    let log = read_until(&mut stderr, "landed");
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut stderr, &mut rest).unwrap();
+    let status = flying.wait().unwrap();
+    assert!(!status.success(), "{log}{rest}");
+    assert!(rest.contains("link to the flying drone"), "{log}{rest}");
     assert_eq!(emulator.flight(), "landed");
 }
