@@ -517,3 +517,128 @@ fn passes_the_hal_haptic_contract() {
     assert!(!report.passed.is_empty(), "{report:?}");
     assert!(emu.stats().forces_applied > 0);
 }
+
+// ---------------------------------------------------------------------------------------------
+// Force freshness and the emulator's bounds
+
+#[test]
+fn a_force_not_renewed_within_command_timeout_goes_to_zero_and_a_fresh_one_resumes() {
+    let (emu, clock) = start();
+    let mut dev = Haply::connect(config_for(&emu), clock.clone()).unwrap();
+    let timeout = dev.config().command_timeout();
+    assert_eq!(timeout, Duration::from_millis(50));
+    // mo +Z is service +Z.
+    dev.set_force(Vector3::new(0.0, 0.0, 2.0)).unwrap();
+    assert!(emu.wait_for_cursor("04AA", IDLE, |c| c.commanded == Vec3::new(0.0, 0.0, 2.0)));
+    // Exactly the timeout is still fresh: the service keeps getting the force.
+    clock.advance(timeout);
+    let sent = dev.stats().commands_sent;
+    assert!(dev.wait_until(IDLE, |s| s.commands_sent >= sent + 5));
+    assert_eq!(
+        emu.cursor("04AA").unwrap().commanded,
+        Vec3::new(0.0, 0.0, 2.0)
+    );
+    assert_eq!(dev.stats().force_timeouts, 0);
+    // The controller stalls past it: the I/O thread sends zero on its own.
+    clock.advance(MS);
+    assert!(emu.wait_for_cursor("04AA", IDLE, |c| c.commanded == Vec3::ZERO));
+    let s = dev.stats();
+    assert_eq!(s.force_timeouts, 1, "{s:?}");
+    assert!(s.force_expired);
+    // A fresh force resumes.
+    dev.set_force(Vector3::new(0.0, 0.0, 1.0)).unwrap();
+    assert!(emu.wait_for_cursor("04AA", IDLE, |c| c.commanded == Vec3::new(0.0, 0.0, 1.0)));
+    assert!(!dev.stats().force_expired);
+    assert_eq!(dev.stats().force_timeouts, 1);
+}
+
+#[test]
+fn command_timeout_is_a_checked_key() {
+    let c: HaplyConfig = toml::from_str("command_timeout = 0.2").unwrap();
+    c.validate().unwrap();
+    assert_eq!(c.command_timeout(), Duration::from_millis(200));
+    for bad in [
+        "command_timeout = 0.0",
+        "command_timeout = 1.5",
+        "command_timeout = -1.0",
+    ] {
+        let c: HaplyConfig = toml::from_str(bad).unwrap();
+        assert_eq!(c.validate().unwrap_err().key, "command_timeout", "{bad}");
+    }
+}
+
+#[test]
+fn a_dropped_driver_leaves_the_service_a_zero_force() {
+    let (emu, clock) = start();
+    let mut dev = Haply::connect(config_for(&emu), clock).unwrap();
+    dev.set_force(Vector3::new(0.0, 0.0, 2.0)).unwrap();
+    assert!(emu.wait_for_cursor("04AA", IDLE, |c| c.commanded.z == 2.0));
+    drop(dev);
+    assert!(emu.wait_until(IDLE, |s| !s.connected));
+    assert_eq!(emu.cursor("04AA").unwrap().commanded, Vec3::ZERO);
+}
+
+/// Opens a raw WebSocket to the emulator and reads its inventory.
+fn raw_client(
+    emu: &HaplyServiceEmulator,
+) -> tokio_tungstenite::tungstenite::WebSocket<
+    tokio_tungstenite::tungstenite::stream::MaybeTlsStream<std::net::TcpStream>,
+> {
+    let (mut ws, _) = tokio_tungstenite::tungstenite::connect(emu.url()).unwrap();
+    let inventory = ws.read().unwrap();
+    assert!(inventory.is_text());
+    ws
+}
+
+#[test]
+fn a_huge_force_is_clamped_so_later_clients_still_get_finite_states() {
+    let (emu, clock) = start();
+    let mut ws = raw_client(&emu);
+    let huge = r#"{"inverse3":[{"device_id":"04AA","commands":{"set_cursor_force":{"vector":{"x":1e308,"y":-1e308,"z":1e308}}}}]}"#;
+    for _ in 0..20 {
+        ws.send(tokio_tungstenite::tungstenite::Message::text(huge))
+            .unwrap();
+        let frame = ws.read().unwrap();
+        let frame = parse_service_frame(frame.to_text().unwrap()).unwrap();
+        let p = frame
+            .device("04AA")
+            .unwrap()
+            .state
+            .as_ref()
+            .unwrap()
+            .cursor_position
+            .unwrap();
+        assert!(
+            p.x.is_finite() && p.y.is_finite() && p.z.is_finite(),
+            "{p:?}"
+        );
+    }
+    let stats = emu.stats();
+    assert_eq!(stats.forces_clamped, 20, "{stats:?}");
+    let c = emu.cursor("04AA").unwrap();
+    let max = HaplyEmulatorConfig::default().max_force;
+    let norm = (c.commanded.x.powi(2) + c.commanded.y.powi(2) + c.commanded.z.powi(2)).sqrt();
+    assert!((norm - max).abs() < 1e-9, "{c:?}");
+    // Direction kept.
+    assert!(c.commanded.x > 0.0 && c.commanded.y < 0.0 && c.commanded.z > 0.0);
+    // Out-of-range numbers are no JSON number at all: counted as malformed, still answered.
+    ws.send(tokio_tungstenite::tungstenite::Message::text(
+        r#"{"inverse3":[{"device_id":"04AA","commands":{"set_cursor_force":{"vector":{"x":1e400,"y":0,"z":0}}}}]}"#,
+    ))
+    .unwrap();
+    ws.read().unwrap();
+    assert_eq!(emu.stats().malformed_received, 1);
+    ws.close(None).unwrap();
+    drop(ws);
+    assert!(emu.wait_until(IDLE, |s| !s.connected));
+
+    // The next client gets a working device.
+    let mut dev = Haply::connect(config_for(&emu), clock.clone()).unwrap();
+    fresh(&dev, &clock);
+    let s = dev.sample().unwrap();
+    assert!(
+        s.pose.translation.vector.iter().all(|v| v.is_finite()),
+        "{s:?}"
+    );
+    assert_eq!(dev.stats().malformed, 0);
+}

@@ -40,6 +40,10 @@ pub struct HaplyEmulatorConfig {
     pub mass_kg: f64,
     /// The simulated cursor's viscous damping, N·s/m. Default 2.0.
     pub damping: f64,
+    /// The emulated device's largest force, N: a longer commanded force is scaled down to it
+    /// (direction kept) and counted in [`EmulatorStats::forces_clamped`]. Default 10.0, above
+    /// the driver's default `max_force` of 5 N.
+    pub max_force: f64,
 }
 
 impl Default for HaplyEmulatorConfig {
@@ -52,6 +56,7 @@ impl Default for HaplyEmulatorConfig {
             rate_hz: 1000.0,
             mass_kg: 0.2,
             damping: 2.0,
+            max_force: 10.0,
         }
     }
 }
@@ -65,6 +70,7 @@ impl HaplyEmulatorConfig {
         check::positive("rate_hz", self.rate_hz)?;
         check::positive("mass_kg", self.mass_kg)?;
         check::non_negative("damping", self.damping)?;
+        check::positive("max_force", self.max_force)?;
         for d in &self.devices {
             check::finite("devices.position", &d.position)?;
         }
@@ -81,6 +87,9 @@ pub struct EmulatedCursor {
     pub velocity: Vec3,
     /// The force applied on the latest tick, N.
     pub force: Vec3,
+    /// The newest force commanded by a client (after clamping), N: what the device would
+    /// render until told otherwise.
+    pub commanded: Vec3,
 }
 
 /// Counters of the emulator.
@@ -100,6 +109,11 @@ pub struct EmulatorStats {
     pub unknown_device: u64,
     /// Messages that carried a `session` part.
     pub session_messages: u64,
+    /// `set_cursor_force` commands longer than `max_force`, applied scaled down to it.
+    pub forces_clamped: u64,
+    /// `set_cursor_force` commands with a non-finite component (refused; the previous
+    /// command stays, and the message counts as malformed too).
+    pub forces_refused: u64,
     /// Whether a client is connected now.
     pub connected: bool,
 }
@@ -272,6 +286,25 @@ impl HaplyServiceEmulator {
     }
 }
 
+impl HaplyServiceEmulator {
+    /// Blocks until `done` holds for the cursor of `device_id`; `false` if nothing changed for
+    /// `idle` (wall time) or there is no such device.
+    pub fn wait_for_cursor(
+        &self,
+        device_id: &str,
+        idle: Duration,
+        mut done: impl FnMut(&EmulatedCursor) -> bool,
+    ) -> bool {
+        tandem_io::wait::wait_until(&self.shared.state, &self.shared.changed, idle, |state| {
+            state
+                .cursors
+                .iter()
+                .find(|(id, _)| id == device_id)
+                .is_some_and(|(_, c)| done(c))
+        })
+    }
+}
+
 impl Drop for HaplyServiceEmulator {
     fn drop(&mut self) {
         let _ = self.control.send(Control::Stop);
@@ -405,6 +438,7 @@ impl Server {
 
     fn on_message(&self, text: &str) {
         let parsed = messages::parse_client_message(text);
+        let max_force = self.config.max_force;
         self.shared.update(|s| {
             s.stats.messages_received += 1;
             let Ok(message) = parsed else {
@@ -422,13 +456,25 @@ impl Server {
                     .cursors
                     .iter()
                     .position(|(id, _)| *id == command.device_id);
-                match index.and_then(|i| s.pending.get_mut(i)) {
-                    Some(pending) if finite(force.vector) => {
-                        *pending = force.vector;
-                        s.stats.forces_applied += 1;
-                    }
-                    Some(_) => s.stats.malformed_received += 1,
-                    None => s.stats.unknown_device += 1,
+                let Some(i) = index else {
+                    s.stats.unknown_device += 1;
+                    continue;
+                };
+                if !finite(force.vector) {
+                    s.stats.malformed_received += 1;
+                    s.stats.forces_refused += 1;
+                    continue;
+                }
+                let (vector, clamped) = clamp(force.vector, max_force);
+                if clamped {
+                    s.stats.forces_clamped += 1;
+                }
+                if let Some(pending) = s.pending.get_mut(i) {
+                    *pending = vector;
+                    s.stats.forces_applied += 1;
+                }
+                if let Some((_, cursor)) = s.cursors.get_mut(i) {
+                    cursor.commanded = vector;
                 }
             }
         });
@@ -499,6 +545,24 @@ impl Server {
 
 fn finite(v: Vec3) -> bool {
     v.x.is_finite() && v.y.is_finite() && v.z.is_finite()
+}
+
+/// `v` scaled down to at most `max` long, direction kept; whether it was. A 1e308 N command
+/// would otherwise overflow the cursor's state to infinity and every later frame with it.
+fn clamp(v: Vec3, max: f64) -> (Vec3, bool) {
+    // Scaled by the largest component first, so that squaring cannot overflow.
+    let m = v.x.abs().max(v.y.abs()).max(v.z.abs());
+    if m == 0.0 {
+        return (v, false);
+    }
+    let (x, y, z) = (v.x / m, v.y / m, v.z / m);
+    let unit_norm = (x * x + y * y + z * z).sqrt();
+    if unit_norm <= max / m {
+        (v, false)
+    } else {
+        let k = max / unit_norm;
+        (Vec3::new(x * k, y * k, z * k), true)
+    }
 }
 
 /// An error of [`HaplyServiceEmulator`].

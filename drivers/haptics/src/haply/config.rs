@@ -102,6 +102,11 @@ pub struct HaplyConfig {
     pub connect_timeout: f64,
     /// The session profile name sent on the first message. Default `"tandem"`.
     pub profile_name: String,
+    /// Without a new `set_force` for this long on the injected clock the I/O thread sends a
+    /// zero force (and counts it in [`HaplyStats::force_timeouts`](super::HaplyStats)) until
+    /// the next one, so a stalled controller leaves no force on the handle
+    /// (`docs/protocols/haptics.md` §4.6, "Force freshness"), s. Default 0.05; in [0.001, 1].
+    pub command_timeout: f64,
 }
 
 impl Default for HaplyConfig {
@@ -119,6 +124,7 @@ impl Default for HaplyConfig {
             disconnect_after: 0.1,
             connect_timeout: 2.0,
             profile_name: "tandem".to_string(),
+            command_timeout: 0.05,
         }
     }
 }
@@ -214,6 +220,7 @@ impl HaplyConfig {
             ));
         }
         config::positive("connect_timeout", self.connect_timeout)?;
+        config::in_range("command_timeout", self.command_timeout, 0.001, 1.0)?;
         Ok(())
     }
 
@@ -238,6 +245,11 @@ impl HaplyConfig {
     /// `connect_timeout` as a duration.
     pub fn connect_timeout(&self) -> Duration {
         secs(self.connect_timeout)
+    }
+
+    /// `command_timeout` as a duration.
+    pub fn command_timeout(&self) -> Duration {
+        secs(self.command_timeout)
     }
 
     /// What `info()` reports for this configuration.

@@ -35,6 +35,11 @@ pub struct HaplyStats {
     pub missing_device: u64,
     /// `set_cursor_force` messages sent.
     pub commands_sent: u64,
+    /// Times `command_timeout` passed on the injected clock without a `set_force`; the force
+    /// sent is zero from then until the next `set_force`.
+    pub force_timeouts: u64,
+    /// Whether the force is held at zero now for want of a fresh `set_force`.
+    pub force_expired: bool,
     /// The stamp of the newest state, on the injected clock.
     pub latest_stamp: Option<MonoTime>,
     /// Whether the WebSocket is open now.
@@ -47,6 +52,8 @@ struct LinkState {
     latest: Option<HapticSample>,
     /// The force to send each tick, N, service frame.
     force_device: Vec3,
+    /// When `set_force` last stored a force, on the injected clock.
+    force_set_at: Option<MonoTime>,
     ended: Option<LinkEnd>,
 }
 
@@ -180,6 +187,7 @@ impl<C: Clock + 'static> Haply<C> {
                 stats: HaplyStats::default(),
                 latest: None,
                 force_device: Vec3::ZERO,
+                force_set_at: None,
                 ended: None,
             }),
             changed: Condvar::new(),
@@ -208,6 +216,8 @@ impl<C: Clock + 'static> Haply<C> {
         self.shared.update(|s| {
             s.latest = None;
             s.force_device = Vec3::ZERO;
+            s.force_set_at = None;
+            s.stats.force_expired = false;
             s.ended = None;
         });
         self.shutdown = Arc::new(Notify::new());
@@ -323,7 +333,11 @@ impl<C: Clock + 'static> HapticDevice for Haply<C> {
     fn set_force(&mut self, force: Vector3<f64>) -> Result<(), HaplyError> {
         check_force(&force, self.config.max_force)?;
         let f = self.converter.axes.to_device(force);
-        self.shared.state.lock().force_device = Vec3::new(f.x, f.y, f.z);
+        let now = self.clock.now();
+        let mut state = self.shared.state.lock();
+        state.force_device = Vec3::new(f.x, f.y, f.z);
+        state.force_set_at = Some(now);
+        state.stats.force_expired = false;
         Ok(())
     }
 
@@ -376,6 +390,10 @@ fn spawn_link<C: Clock + 'static>(
         }
     }
 }
+
+/// How long the goodbye (a zero force, the close) may take when the driver stops, wall time:
+/// a service that stopped reading cannot hold the drop up.
+const GOODBYE_TIMEOUT: Duration = Duration::from_millis(500);
 
 type Ws =
     tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
@@ -439,7 +457,13 @@ impl<C: Clock> Link<C> {
             Ok(()) => loop {
                 let message = tokio::select! {
                     _ = self.shutdown.notified() => {
-                        let _ = ws.close(None).await;
+                        // The service renders the newest command until told otherwise:
+                        // leave it a zero force (best effort, bounded) before closing.
+                        let goodbye = ClientMessage::cursor_force(&device_id, Vec3::ZERO, None);
+                        if let Ok(text) = messages::to_json(&goodbye) {
+                            let _ = tokio::time::timeout(GOODBYE_TIMEOUT, ws.send(Message::text(text))).await;
+                        }
+                        let _ = tokio::time::timeout(GOODBYE_TIMEOUT, ws.close(None)).await;
                         break LinkEnd::Stopped;
                     }
                     m = ws.next() => m,
@@ -570,6 +594,25 @@ impl<C: Clock> Link<C> {
         });
     }
 
+    /// The force to send now: the newest one while `set_force` keeps renewing it within
+    /// `command_timeout` on the injected clock, else zero (`docs/protocols/haptics.md` §4.6,
+    /// "Force freshness"). The check runs here, on the I/O thread, so a stalled controller
+    /// thread cannot keep a force on the handle.
+    fn fresh_force(&self) -> Vec3 {
+        let now = self.clock.now();
+        let timeout = self.config.command_timeout();
+        let mut state = self.shared.state.lock();
+        let stale = state
+            .force_set_at
+            .is_some_and(|t| now.saturating_duration_since(t) > timeout);
+        if stale && !state.stats.force_expired {
+            state.force_device = Vec3::ZERO;
+            state.stats.force_timeouts += 1;
+            state.stats.force_expired = true;
+        }
+        state.force_device
+    }
+
     /// Sends `set_cursor_force` with the newest force: one reply per frame is the tick.
     async fn reply(
         &self,
@@ -577,7 +620,7 @@ impl<C: Clock> Link<C> {
         device_id: &str,
         profile: Option<&str>,
     ) -> Result<(), LinkEnd> {
-        let force = self.shared.state.lock().force_device;
+        let force = self.fresh_force();
         let message = ClientMessage::cursor_force(device_id, force, profile);
         let text = messages::to_json(&message).map_err(|_| LinkEnd::Failed)?;
         ws.send(Message::text(text))
