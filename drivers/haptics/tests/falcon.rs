@@ -551,7 +551,9 @@ fn buttons_reach_the_sample() {
 
 #[test]
 fn forces_move_the_tip_the_right_way() {
-    let mut rig = rig("forces");
+    // Each force is held for 800 steps of 1 ms without renewal: longer than the default
+    // command_timeout.
+    let mut rig = rig_with("forces", |c| c.command_timeout = 1.0);
     // No force before homing: the kinematics would be wrong.
     rig.falcon.set_force(Vector3::new(3.0, 0.0, 0.0)).unwrap();
     rig.step();
@@ -743,4 +745,63 @@ fn spawned_driver_samples_and_stops() {
     clock.advance(Duration::from_millis(101));
     assert_eq!(handle.sample().unwrap_err().kind(), ErrorKind::Disconnected);
     drop(handle);
+}
+
+// ---------------------------------------------------------------- force freshness
+
+#[test]
+fn a_force_not_renewed_within_command_timeout_is_zeroed_and_a_fresh_one_resumes() {
+    let mut rig = rig("freshness");
+    rig.home();
+    assert_eq!(rig.falcon.session().config().command_timeout, 0.05);
+    rig.falcon.set_force(Vector3::new(3.0, 0.0, 0.0)).unwrap();
+    // 50 ms of packets without a new set_force: still fresh.
+    rig.steps(50);
+    assert_ne!(rig.emulator.state().motor, [0, 0, 0]);
+    assert_eq!(rig.falcon.stats().force_timeouts, 0);
+    // One more millisecond: the packet carries zero motor commands.
+    rig.step();
+    assert_eq!(rig.emulator.state().motor, [0, 0, 0]);
+    assert_eq!(rig.falcon.stats().force_timeouts, 1);
+    assert!(rig.falcon.session().force_expired());
+    assert_eq!(rig.falcon.session().force(), Vector3::zeros());
+    rig.steps(10);
+    assert_eq!(rig.falcon.stats().force_timeouts, 1);
+    // A fresh force resumes.
+    rig.falcon.set_force(Vector3::new(3.0, 0.0, 0.0)).unwrap();
+    rig.step();
+    assert_ne!(rig.emulator.state().motor, [0, 0, 0]);
+    assert!(!rig.falcon.session().force_expired());
+}
+
+#[test]
+fn the_io_thread_zeroes_a_stale_force_and_leaves_zero_when_dropped() {
+    let rig = rig_with("thread-freshness", |c| c.require_homing = false);
+    let Rig {
+        emulator,
+        falcon,
+        clock,
+    } = rig;
+    let mut handle = falcon.spawn().unwrap();
+    handle.set_force(Vector3::new(2.0, 0.0, 0.0)).unwrap();
+    assert!(emulator.wait_until(FAILSAFE, |s| s.motor != [0, 0, 0]));
+    // The controller stalls: nobody calls set_force, the thread sees the clock pass.
+    clock.advance(Duration::from_millis(51));
+    assert!(emulator.wait_until(FAILSAFE, |s| s.motor == [0, 0, 0]));
+    assert_eq!(handle.stats().force_timeouts, 1);
+    assert!(handle.with(|s| s.force_expired()));
+    handle.set_force(Vector3::new(2.0, 0.0, 0.0)).unwrap();
+    assert!(emulator.wait_until(FAILSAFE, |s| s.motor != [0, 0, 0]));
+    drop(handle);
+    assert!(emulator.wait_until(FAILSAFE, |s| s.motor == [0, 0, 0]));
+}
+
+#[test]
+fn command_timeout_is_a_checked_key() {
+    let mut c = FalconConfig::default();
+    c.validate().unwrap();
+    for bad in [0.0, -1.0, 1.5, f64::NAN] {
+        c.command_timeout = bad;
+        assert_eq!(c.validate().unwrap_err().key, "command_timeout", "{bad}");
+    }
 }

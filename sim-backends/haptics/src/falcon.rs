@@ -20,7 +20,7 @@ use std::thread::JoinHandle;
 
 use core::time::Duration;
 
-use parking_lot::Mutex;
+use parking_lot::{Condvar, Mutex};
 use serialport::{SerialPort, TTYPort};
 use tandem_hal::Vector3;
 
@@ -285,7 +285,7 @@ impl Device {
 /// cable does.
 pub struct FalconEmulator {
     path: String,
-    device: Arc<Mutex<Device>>,
+    device: Arc<Shared>,
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
 }
@@ -310,7 +310,10 @@ impl FalconEmulator {
             serialport::Error::new(serialport::ErrorKind::NoDevice, "pty has no name")
         })?;
         master.set_timeout(POLL)?;
-        let device = Arc::new(Mutex::new(Device::new(config)));
+        let device = Arc::new(Shared {
+            device: Mutex::new(Device::new(config)),
+            changed: Condvar::new(),
+        });
         let stop = Arc::new(AtomicBool::new(false));
         let thread = {
             let device = Arc::clone(&device);
@@ -335,27 +338,35 @@ impl FalconEmulator {
 
     /// A snapshot of the device.
     pub fn state(&self) -> EmulatorState {
-        self.device.lock().state()
+        self.device.device.lock().state()
+    }
+
+    /// Blocks until `done` holds for the device's state (checked after every batch of bytes
+    /// it handles); `false` if nothing changed for `idle` (wall time).
+    pub fn wait_until(&self, idle: Duration, mut done: impl FnMut(&EmulatorState) -> bool) -> bool {
+        tandem_io::wait::wait_until(&self.device.device, &self.device.changed, idle, |d| {
+            done(&d.state())
+        })
     }
 
     /// Presses these grip buttons (and releases the others).
     pub fn set_buttons(&self, buttons: GripButtons) {
-        self.device.lock().buttons = buttons;
+        self.device.device.lock().buttons = buttons;
     }
 
     /// Moves the hand's anchor (device frame, m).
     pub fn set_anchor(&self, anchor: Vector3<f64>) {
-        self.device.lock().config.anchor = anchor;
+        self.device.device.lock().config.anchor = anchor;
     }
 
     /// Stops answering (the device hangs) without closing the terminal.
     pub fn set_silent(&self, silent: bool) {
-        self.device.lock().silent = silent;
+        self.device.device.lock().silent = silent;
     }
 
     /// Sends these bytes before the next answer (garbage, for resynchronisation tests).
     pub fn inject(&self, bytes: &[u8]) {
-        self.device.lock().inject.extend_from_slice(bytes);
+        self.device.device.lock().inject.extend_from_slice(bytes);
     }
 
     /// Closes the terminal: the driver's next read fails.
@@ -377,7 +388,13 @@ impl Drop for FalconEmulator {
     }
 }
 
-fn serve(master: &mut TTYPort, slave: TTYPort, device: &Mutex<Device>, stop: &AtomicBool) {
+/// The device and the signal of its changes.
+struct Shared {
+    device: Mutex<Device>,
+    changed: Condvar,
+}
+
+fn serve(master: &mut TTYPort, slave: TTYPort, shared: &Shared, stop: &AtomicBool) {
     let mut buf = [0u8; 512];
     let mut out = Vec::with_capacity(512);
     while !stop.load(Ordering::Acquire) {
@@ -391,11 +408,12 @@ fn serve(master: &mut TTYPort, slave: TTYPort, device: &Mutex<Device>, stop: &At
         };
         out.clear();
         {
-            let mut device = device.lock();
+            let mut device = shared.device.lock();
             for b in buf.get(..n).unwrap_or(&[]) {
                 device.on_byte(*b, &mut out);
             }
         }
+        shared.changed.notify_all();
         if !out.is_empty() && master.write_all(&out).is_err() {
             break;
         }

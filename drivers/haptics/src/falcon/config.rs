@@ -57,6 +57,11 @@ pub struct FalconConfig {
     /// The cut-off of the first-order filter on the finite-difference velocity, Hz
     /// (default 100).
     pub velocity_cutoff_hz: f64,
+    /// Without a new `set_force` for this long on the injected clock the next packets carry
+    /// zero motor commands (counted in [`FalconStats::force_timeouts`](super::FalconStats))
+    /// until the next `set_force` (`docs/protocols/haptics.md` §4.6, "Force freshness"), s
+    /// (default 0.05; in [0.001, 1]).
+    pub command_timeout: f64,
 }
 
 impl Default for FalconConfig {
@@ -78,6 +83,7 @@ impl Default for FalconConfig {
             require_homing: true,
             status_leds: true,
             velocity_cutoff_hz: 100.0,
+            command_timeout: 0.05,
         }
     }
 }
@@ -135,6 +141,7 @@ impl FalconConfig {
             ));
         }
         in_range("velocity_cutoff_hz", self.velocity_cutoff_hz, 0.1, 10_000.0)?;
+        in_range("command_timeout", self.command_timeout, 0.001, 1.0)?;
         Ok(())
     }
 
@@ -161,6 +168,10 @@ impl FalconConfig {
 
     pub(crate) fn resend(&self) -> Duration {
         seconds(self.resend_after)
+    }
+
+    pub(crate) fn command_timeout(&self) -> Duration {
+        seconds(self.command_timeout)
     }
 
     pub(crate) fn reply(&self) -> Duration {

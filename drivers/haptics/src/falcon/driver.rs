@@ -500,7 +500,7 @@ impl<C: Clock> HapticDevice for Falcon<C> {
     }
 
     fn set_force(&mut self, force: Vector3<f64>) -> Result<(), FalconError> {
-        self.session.set_force(force)
+        self.session.set_force(force, self.clock.now())
     }
 
     fn info(&self) -> HapticInfo {
@@ -555,6 +555,8 @@ fn io_loop<C: Clock>(
     wait: Duration,
 ) {
     while !stop.is_stopped() {
+        // next_packet also expires a force the handle stopped renewing, on this thread, so a
+        // stalled controller leaves zero motor commands.
         let packet = shared.lock().next_packet(clock.now());
         match link.send(&packet, wait) {
             Ok(true) => {}
@@ -580,6 +582,13 @@ fn io_loop<C: Clock>(
             }
         }
     }
+    // The Falcon holds its last motor commands: leave it zero ones (best effort).
+    let packet = {
+        let mut session = shared.lock();
+        session.clear_force();
+        session.next_packet(clock.now())
+    };
+    let _ = link.send(&packet, wait);
 }
 
 /// A [`Falcon`] on its own I/O thread; the thread stops when the handle is dropped.
@@ -624,7 +633,8 @@ impl<C: Clock + 'static> HapticDevice for FalconHandle<C> {
     }
 
     fn set_force(&mut self, force: Vector3<f64>) -> Result<(), FalconError> {
-        self.with(|s| s.set_force(force))
+        let now = self.worker.shared().clock.now();
+        self.with(|s| s.set_force(force, now))
     }
 
     fn info(&self) -> HapticInfo {

@@ -35,6 +35,9 @@ pub struct FalconStats {
     pub skipped_bytes: u64,
     /// Packets whose encoder angles had no kinematic solution.
     pub kinematics_errors: u64,
+    /// Times `command_timeout` passed on the injected clock without a `set_force`; the motor
+    /// commands are zero from then until the next `set_force`.
+    pub force_timeouts: u64,
 }
 
 /// The protocol state of one Falcon.
@@ -54,6 +57,10 @@ pub struct Session {
     velocity: Vector3<f64>,
     /// The force to render, `mo`, N.
     force: Vector3<f64>,
+    /// When `set_force` last stored a force.
+    force_at: Option<MonoTime>,
+    /// Whether the force was zeroed for want of a fresh `set_force`.
+    force_expired: bool,
     leds: Leds,
     homing: bool,
     link_lost: Option<std::io::ErrorKind>,
@@ -79,6 +86,8 @@ impl Session {
             position: None,
             velocity: Vector3::zeros(),
             force: Vector3::zeros(),
+            force_at: None,
+            force_expired: false,
             leds: Leds::OFF,
             homing: config.home_on_start,
             link_lost: None,
@@ -122,9 +131,33 @@ impl Session {
         self.position
     }
 
-    /// The force queued, `mo`, N.
+    /// The force queued, `mo`, N (zero once it expired, see [`force_expired`](Self::force_expired)).
     pub fn force(&self) -> Vector3<f64> {
         self.force
+    }
+
+    /// Whether the force is held at zero because no `set_force` came for `command_timeout`.
+    pub fn force_expired(&self) -> bool {
+        self.force_expired
+    }
+
+    /// Zeroes the force when no `set_force` came for `command_timeout` before `now`
+    /// (`docs/protocols/haptics.md` §4.6, "Force freshness"). The device holds its last motor
+    /// commands, so a stalled caller must not leave a force on the grip.
+    pub fn expire_force(&mut self, now: MonoTime) {
+        let stale = self
+            .force_at
+            .is_some_and(|t| now.saturating_duration_since(t) > self.config.command_timeout());
+        if stale && !self.force_expired {
+            self.force = Vector3::zeros();
+            self.force_expired = true;
+            self.stats.force_timeouts += 1;
+        }
+    }
+
+    /// Drops the queued force at once (a goodbye before the port is let go).
+    pub fn clear_force(&mut self) {
+        self.force = Vector3::zeros();
     }
 
     /// Sets the LEDs (shown when `status_leds` is off).
@@ -198,8 +231,10 @@ impl Session {
         }
     }
 
-    /// The next packet to send at `now`; marks it sent.
+    /// The next packet to send at `now` (zero motor commands once the force expired); marks
+    /// it sent.
     pub fn next_packet(&mut self, now: MonoTime) -> [u8; super::codec::PACKET_SIZE] {
+        self.expire_force(now);
         if self.awaiting {
             self.stats.resent += 1;
         }
@@ -252,14 +287,17 @@ impl Session {
         self.last_rx = Some(now);
     }
 
-    /// Queues the force to render at the tip, `mo`, N.
+    /// Queues the force to render at the tip, `mo`, N, set at `now`: it is rendered until
+    /// `command_timeout` after `now` unless renewed.
     ///
     /// # Errors
     /// [`FalconError::Command`]: `LimitExceeded` beyond `max_force`, `Rejected` when not
     /// finite; the previous force stays.
-    pub fn set_force(&mut self, force: Vector3<f64>) -> Result<(), FalconError> {
+    pub fn set_force(&mut self, force: Vector3<f64>, now: MonoTime) -> Result<(), FalconError> {
         check_force(&force, self.config.max_force)?;
         self.force = force;
+        self.force_at = Some(now);
+        self.force_expired = false;
         Ok(())
     }
 
