@@ -667,7 +667,7 @@ fn reconnect_opens_a_new_link_and_forgets_the_old_one() {
     omni.set_force(Vector3::new(0.0, 0.0, 0.2)).unwrap();
     assert!(mock.wait_until(IDLE, |r| r.forces.len() > forces_before));
     // Sent in order on one socket: a stale 0.7 N would come before the 0.2 N.
-    for recorded in &mock.record().forces[forces_before..] {
+    for recorded in mock.record().forces.iter().skip(forces_before) {
         assert!((recorded.force.norm() - 0.2).abs() < 1e-9, "{recorded:?}");
     }
 
@@ -726,4 +726,120 @@ fn the_driver_passes_the_hal_contract() {
         mock.wait_until(IDLE, |r| r.last_force() == Some(Vector3::zeros())
             && r.forces.len() >= 2)
     );
+}
+
+// --- Force freshness, a flood, the mock's bounds ------------------------------------------
+
+#[test]
+fn a_force_not_renewed_within_command_timeout_is_followed_by_one_zero_and_a_fresh_one_resumes() {
+    let rig = rig();
+    rig.step(Duration::ZERO);
+    let mut omni = rig.omni;
+    assert_eq!(rig.config.command_timeout, 0.05);
+    omni.set_force(Vector3::new(1.0, 0.0, 0.0)).unwrap();
+    assert!(rig.mock.wait_until(IDLE, |r| r.forces.len() == 1));
+    // Exactly the timeout is still fresh.
+    rig.clock.advance(Duration::from_millis(50));
+    assert_eq!(omni.stats().force_timeouts, 0);
+    // Past it, with nobody calling the driver, its I/O thread publishes a zero force.
+    rig.clock.advance(Duration::from_millis(1));
+    assert!(rig.mock.wait_until(IDLE, |r| r.forces.len() == 2));
+    assert_eq!(rig.mock.last_force(), Some(Vector3::zeros()));
+    assert!(omni.wait_until(IDLE, |s| s.force_timeouts == 1));
+    assert!(omni.stats().force_expired);
+    // A fresh force resumes (once the force period allows).
+    rig.clock.advance(STEP);
+    omni.set_force(Vector3::new(1.0, 0.0, 0.0)).unwrap();
+    assert!(rig.mock.wait_until(IDLE, |r| r.forces.len() == 3));
+    let record = rig.mock.record();
+    let forces: Vec<_> = record.forces.iter().map(|f| f.force).collect();
+    let sent = Vector3::new(0.0, -1.0, 0.0);
+    assert!((forces[0] - sent).norm() < 1e-12, "{forces:?}");
+    assert_eq!(forces[1], Vector3::zeros(), "{forces:?}");
+    assert!((forces[2] - sent).norm() < 1e-12, "{forces:?}");
+    let stats = omni.stats();
+    assert!(!stats.force_expired);
+    assert_eq!(
+        (stats.force_timeouts, stats.forces_sent),
+        (1, 3),
+        "{stats:?}"
+    );
+}
+
+#[test]
+fn a_flood_of_frames_is_read_in_bounded_turns_and_the_force_still_goes_out() {
+    let rig = rig();
+    rig.step(Duration::ZERO);
+    let mut omni = rig.omni;
+    for _ in 0..5000 {
+        rig.mock.send_raw("flood");
+    }
+    omni.set_force(Vector3::new(0.0, 0.0, 1.0)).unwrap();
+    assert!(rig.mock.wait_until(IDLE, |r| !r.forces.is_empty()));
+    assert!(omni.wait_until(IDLE, |s| s.malformed >= 5000));
+    let stats = omni.stats();
+    assert!(stats.read_budget_spent >= 1, "{stats:?}");
+    assert!(stats.connected);
+}
+
+#[test]
+fn command_timeout_is_a_checked_key() {
+    for (bad, ok) in [(0.0, false), (1.5, false), (-0.1, false), (0.2, true)] {
+        let mut c = RosbridgeOmniConfig::default();
+        c.command_timeout = bad;
+        match c.validate() {
+            Ok(()) => assert!(ok, "{bad}"),
+            Err(e) => assert!(!ok && e.key == "command_timeout", "{bad}: {e}"),
+        }
+    }
+}
+
+#[test]
+fn the_mock_keeps_a_bounded_history() {
+    let mock_config = MockRosbridgeConfig {
+        history: 3,
+        ..MockRosbridgeConfig::default()
+    };
+    let rig = rig_with(mock_config, |c| c.force_rate_hz = 1000.0);
+    let mut omni = rig.omni;
+    for i in 1..=10u32 {
+        rig.clock.advance(STEP);
+        omni.set_force(Vector3::new(0.0, 0.0, f64::from(i) * 0.1))
+            .unwrap();
+        assert!(
+            rig.mock
+                .wait_until(IDLE, |r| r.forces_received == u64::from(i))
+        );
+    }
+    let record = rig.mock.record();
+    assert_eq!(record.forces.len(), 3);
+    let z: Vec<_> = record.forces.iter().map(|f| f.force.z).collect();
+    assert!(
+        (z[2] - 1.0).abs() < 1e-12 && (z[0] - 0.8).abs() < 1e-12,
+        "{z:?}"
+    );
+}
+
+#[test]
+fn the_mock_refuses_connections_beyond_its_limit() {
+    let mock_config = MockRosbridgeConfig {
+        max_connections: 1,
+        ..MockRosbridgeConfig::default()
+    };
+    let rig = rig_with(mock_config, |_| {});
+    // A second client is closed at once: its connect fails or its link ends.
+    let second = RosbridgeOmni::connect(&rig.config, rig.clock.clone());
+    assert!(rig.mock.wait_until(IDLE, |r| r.refused_connections == 1));
+    if let Ok(second) = second {
+        assert!(second.wait_until(IDLE, |s| !s.connected));
+    }
+    let record = rig.mock.record();
+    assert_eq!((record.connections, record.open_connections), (1, 1));
+    // The first keeps working.
+    rig.step(STEP);
+    drop(rig.omni);
+    assert!(rig.mock.wait_until(IDLE, |r| r.open_connections == 0));
+    let third = RosbridgeOmni::connect(&rig.config, rig.clock.clone()).unwrap();
+    assert!(rig.mock.wait_until(IDLE, |r| r.open_connections == 1));
+    drop(third);
 }

@@ -15,7 +15,7 @@
 
 use core::net::SocketAddr;
 use core::time::Duration;
-use std::collections::HashSet;
+use std::collections::{HashSet, VecDeque};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
@@ -49,6 +49,12 @@ pub struct MockRosbridgeConfig {
     /// Publish on a real-time interval instead of on [`MockRosbridge::publish_due`]
     /// (default false).
     pub auto_publish: bool,
+    /// How many entries each history of [`MockRecord`] keeps, the newest (default
+    /// [`MAX_RECORDED_FORCES`]; at least 1): a long run does not grow without bound.
+    pub history: usize,
+    /// The most connections open at once (default 8); one beyond is closed at once and
+    /// counted in [`MockRecord::refused_connections`].
+    pub max_connections: u64,
 }
 
 impl Default for MockRosbridgeConfig {
@@ -60,6 +66,8 @@ impl Default for MockRosbridgeConfig {
             frame_id: "/map".to_string(),
             rate_hz: 100.0,
             auto_publish: false,
+            history: MAX_RECORDED_FORCES,
+            max_connections: 8,
         }
     }
 }
@@ -125,16 +133,20 @@ pub struct MockRecord {
     pub connections: u64,
     /// Connections open now.
     pub open_connections: u64,
-    /// `(topic, type)` of every `advertise`, in order.
-    pub advertised: Vec<(String, String)>,
-    /// Topics unadvertised, in order.
-    pub unadvertised: Vec<String>,
-    /// Every `subscribe`, in order.
-    pub subscriptions: Vec<MockSubscription>,
-    /// Topics unsubscribed, in order.
-    pub unsubscribed: Vec<String>,
-    /// Every force published on an advertised topic, in order.
-    pub forces: Vec<RecordedForce>,
+    /// Connections closed at once because `max_connections` were open.
+    pub refused_connections: u64,
+    /// `(topic, type)` of the newest `advertise`s (at most `history`), in order.
+    pub advertised: VecDeque<(String, String)>,
+    /// The newest topics unadvertised (at most `history`), in order.
+    pub unadvertised: VecDeque<String>,
+    /// The newest `subscribe`s (at most `history`), in order.
+    pub subscriptions: VecDeque<MockSubscription>,
+    /// The newest topics unsubscribed (at most `history`), in order.
+    pub unsubscribed: VecDeque<String>,
+    /// The newest forces published on an advertised topic (at most `history`), in order.
+    pub forces: VecDeque<RecordedForce>,
+    /// Forces received in all (also those the history no longer holds).
+    pub forces_received: u64,
     /// `publish`es on topics the client had not advertised (answered with an error status).
     pub unadvertised_publishes: u64,
     /// Client frames that are not rosbridge ops, or a `publish` whose message is not an
@@ -156,12 +168,20 @@ impl MockRecord {
 
     /// The newest force recorded, N.
     pub fn last_force(&self) -> Option<Vector3<f64>> {
-        self.forces.last().map(|f| f.force)
+        self.forces.back().map(|f| f.force)
     }
 }
 
-/// The most forces [`MockRecord::forces`] holds (a minute at 1 kHz); older ones are dropped.
+/// The default of [`MockRosbridgeConfig::history`]: a minute of forces at 1 kHz.
 pub const MAX_RECORDED_FORCES: usize = 60_000;
+
+/// Appends `item` to a history of at most `cap` entries, dropping the oldest.
+fn push_ring<T>(ring: &mut VecDeque<T>, item: T, cap: usize) {
+    while ring.len() >= cap.max(1) {
+        ring.pop_front();
+    }
+    ring.push_back(item);
+}
 
 /// An error starting the mock.
 #[derive(Debug, thiserror::Error)]
@@ -457,6 +477,19 @@ async fn serve<C: Clock + 'static>(shared: Arc<MockShared<C>>, listener: std::ne
         tokio::select! {
             accepted = listener.accept() => {
                 if let Ok((stream, _peer)) = accepted {
+                    let full = {
+                        let mut record = shared.record.lock();
+                        let full = record.open_connections >= shared.config.max_connections;
+                        if full {
+                            record.refused_connections += 1;
+                        }
+                        full
+                    };
+                    if full {
+                        shared.changed.notify_all();
+                        drop(stream);
+                        continue;
+                    }
                     let (tx, rx) = mpsc::unbounded_channel();
                     shared.clients.lock().push(tx);
                     note(&shared, |r| {
@@ -527,17 +560,20 @@ fn handle_client<C: Clock>(
     advertised: &mut HashSet<String>,
 ) -> Option<String> {
     let now = shared.clock.now();
+    let cap = shared.config.history;
     match protocol::decode(text) {
         Ok(Op::Advertise {
             topic, msg_type, ..
         }) => {
             advertised.insert(topic.clone());
-            note(shared, |r| r.advertised.push((topic, msg_type)));
+            note(shared, |r| {
+                push_ring(&mut r.advertised, (topic, msg_type), cap)
+            });
             None
         }
         Ok(Op::Unadvertise { topic, .. }) => {
             advertised.remove(&topic);
-            note(shared, |r| r.unadvertised.push(topic));
+            note(shared, |r| push_ring(&mut r.unadvertised, topic, cap));
             None
         }
         Ok(Op::Subscribe {
@@ -550,19 +586,20 @@ fn handle_client<C: Clock>(
         }) => {
             subscribed.insert(topic.clone());
             note(shared, |r| {
-                r.subscriptions.push(MockSubscription {
+                let subscription = MockSubscription {
                     id,
                     topic,
                     msg_type,
                     throttle_rate,
                     queue_length,
-                });
+                };
+                push_ring(&mut r.subscriptions, subscription, cap);
             });
             None
         }
         Ok(Op::Unsubscribe { topic, .. }) => {
             subscribed.remove(&topic);
-            note(shared, |r| r.unsubscribed.push(topic));
+            note(shared, |r| push_ring(&mut r.unsubscribed, topic, cap));
             None
         }
         Ok(Op::Publish { topic, msg, .. }) => {
@@ -577,15 +614,13 @@ fn handle_client<C: Clock>(
             }
             match protocol::decode_msg::<OmniFeedback>(&topic, "OmniFeedback", msg) {
                 Ok(feedback) => note(shared, |r| {
-                    // A long run keeps the newest half of the cap, not every force it ever saw.
-                    if r.forces.len() >= MAX_RECORDED_FORCES {
-                        r.forces.drain(..MAX_RECORDED_FORCES / 2);
-                    }
-                    r.forces.push(RecordedForce {
+                    let force = RecordedForce {
                         at: now,
                         force: feedback.force.to_na(),
                         position: feedback.position.to_na(),
-                    });
+                    };
+                    push_ring(&mut r.forces, force, cap);
+                    r.forces_received += 1;
                 }),
                 Err(_) => note(shared, |r| r.malformed += 1),
             }

@@ -131,6 +131,12 @@ pub struct RosbridgeOmniConfig {
     /// Half extents of the reachable box in `mo`, m (default `[0.08, 0.08, 0.06]`, as the
     /// simulated Omni; the datasheet box is 160 W x 120 H x 70 D mm).
     pub workspace_half_extents: [f64; 3],
+    /// Without a new `set_force` for this long on the injected clock the I/O thread publishes
+    /// one zero force (the ROS node holds the last force forever) and sends nothing else until
+    /// the next `set_force`, counted in
+    /// [`RosbridgeStats::force_timeouts`](super::RosbridgeStats::force_timeouts)
+    /// (`docs/protocols/haptics.md` §4.6, "Force freshness"), s (default 0.05; in [0.001, 1]).
+    pub command_timeout: f64,
 }
 
 impl Default for RosbridgeOmniConfig {
@@ -155,6 +161,7 @@ impl Default for RosbridgeOmniConfig {
             disconnect_after: 1.0,
             connect_timeout: 5.0,
             workspace_half_extents: [0.08, 0.08, 0.06],
+            command_timeout: 0.05,
         }
     }
 }
@@ -233,6 +240,7 @@ impl RosbridgeOmniConfig {
                 "must be positive",
             ));
         }
+        in_range("command_timeout", self.command_timeout, 0.001, 1.0)?;
         Ok(())
     }
 
@@ -251,6 +259,10 @@ impl RosbridgeOmniConfig {
 
     pub(crate) fn connect_timeout(&self) -> Duration {
         secs(self.connect_timeout)
+    }
+
+    pub(crate) fn command_timeout(&self) -> Duration {
+        secs(self.command_timeout)
     }
 
     pub(crate) fn force_period(&self) -> Duration {

@@ -27,14 +27,29 @@ pub const MODEL: &str = "Phantom Omni / Geomagic Touch (rosbridge)";
 /// driver is dropped, so that a server that stopped reading cannot hold the drop up.
 const CLOSING_TIMEOUT: Duration = Duration::from_secs(1);
 
+/// At most this many frames are read in a row before the I/O task sends the force that is
+/// due and checks its freshness, so a flood of incoming frames cannot starve the force stream.
+pub const FRAMES_PER_TURN: u32 = 64;
+
 /// The newest force not yet sent, in the ROS frame, and when the last one went out.
 #[derive(Debug, Default)]
 struct ForceSlot {
     pending: Option<Vector3<f64>>,
     last_sent: Option<MonoTime>,
+    /// When `set_force` last queued a force.
+    set_at: Option<MonoTime>,
+    /// Whether the zero force of an expiry is owed or sent (until the next `set_force`).
+    expired: bool,
 }
 
 impl ForceSlot {
+    /// Whether `set_force` has not renewed the force within `timeout` before `now`
+    /// (`docs/protocols/haptics.md` §4.6, "Force freshness").
+    fn stale(&self, now: MonoTime, timeout: Duration) -> bool {
+        self.set_at
+            .is_some_and(|t| now.saturating_duration_since(t) > timeout)
+    }
+
     fn due(&self, now: MonoTime, period: Duration) -> bool {
         self.pending.is_some()
             && self
@@ -50,6 +65,7 @@ struct Shared<C> {
     changed: Condvar,
     force: Mutex<ForceSlot>,
     force_period: Duration,
+    command_timeout: Duration,
     /// Wakes the I/O task: a force is due, or the driver is stopping.
     wake: Notify,
     stop: AtomicBool,
@@ -100,6 +116,7 @@ impl<C: Clock + 'static> RosbridgeOmni<C> {
             changed: Condvar::new(),
             force: Mutex::new(ForceSlot::default()),
             force_period: config.force_period(),
+            command_timeout: config.command_timeout(),
             wake: Notify::new(),
             stop: AtomicBool::new(false),
         });
@@ -287,9 +304,19 @@ impl<C: Clock + 'static> HapticDevice for RosbridgeOmni<C> {
     /// Queues `force` (in `mo`, N), replacing a force not yet sent; it goes out as an
     /// `OmniFeedback` in the ROS frame.
     fn set_force(&mut self, force: Vector3<f64>) -> Result<(), RosbridgeError> {
-        let ros = self.shared.session.lock().force_to_ros(force)?;
+        let ros = {
+            let mut session = self.shared.session.lock();
+            let ros = session.force_to_ros(force)?;
+            session.set_force_expired(false);
+            ros
+        };
         let now = self.shared.clock.now();
-        self.shared.force.lock().pending = Some(ros);
+        {
+            let mut slot = self.shared.force.lock();
+            slot.pending = Some(ros);
+            slot.set_at = Some(now);
+            slot.expired = false;
+        }
         self.flush_if_due(now);
         Ok(())
     }
@@ -304,16 +331,45 @@ fn changed<C>(shared: &Shared<C>, f: impl FnOnce(&mut Session)) {
     shared.changed.notify_all();
 }
 
-/// Takes the queued force if it is due now, in the ROS frame.
+/// The force to publish now, in the ROS frame: zero once when `set_force` stopped renewing
+/// it for `command_timeout` (whatever the rate limit: the node would hold the old one
+/// forever), else the queued force if it is due.
 fn take_due_force<C: Clock>(shared: &Shared<C>) -> Option<Vector3<f64>> {
     let now = shared.clock.now();
     let mut slot = shared.force.lock();
+    if slot.stale(now, shared.command_timeout) {
+        if slot.expired {
+            return None;
+        }
+        slot.expired = true;
+        slot.pending = None;
+        slot.last_sent = Some(now);
+        drop(slot);
+        changed(shared, |s| s.set_force_expired(true));
+        return Some(Vector3::zeros());
+    }
     if slot.due(now, shared.force_period) {
         slot.last_sent = Some(now);
         slot.pending.take()
     } else {
         None
     }
+}
+
+/// Publishes the force [`take_due_force`] gives, if any; `Err` when the socket failed.
+async fn send_due_force<C: Clock, S>(shared: &Shared<C>, sink: &mut S) -> Result<(), ()>
+where
+    S: futures_util::Sink<Message> + Unpin,
+{
+    if let Some(force) = take_due_force(shared) {
+        let op = shared.session.lock().force_op_ros(force);
+        if sink.send(Message::text(op.to_json())).await.is_err() {
+            changed(shared, |s| s.on_close(CloseCause::WriteFailed));
+            return Err(());
+        }
+        changed(shared, Session::count_force_sent);
+    }
+    Ok(())
 }
 
 async fn io_task<C: Clock>(
@@ -358,11 +414,26 @@ async fn io_task<C: Clock>(
     shared.changed.notify_all();
     let _ = ready.send(Ok(()));
 
+    // The freshness check must run even when the controller (which wakes this task) stalls:
+    // a wall-time tick that reads the injected clock.
+    let mut watchdog = tokio::time::interval(
+        (shared.command_timeout / 5).clamp(Duration::from_millis(1), Duration::from_millis(10)),
+    );
+    watchdog.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut frames_in_a_row: u32 = 0;
     loop {
+        if frames_in_a_row >= FRAMES_PER_TURN {
+            frames_in_a_row = 0;
+            changed(shared, Session::count_read_budget_spent);
+            if send_due_force(shared, &mut sink).await.is_err() {
+                return;
+            }
+        }
         tokio::select! {
             frame = stream.next() => {
                 let cause = match frame {
                     Some(Ok(Message::Text(text))) => {
+                        frames_in_a_row += 1;
                         // Parse outside the lock: sample() must not wait for JSON.
                         let decoded = protocol::decode(text.as_str());
                         let now = shared.clock.now();
@@ -370,11 +441,15 @@ async fn io_task<C: Clock>(
                         continue;
                     }
                     Some(Ok(Message::Binary(_))) => {
+                        frames_in_a_row += 1;
                         changed(shared, Session::on_binary);
                         continue;
                     }
                     // Pings are answered by tungstenite itself.
-                    Some(Ok(Message::Ping(_) | Message::Pong(_) | Message::Frame(_))) => continue,
+                    Some(Ok(Message::Ping(_) | Message::Pong(_) | Message::Frame(_))) => {
+                        frames_in_a_row += 1;
+                        continue;
+                    }
                     Some(Ok(Message::Close(frame))) => CloseCause::ClosedByServer {
                         code: frame.map(|f| u16::from(f.code)),
                     },
@@ -385,16 +460,18 @@ async fn io_task<C: Clock>(
                 return;
             }
             () = shared.wake.notified() => {
+                frames_in_a_row = 0;
                 if shared.stop.load(Ordering::Acquire) {
                     break;
                 }
-                if let Some(force) = take_due_force(shared) {
-                    let op = shared.session.lock().force_op_ros(force);
-                    if sink.send(Message::text(op.to_json())).await.is_err() {
-                        changed(shared, |s| s.on_close(CloseCause::WriteFailed));
-                        return;
-                    }
-                    changed(shared, Session::count_force_sent);
+                if send_due_force(shared, &mut sink).await.is_err() {
+                    return;
+                }
+            }
+            _ = watchdog.tick() => {
+                frames_in_a_row = 0;
+                if send_due_force(shared, &mut sink).await.is_err() {
+                    return;
                 }
             }
         }

@@ -50,6 +50,14 @@ pub struct RosbridgeStats {
     pub forces_sent: u64,
     /// Links opened again by [`RosbridgeOmni::reconnect`](super::RosbridgeOmni::reconnect).
     pub reconnects: u64,
+    /// Times `command_timeout` passed on the injected clock without a `set_force`; a zero
+    /// force was published each time.
+    pub force_timeouts: u64,
+    /// Whether the force is held at zero now for want of a fresh `set_force`.
+    pub force_expired: bool,
+    /// Times the I/O thread stopped reading after its budget of frames in a row to send the
+    /// force (a flood of incoming frames).
+    pub read_budget_spent: u64,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -461,6 +469,19 @@ impl Session {
     /// Counts a force message sent.
     pub fn count_force_sent(&mut self) {
         self.stats.forces_sent += 1;
+    }
+
+    /// Records that the force expired (`true`, counted) or was renewed (`false`).
+    pub fn set_force_expired(&mut self, expired: bool) {
+        if expired && !self.stats.force_expired {
+            self.stats.force_timeouts += 1;
+        }
+        self.stats.force_expired = expired;
+    }
+
+    /// Counts a read budget spent (see [`RosbridgeStats::read_budget_spent`]).
+    pub fn count_read_budget_spent(&mut self) {
+        self.stats.read_budget_spent += 1;
     }
 
     /// The counters.
