@@ -8,6 +8,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use tandem_hal::{HapticDevice, MonotonicClock, Vector3};
+
+use crate::args::{hertz_in, run_seconds};
+use crate::out::{errln, outln};
 use tandem_haptics::falcon::{Falcon, FalconConfig};
 use tandem_haptics::haply::{Haply, HaplyConfig};
 use tandem_haptics::rosbridge::{RosbridgeOmni, RosbridgeOmniConfig};
@@ -52,12 +55,12 @@ pub enum HapticCommand {
         /// The Falcon's firmware file (overrides `[haptic.falcon] firmware`).
         #[arg(long, value_name = "FILE")]
         firmware: Option<PathBuf>,
-        /// Lines per second.
-        #[arg(long, default_value_t = 10.0, value_name = "HZ")]
+        /// Lines per second, 0.1 to 1000 (the force is renewed as often).
+        #[arg(long, default_value = "10", value_name = "HZ", value_parser = check_rate)]
         rate: f64,
-        /// Stop after this many seconds (default: until Ctrl-C).
-        #[arg(long = "for", value_name = "SECONDS")]
-        run_for: Option<f64>,
+        /// Stop after this many seconds (default: until Ctrl-C, SIGTERM or a hang-up).
+        #[arg(long = "for", value_name = "SECONDS", value_parser = run_seconds)]
+        run_for: Option<Duration>,
         /// Render a gentle upward force (+Z of `mo`) of this many newtons, at most 1. Off
         /// unless given.
         #[arg(long, value_name = "N")]
@@ -72,8 +75,8 @@ pub enum HapticCommand {
         #[arg(value_enum)]
         device: EmulatedDevice,
         /// Stop after this many seconds.
-        #[arg(long = "for", value_name = "SECONDS")]
-        run_for: Option<f64>,
+        #[arg(long = "for", value_name = "SECONDS", value_parser = run_seconds)]
+        run_for: Option<Duration>,
     },
 }
 
@@ -101,32 +104,27 @@ pub fn run(command: HapticCommand) -> anyhow::Result<()> {
             test_force,
             json,
         } => {
-            if !(rate.is_finite() && rate > 0.0) {
-                bail!("--rate: `{rate}` must be a positive number");
-            }
             let force = match test_force {
                 None => 0.0,
                 Some(f) if f.is_finite() && (0.0..=MAX_TEST_FORCE).contains(&f) => f,
                 Some(f) => bail!("--test-force: `{f}` N is not in 0 to {MAX_TEST_FORCE} N"),
             };
             let options = CheckOptions {
+                // check_rate bounds the rate to [0.1, 1000] Hz: a period of 1 ms to 10 s.
                 period: Duration::from_secs_f64(1.0 / rate),
-                limit: seconds(run_for, "--for")?,
+                limit: run_for,
                 force,
                 json,
             };
             check(&device, config.as_deref(), firmware, &options)
         }
-        HapticCommand::Emulate { device, run_for } => emulate(device, seconds(run_for, "--for")?),
+        HapticCommand::Emulate { device, run_for } => emulate(device, run_for),
     }
 }
 
-fn seconds(value: Option<f64>, flag: &str) -> anyhow::Result<Option<Duration>> {
-    match value {
-        Some(s) if s.is_finite() && s >= 0.0 => Ok(Some(Duration::from_secs_f64(s))),
-        Some(s) => bail!("{flag}: `{s}` is not a number of seconds"),
-        None => Ok(None),
-    }
+/// `--rate`: 0.1 to 1000 Hz.
+fn check_rate(text: &str) -> Result<f64, String> {
+    hertz_in(text, 0.1, 1000.0)
 }
 
 #[derive(serde::Serialize)]
@@ -176,35 +174,35 @@ fn list(json: bool) -> anyhow::Result<()> {
             .iter()
             .map(|(n, t)| serde_json::json!({ "name": n, "target": t }))
             .collect();
-        println!(
+        outln!(
             "{}",
             serde_json::to_string_pretty(
                 &serde_json::json!({ "ports": ports, "udev_names": names })
             )?
-        );
+        )?;
         return Ok(());
     }
     if ports.is_empty() {
-        println!("no serial ports");
+        outln!("no serial ports")?;
     }
     for p in &ports {
-        println!(
+        outln!(
             "{:20} {:10} {:30} {}",
             p.port,
             p.usb.as_deref().unwrap_or("-"),
             p.product.as_deref().unwrap_or(""),
             p.known_as.unwrap_or("")
-        );
+        )?;
     }
     for (name, target) in &names {
-        println!("{name} -> {target}");
+        outln!("{name} -> {target}")?;
     }
     if names.is_empty() {
-        println!("no /dev/tandem-* names: the udev rules are not installed (udev/README.md)");
+        outln!("no /dev/tandem-* names: the udev rules are not installed (udev/README.md)")?;
     }
-    println!(
+    outln!(
         "WebSocket devices are not probed: check haply:ws://localhost:10001 or rosbridge:ws://localhost:9090"
-    );
+    )?;
     Ok(())
 }
 
@@ -241,7 +239,7 @@ fn check(
                 c.firmware = f;
             }
             let falcon = Falcon::connect(&c, clock).with_context(|| format!("opening {place}"))?;
-            eprintln!("{:?}", falcon.bring_up_report());
+            errln!("{:?}", falcon.bring_up_report());
             let mut handle = falcon.spawn()?;
             check_loop(&mut handle, options)
         }
@@ -250,7 +248,7 @@ fn check(
             c.url = place.to_string();
             let mut haply =
                 Haply::connect(c, clock).with_context(|| format!("connecting to {place}"))?;
-            eprintln!("device {} of {:?}", haply.device_id(), haply.devices());
+            errln!("device {} of {:?}", haply.device_id(), haply.devices());
             check_loop(&mut haply, options)
         }
         "rosbridge" => {
@@ -258,12 +256,27 @@ fn check(
             c.url = place.to_string();
             let mut omni = RosbridgeOmni::connect(&c, clock)
                 .with_context(|| format!("connecting to {place}"))?;
-            eprintln!(
+            errln!(
                 "rosbridge is a teleoperation-rate link: force feedback through it is for guidance, not stiff contact"
             );
             check_loop(&mut omni, options)
         }
         other => bail!("--device: `{other}` is not falcon, haply or rosbridge"),
+    }
+}
+
+/// Holds a device while `check` renders its test force; dropping it, on every way out of the
+/// loop (an error, a signal, a closed terminal or pipe, a panic), commands zero force and
+/// samples once more so that a driver which sends on `sample()` sends it. The driver's own
+/// drop then closes the link with a zero force too.
+struct ZeroForceOnDrop<'a, D: HapticDevice> {
+    device: &'a mut D,
+}
+
+impl<D: HapticDevice> Drop for ZeroForceOnDrop<'_, D> {
+    fn drop(&mut self) {
+        let _ = self.device.set_force(Vector3::zeros());
+        let _ = self.device.sample();
     }
 }
 
@@ -273,7 +286,7 @@ where
     D::Error: std::error::Error + Send + Sync + 'static,
 {
     let info = device.info();
-    eprintln!(
+    errln!(
         "{}: max force {} N, workspace half extents {:?} m, {} Hz{}",
         info.model,
         info.max_force,
@@ -285,20 +298,24 @@ where
             String::new()
         }
     );
+    // SIGINT, SIGTERM and SIGHUP (a closed terminal) all set it.
     let interrupted = interrupt_flag();
+    let guard = ZeroForceOnDrop { device };
     let began = Instant::now();
     let mut next = began;
-    let mut result = Ok(());
     while !interrupted.load(Ordering::Acquire) && options.limit.is_none_or(|l| began.elapsed() < l)
     {
-        if let Err(e) = device.set_force(Vector3::new(0.0, 0.0, options.force)) {
-            eprintln!("set_force: {e}");
+        if let Err(e) = guard
+            .device
+            .set_force(Vector3::new(0.0, 0.0, options.force))
+        {
+            errln!("set_force: {e}");
         }
-        match device.sample() {
+        match guard.device.sample() {
             Ok(s) => {
                 let p = s.pose.translation.vector;
                 if options.json {
-                    println!(
+                    outln!(
                         "{}",
                         serde_json::json!({
                             "t": s.stamp.as_secs_f64(),
@@ -307,9 +324,9 @@ where
                             "primary": s.buttons.primary,
                             "secondary": s.buttons.secondary,
                         })
-                    );
+                    )?;
                 } else {
-                    println!(
+                    outln!(
                         "t {:9.3} s  x {:+.4}  y {:+.4}  z {:+.4} m  v {:+.3} {:+.3} {:+.3} m/s  buttons {}{}",
                         s.stamp.as_secs_f64(),
                         p.x,
@@ -320,15 +337,14 @@ where
                         s.velocity.z,
                         if s.buttons.primary { "P" } else { "-" },
                         if s.buttons.secondary { "S" } else { "-" },
-                    );
+                    )?;
                 }
             }
             Err(e) => {
                 let kind = tandem_hal::Error::kind(&e);
-                eprintln!("sample: {e} ({kind})");
+                errln!("sample: {e} ({kind})");
                 if kind == tandem_hal::ErrorKind::Disconnected {
-                    result = Err(anyhow::Error::new(e).context("the device is gone"));
-                    break;
+                    return Err(anyhow::Error::new(e).context("the device is gone"));
                 }
             }
         }
@@ -338,10 +354,8 @@ where
             std::thread::sleep(next - now);
         }
     }
-    // Leave the device with no force, whatever happened.
-    let _ = device.set_force(Vector3::zeros());
-    let _ = device.sample();
-    result
+    drop(guard);
+    Ok(())
 }
 
 fn emulate(device: EmulatedDevice, limit: Option<Duration>) -> anyhow::Result<()> {
@@ -361,7 +375,7 @@ fn emulate(device: EmulatedDevice, limit: Option<Duration>) -> anyhow::Result<()
             std::fs::write(&path, &firmware)
                 .with_context(|| format!("writing {}", path.display()))?;
             let emulator = FalconEmulator::bind(FalconEmulatorConfig::new(firmware))?;
-            eprintln!(
+            errln!(
                 "Falcon emulator on {} (tandem haptic check --device falcon:{} --firmware {})",
                 emulator.path(),
                 emulator.path(),
@@ -373,7 +387,7 @@ fn emulate(device: EmulatedDevice, limit: Option<Duration>) -> anyhow::Result<()
         }
         EmulatedDevice::Haply => {
             let emulator = HaplyServiceEmulator::bind(HaplyEmulatorConfig::default())?;
-            eprintln!(
+            errln!(
                 "Haply service emulator on {} (tandem haptic check --device haply:{})",
                 emulator.url(),
                 emulator.url()
@@ -386,7 +400,7 @@ fn emulate(device: EmulatedDevice, limit: Option<Duration>) -> anyhow::Result<()
                 ..MockRosbridgeConfig::default()
             };
             let mock = MockRosbridge::bind(config, MonotonicClock::new())?;
-            eprintln!(
+            errln!(
                 "rosbridge emulator on {} (tandem haptic check --device rosbridge:{})",
                 mock.url(),
                 mock.url()

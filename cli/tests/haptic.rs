@@ -8,6 +8,15 @@
 
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+use tandem_haptics::haply::messages::Vec3;
+use tandem_haptics_emulator::haply::{HaplyEmulatorConfig, HaplyServiceEmulator};
+
+/// A guard against a hung test, never a synchronisation.
+const IDLE: Duration = Duration::from_secs(20);
 
 fn tandem() -> Command {
     Command::new(env!("CARGO_BIN_EXE_tandem"))
@@ -134,4 +143,69 @@ fn the_errors_name_what_is_wrong() {
     );
     let listed: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert!(listed["ports"].is_array() && listed["udev_names"].is_array());
+}
+
+/// Starts `check --test-force 0.5` against an in-process Inverse Service emulator and waits
+/// until the emulator is being commanded the force (so the signal handlers are installed).
+fn test_force_on(stdout: Stdio) -> (HaplyServiceEmulator, Child) {
+    let emu = HaplyServiceEmulator::bind(HaplyEmulatorConfig::default()).unwrap();
+    let child = tandem()
+        .args(["haptic", "check", "--for", "60", "--rate", "50", "--json"])
+        .args(["--device", &format!("haply:{}", emu.url())])
+        .args(["--test-force", "0.5"])
+        .stdout(stdout)
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // mo +Z is the service's +Z.
+    assert!(emu.wait_for_cursor("049D", IDLE, |c| c.commanded == Vec3::new(0.0, 0.0, 0.5)));
+    (emu, child)
+}
+
+#[test]
+fn sigterm_mid_test_force_leaves_the_device_at_zero_force() {
+    let (emu, mut child) = test_force_on(Stdio::null());
+    kill(Pid::from_raw(child.id() as i32), Signal::SIGTERM).unwrap();
+    let status = child.wait().unwrap();
+    assert!(status.success(), "{status:?}");
+    assert!(emu.wait_until(IDLE, |s| !s.connected));
+    assert_eq!(
+        emu.cursor("049D").unwrap().commanded,
+        Vec3::ZERO,
+        "{:?}",
+        emu.stats()
+    );
+}
+
+#[test]
+fn a_closed_output_mid_test_force_leaves_the_device_at_zero_force() {
+    let (emu, mut child) = test_force_on(Stdio::piped());
+    let mut out = BufReader::new(child.stdout.take().unwrap());
+    let mut line = String::new();
+    out.read_line(&mut line).unwrap();
+    assert!(line.contains("position"), "{line}");
+    // The reader goes away (`tandem haptic check ... | head -1`): the next line fails.
+    drop(out);
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(74), "{status:?}");
+    assert!(emu.wait_until(IDLE, |s| !s.connected));
+    assert_eq!(
+        emu.cursor("049D").unwrap().commanded,
+        Vec3::ZERO,
+        "{:?}",
+        emu.stats()
+    );
+}
+
+#[test]
+fn durations_and_rates_out_of_range_are_refused() {
+    for arg in ["--rate=0", "--rate=1e9", "--for=-1", "--for=1e300"] {
+        let out = tandem()
+            .args(["haptic", "check", "--device", "haply:ws://127.0.0.1:1", arg])
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{arg}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("range"), "{arg}: {err}");
+    }
 }

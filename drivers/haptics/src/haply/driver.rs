@@ -398,6 +398,21 @@ const GOODBYE_TIMEOUT: Duration = Duration::from_millis(500);
 type Ws =
     tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
+/// Leaves the service a zero force (it renders the newest command until told otherwise),
+/// then closes with the handshake: reading until the service's close, since closing a socket
+/// with unread frames makes the kernel reset the connection and drop the zero force before
+/// the service has read it.
+async fn goodbye(ws: &mut Ws, device_id: &str) {
+    let zero = ClientMessage::cursor_force(device_id, Vec3::ZERO, None);
+    if let Ok(text) = messages::to_json(&zero)
+        && ws.send(Message::text(text)).await.is_err()
+    {
+        return;
+    }
+    let _ = ws.close(None).await;
+    while let Some(Ok(_)) = ws.next().await {}
+}
+
 /// The I/O side: owns the socket on the runtime thread.
 struct Link<C: Clock> {
     config: HaplyConfig,
@@ -457,13 +472,7 @@ impl<C: Clock> Link<C> {
             Ok(()) => loop {
                 let message = tokio::select! {
                     _ = self.shutdown.notified() => {
-                        // The service renders the newest command until told otherwise:
-                        // leave it a zero force (best effort, bounded) before closing.
-                        let goodbye = ClientMessage::cursor_force(&device_id, Vec3::ZERO, None);
-                        if let Ok(text) = messages::to_json(&goodbye) {
-                            let _ = tokio::time::timeout(GOODBYE_TIMEOUT, ws.send(Message::text(text))).await;
-                        }
-                        let _ = tokio::time::timeout(GOODBYE_TIMEOUT, ws.close(None)).await;
+                        let _ = tokio::time::timeout(GOODBYE_TIMEOUT, goodbye(&mut ws, &device_id)).await;
                         break LinkEnd::Stopped;
                     }
                     m = ws.next() => m,
