@@ -53,7 +53,10 @@
 //!   all four via [`Falcon::grip_buttons`].
 //! - **Force**: `set_force` (mo, N, at most `max_force`, 8 N by default) is turned into the
 //!   device frame, then `τ = Jᵀ F` at the newest position and `motor = −10000 τ`, all three
-//!   scaled together to fit `i16`.
+//!   scaled together to fit `i16`. A force not renewed within `command_timeout` (0.05 s by
+//!   default, on the injected clock) is zeroed when the next packet is built, since the device
+//!   holds its last motor commands (`docs/protocols/haptics.md` §4.6, "Force freshness"); use
+//!   [`Falcon::spawn`] so that check runs on an I/O thread the controller cannot stall.
 //! - **Velocity**: finite differences of successive positions over their stamps, through a
 //!   first-order filter (`velocity_cutoff_hz`).
 //!

@@ -24,7 +24,11 @@
 //! selects its Inverse3 from the inventory, then answers **every** frame (valid or not) with
 //! `set_cursor_force` carrying the newest force (zero until the controller sets one); the
 //! first answer also carries `session.configure.profile.name`. The tick rate is therefore
-//! the round trip of service and driver; the force is at most one tick old.
+//! the round trip of service and driver; the force is at most one tick old. A force that
+//! `set_force` has not renewed for `command_timeout` (default 0.05 s, injected clock) is sent
+//! as zero from then on (`docs/protocols/haptics.md` §4.6, "Force freshness"): the check runs
+//! in that reply, on the I/O thread, so a stalled controller leaves no force on the handle.
+//! Dropping the driver sends a zero force before it closes.
 //!
 //! # Frames and units
 //! The service reports the cursor (handle tip, centre of the ball) relative to the device

@@ -32,8 +32,10 @@
 //!   over contact rendering.
 //! - The ROS 2 node adds its own damping (`-0.001 v`) and nothing else: it has no timeout, so
 //!   it **holds the last force forever** if this side goes quiet or the link breaks. This
-//!   driver sends a zero force when it is dropped, but cannot after a crash or a cut cable;
-//!   keep forces modest and the operator's hand on the stylus.
+//!   driver sends a zero force when it is dropped, and its I/O thread publishes one when
+//!   `set_force` has not renewed the force for `command_timeout` (0.05 s by default, on the
+//!   injected clock, `docs/protocols/haptics.md` §4.6, "Force freshness"), but it cannot after
+//!   a crash or a cut cable; keep forces modest and the operator's hand on the stylus.
 //! - [`HapticInfo::rate_hz`](tandem_hal::HapticInfo::rate_hz) reports the link rate
 //!   (`rate_hz`, default 100 Hz), not the device's 1 kHz servo rate, because that is the rate a
 //!   loop through this driver runs at. Poses are subscribed with `throttle_rate = 1000 /
