@@ -121,6 +121,9 @@ pub struct BusStats {
     pub malformed: u64,
     /// Frames lost because a receive queue was full ([`MemBus`]) or a peer refused them.
     pub dropped: u64,
+    /// Datagrams dropped because their sender is not a peer ([`UdpBus`] without peer
+    /// learning).
+    pub foreign: u64,
 }
 
 // ---------------------------------------------------------------------------------------
@@ -282,9 +285,16 @@ impl CanBus for MemEndpoint {
 // ---------------------------------------------------------------------------------------
 // UdpBus
 
+/// Datagrams one [`UdpBus::try_recv`] reads and drops at most (malformed, foreign or refused)
+/// before it returns `Ok(None)`: a flood must not hold the caller's loop, whose SYNC, RPDOs and
+/// heartbeat are due (`docs/protocols/canopen.md` §1.3).
+pub const UDP_MAX_SKIPPED_PER_RECV: usize = 16;
+
 /// CAN over UDP: each frame is one 11-byte datagram `struct.pack('<HB8s', id, len, data)`
-/// (`docs/protocols/canopen.md` §1.3), sent to every peer; datagrams from any sender are received.
-/// Malformed datagrams are counted ([`BusStats::malformed`]) and dropped. Meant for loopback
+/// (`docs/protocols/canopen.md` §1.3), sent to every peer; only datagrams from a peer are
+/// received unless [`learn_peers`](UdpBus::learn_peers) is on (others are counted in
+/// [`BusStats::foreign`] and dropped). Malformed datagrams are counted
+/// ([`BusStats::malformed`]) and dropped. Meant for loopback
 /// (a Python `canopen.Network` subclass as the peer, or emulators in other processes); UDP
 /// may drop or reorder frames elsewhere, which CANopen does not expect.
 #[derive(Debug)]
@@ -333,7 +343,8 @@ impl UdpBus {
     }
 
     /// Makes every sender of a valid frame a peer from then on (an emulator that answers
-    /// whoever talks to it, so the other side may bind any free port).
+    /// whoever talks to it, so the other side may bind any free port). Off by default: only
+    /// the peers given are heard.
     pub fn learn_peers(&mut self, on: bool) {
         self.learn_peers = on;
     }
@@ -394,8 +405,11 @@ impl CanBus for UdpBus {
     fn try_recv(&mut self) -> Result<Option<CanFrame>, BusError> {
         // One byte more than a frame, to see an oversized datagram as oversized.
         let mut buffer = [0u8; UDP_FRAME_LEN + 1];
-        loop {
+        for _ in 0..UDP_MAX_SKIPPED_PER_RECV {
             match self.socket.recv_from(&mut buffer) {
+                Ok((_, from)) if !self.learn_peers && !self.peers.contains(&from) => {
+                    self.stats.foreign += 1;
+                }
                 Ok((len, from)) => {
                     let datagram = buffer.get(..len).unwrap_or(&[]);
                     match CanFrame::from_udp(datagram) {
@@ -428,6 +442,8 @@ impl CanBus for UdpBus {
                 }
             }
         }
+        // The rest waits for the next call.
+        Ok(None)
     }
 }
 

@@ -65,6 +65,40 @@ pub struct CanOpenBaseConfig {
     /// Deceleration of the wheel rims in a quick stop, m/s^2 (default 2.0), written to each
     /// drive's 0x6085 in increments/s^2.
     pub quick_stop_deceleration: f64,
+    /// The master's own node id, 1..=127 and none of `nodes` (default 127): its heartbeat goes
+    /// out on 0x700 + this id and each drive's 0x1016 consumes it.
+    #[serde(default = "default_master_node")]
+    pub master_node: u8,
+    /// Period of the master's heartbeat, s, in whole milliseconds (default 0.02); less than
+    /// `consumer_heartbeat_time`.
+    #[serde(default = "default_master_heartbeat_period")]
+    pub master_heartbeat_period: f64,
+    /// The master heartbeat's silence after which each drive quick-stops (0x1016 consumer
+    /// heartbeat time with 0x6007 = 3, EMCY 0x8130), s, in whole milliseconds 1..=65535
+    /// (default 0.1).
+    #[serde(default = "default_consumer_heartbeat_time")]
+    pub consumer_heartbeat_time: f64,
+    /// The RPDO silence after which each drive quick-stops (RPDO1 event timer 0x1400 sub 5,
+    /// EMCY 0x8250; written only to drives that have it), s, in whole milliseconds
+    /// 1..=65535 and more than `sync_period` (default 0.1).
+    #[serde(default = "default_rpdo_timeout")]
+    pub rpdo_timeout: f64,
+}
+
+fn default_master_node() -> u8 {
+    127
+}
+
+fn default_master_heartbeat_period() -> f64 {
+    0.02
+}
+
+fn default_consumer_heartbeat_time() -> f64 {
+    0.1
+}
+
+fn default_rpdo_timeout() -> f64 {
+    0.1
 }
 
 impl Default for CanOpenBaseConfig {
@@ -89,6 +123,10 @@ impl Default for CanOpenBaseConfig {
             max_linear_acceleration: 1.0,
             max_angular_acceleration: 2.0,
             quick_stop_deceleration: 2.0,
+            master_node: default_master_node(),
+            master_heartbeat_period: default_master_heartbeat_period(),
+            consumer_heartbeat_time: default_consumer_heartbeat_time(),
+            rpdo_timeout: default_rpdo_timeout(),
         }
     }
 }
@@ -108,6 +146,24 @@ pub(crate) struct Settings {
     pub limits: BaseLimits,
     /// 0x6085 per wheel, increments/s^2.
     pub quick_stop_counts: Vec<u32>,
+    pub master_node: NodeId,
+    pub master_heartbeat: Duration,
+    pub consumer_heartbeat_ms: u16,
+    pub rpdo_timeout_ms: u16,
+}
+
+/// `value` s as whole milliseconds 1..=65535 (the u16 ms of 0x1016, 0x1017 and 0x1400 sub 5).
+fn whole_ms(key: &str, value: f64, object: &str) -> Result<u16, InvalidConfig> {
+    let d = seconds(key, value)?;
+    let ms = d.as_secs_f64() * 1000.0;
+    if (ms - ms.round()).abs() > 1e-6 || !(1.0..=65535.0).contains(&ms.round()) {
+        return Err(InvalidConfig::new(
+            key,
+            format!("{object} holds whole milliseconds 1..=65535, got {value} s"),
+        ));
+    }
+    // Checked above: a whole number in 1..=65535.
+    Ok(ms.round() as u16)
 }
 
 fn seconds(key: &str, value: f64) -> Result<Duration, InvalidConfig> {
@@ -188,6 +244,43 @@ impl CanOpenBaseConfig {
         }
         let sdo_timeout = seconds("sdo_timeout", self.sdo_timeout)?;
         let retry_delay = seconds("retry_delay", self.retry_delay)?;
+        let master_node = NodeId::new(self.master_node)
+            .map_err(|e| InvalidConfig::new("master_node", e.to_string()))?;
+        if nodes.contains(&master_node) {
+            return Err(InvalidConfig::new(
+                "master_node",
+                format!("{} is also a drive's node id", self.master_node),
+            ));
+        }
+        let master_heartbeat_ms = whole_ms(
+            "master_heartbeat_period",
+            self.master_heartbeat_period,
+            "a heartbeat period",
+        )?;
+        let consumer_heartbeat_ms = whole_ms(
+            "consumer_heartbeat_time",
+            self.consumer_heartbeat_time,
+            "0x1016",
+        )?;
+        if consumer_heartbeat_ms <= master_heartbeat_ms {
+            return Err(InvalidConfig::new(
+                "consumer_heartbeat_time",
+                format!(
+                    "must exceed master_heartbeat_period ({} s), got {} s",
+                    self.master_heartbeat_period, self.consumer_heartbeat_time
+                ),
+            ));
+        }
+        let rpdo_timeout_ms = whole_ms("rpdo_timeout", self.rpdo_timeout, "0x1400 sub 5")?;
+        if Duration::from_millis(u64::from(rpdo_timeout_ms)) <= sync_period {
+            return Err(InvalidConfig::new(
+                "rpdo_timeout",
+                format!(
+                    "must exceed sync_period ({} s), got {} s",
+                    self.sync_period, self.rpdo_timeout
+                ),
+            ));
+        }
         Ok(Settings {
             nodes,
             layout: train.layout,
@@ -201,6 +294,10 @@ impl CanOpenBaseConfig {
             retry_delay,
             limits: train.limits,
             quick_stop_counts: train.quick_stop_counts,
+            master_node,
+            master_heartbeat: Duration::from_millis(u64::from(master_heartbeat_ms)),
+            consumer_heartbeat_ms,
+            rpdo_timeout_ms,
         })
     }
 }

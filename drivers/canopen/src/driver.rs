@@ -19,8 +19,8 @@ use crate::master::{DriveInfo, MasterStats, Session};
 use crate::sdo::{SdoError, SdoOutcome};
 
 /// Frames one [`pump`](CanOpenBase::pump) reads at most; the rest wait for the next pump (a
-/// babbling node must not stall the caller's loop).
-pub const MAX_FRAMES_PER_PUMP: usize = 1024;
+/// babbling node must not stall the caller's loop, nor the SYNC, RPDOs and heartbeat it sends).
+pub const MAX_FRAMES_PER_PUMP: usize = 128;
 
 /// The CANopen omni base: one CiA 402 drive per wheel on a CAN bus.
 ///
@@ -63,7 +63,7 @@ impl<B: CanBus, C: Clock> CanOpenBase<B, C> {
         })
     }
 
-    /// Does the pending I/O at the clock's time: receives every waiting frame (at most
+    /// Does the pending I/O at the clock's time: receives the waiting frames (at most
     /// [`MAX_FRAMES_PER_PUMP`]), runs the session, sends what it produced. Never blocks; does
     /// not allocate once running.
     ///

@@ -264,6 +264,58 @@ impl HeartbeatConsumer {
     }
 }
 
+/// The heartbeat producer of the master itself (CiA 301 0x1017 on the master's side,
+/// `docs/protocols/canopen.md` §2.8): its NMT state every `period` on the injected clock, on
+/// 0x700 + its node id, for the drives' heartbeat consumers (0x1016) to watch.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct HeartbeatProducer {
+    node: NodeId,
+    period: Duration,
+    next: Option<MonoTime>,
+    sent: u64,
+}
+
+impl HeartbeatProducer {
+    /// A producer for `node` every `period`.
+    pub const fn new(node: NodeId, period: Duration) -> Self {
+        HeartbeatProducer {
+            node,
+            period,
+            next: None,
+            sent: 0,
+        }
+    }
+
+    /// The heartbeat reporting `state` when one is due at `now` (the first at once); late
+    /// polls do not produce a burst.
+    pub fn poll(&mut self, now: MonoTime, state: NmtState) -> Option<CanFrame> {
+        if self.next.is_some_and(|next| now < next) {
+            return None;
+        }
+        self.next = Some(match self.next {
+            Some(next) if now.saturating_duration_since(next) < self.period => next + self.period,
+            _ => now + self.period,
+        });
+        self.sent += 1;
+        Some(state.heartbeat(self.node))
+    }
+
+    /// The producing node.
+    pub fn node(&self) -> NodeId {
+        self.node
+    }
+
+    /// The period.
+    pub fn period(&self) -> Duration {
+        self.period
+    }
+
+    /// Heartbeats produced.
+    pub fn sent(&self) -> u64 {
+        self.sent
+    }
+}
+
 /// The SYNC producer (CiA 301 objects 0x1005/0x1006): one SYNC every `period` on the injected
 /// clock, with an optional counter (1..=overflow, CiA 301 0x1019).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

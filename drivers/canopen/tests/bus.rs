@@ -10,9 +10,13 @@
 
 use std::net::{SocketAddr, UdpSocket};
 
+use std::time::Duration;
 use tandem_canopen::bus::MEM_QUEUE_CAPACITY;
 use tandem_canopen::frame::UDP_FRAME_LEN;
-use tandem_canopen::{BusError, CanBus, CanFrame, FrameError, MemBus, SocketCanBus, UdpBus};
+
+use tandem_canopen::{
+    BusError, CanBus, CanFrame, FrameError, MemBus, SocketCanBus, UDP_MAX_SKIPPED_PER_RECV, UdpBus,
+};
 use tandem_hal::{Error, ErrorKind};
 
 fn loopback() -> SocketAddr {
@@ -176,6 +180,7 @@ fn udp_bus_carries_frames_between_loopback_sockets() {
     a.add_peer(c.local_addr().unwrap());
     assert_eq!(a.peers().len(), 2);
     b.add_peer(a.local_addr().unwrap());
+    c.add_peer(a.local_addr().unwrap());
 
     let frames = [
         CanFrame::new(0x601, &[0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0]).unwrap(),
@@ -202,6 +207,7 @@ fn udp_bus_counts_and_drops_malformed_datagrams() {
     let mut bus = UdpBus::bind(loopback()).unwrap();
     let to = bus.local_addr().unwrap();
     let raw = UdpSocket::bind(loopback()).unwrap();
+    bus.add_peer(raw.local_addr().unwrap());
     let good = CanFrame::new(0x285, &[9, 8, 7, 6]).unwrap();
     let mut wide = good.to_udp();
     wide[1] = 0xF0;
@@ -215,6 +221,58 @@ fn udp_bus_counts_and_drops_malformed_datagrams() {
     assert_eq!(recv(&mut bus), Some(good));
     assert_eq!(bus.stats().malformed, 5);
     assert_eq!(bus.try_recv().unwrap(), None);
+}
+
+#[test]
+fn udp_bus_hears_only_its_peers_unless_it_learns() {
+    let mut bus = UdpBus::bind(loopback()).unwrap();
+    let to = bus.local_addr().unwrap();
+    let peer = UdpSocket::bind(loopback()).unwrap();
+    let stranger = UdpSocket::bind(loopback()).unwrap();
+    bus.add_peer(peer.local_addr().unwrap());
+    let frame = CanFrame::new(0x601, &[0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0]).unwrap();
+    stranger.send_to(&frame.to_udp(), to).unwrap();
+    stranger.send_to(&frame.to_udp(), to).unwrap();
+    peer.send_to(&frame.to_udp(), to).unwrap();
+    assert_eq!(recv(&mut bus), Some(frame));
+    assert_eq!(bus.stats().foreign, 2);
+    assert_eq!(bus.stats().received, 1);
+    assert_eq!(bus.peers(), [peer.local_addr().unwrap()]);
+
+    // Learning: the stranger is heard and becomes a peer.
+    bus.learn_peers(true);
+    stranger.send_to(&frame.to_udp(), to).unwrap();
+    assert_eq!(recv(&mut bus), Some(frame));
+    assert_eq!(bus.stats().foreign, 2);
+    assert!(bus.peers().contains(&stranger.local_addr().unwrap()));
+}
+
+#[test]
+fn a_udp_flood_is_read_a_bounded_number_at_a_time() {
+    let mut bus = UdpBus::bind(loopback()).unwrap();
+    let to = bus.local_addr().unwrap();
+    let stranger = UdpSocket::bind(loopback()).unwrap();
+    let flood = 4 * UDP_MAX_SKIPPED_PER_RECV;
+    let frame = CanFrame::new(0x080, &[]).unwrap();
+    for _ in 0..flood {
+        stranger.send_to(&frame.to_udp(), to).unwrap();
+    }
+    bus.wait_readable(Duration::from_secs(5)).unwrap();
+    // One call reads at most the bound, then hands control back.
+    assert_eq!(bus.try_recv().unwrap(), None);
+    let read = bus.stats().foreign;
+    assert!(
+        (1..=UDP_MAX_SKIPPED_PER_RECV as u64).contains(&read),
+        "{read} datagrams in one call"
+    );
+    // The rest is read by later calls.
+    let mut calls = 1;
+    while bus.stats().foreign < flood as u64 {
+        bus.wait_readable(Duration::from_secs(5)).unwrap();
+        let _ = bus.try_recv().unwrap();
+        calls += 1;
+        assert!(calls < 10 * flood, "the flood was lost");
+    }
 }
 
 #[test]

@@ -9,6 +9,9 @@ pub const DEVICE_TYPE: u16 = 0x1000;
 pub const DEVICE_PROFILE_402: u16 = 402;
 /// 0x1001 Error register (u8).
 pub const ERROR_REGISTER: u16 = 0x1001;
+/// 0x1016 Consumer heartbeat time (CiA 301, array of u32): sub 0 the entry count, each entry
+/// `node << 16 | time_ms` (`canopen.md` §2.2).
+pub const HEARTBEAT_CONSUMER: u16 = 0x1016;
 /// 0x1017 Producer heartbeat time (u16, ms; CiA 301).
 pub const HEARTBEAT_PRODUCER: u16 = 0x1017;
 /// 0x1018 Identity (record: vendor, product, revision, serial).
@@ -27,6 +30,11 @@ pub const SM2_ASSIGN: u16 = 0x1C12;
 pub const SM3_ASSIGN: u16 = 0x1C13;
 /// 0x603F Error code (u16): the last fault, CiA 402 or manufacturer code (4.4).
 pub const ERROR_CODE: u16 = 0x603F;
+/// 0x6007 Abort connection option code (i16): what the drive does when its connection to the
+/// master is lost (§1.4): 0 nothing, 1 fault, 2 disable voltage, 3 quick stop.
+pub const ABORT_CONNECTION_OPTION: u16 = 0x6007;
+/// [`ABORT_CONNECTION_OPTION`] value 3: the drive executes a quick stop.
+pub const ABORT_CONNECTION_QUICK_STOP: i16 = 3;
 /// 0x6040 Controlword (u16, RxPDO; 4.1).
 pub const CONTROLWORD: u16 = 0x6040;
 /// 0x6041 Statusword (u16, TxPDO; 4.2).

@@ -7,7 +7,7 @@ use tandem_cia402::{DriveStateMachine, ModeOfOperation};
 use tandem_canopen::cob;
 use tandem_canopen::sdo::SdoAbortCode;
 
-use crate::node::DriveNode;
+use crate::node::{DriveNode, HEARTBEAT_CONSUMERS, consumer_entry};
 use crate::pdo::default_pdos;
 use crate::sdo_server::ServerTransfer;
 
@@ -24,7 +24,7 @@ pub const SOFTWARE_VERSION: u16 = 0x100A;
 /// 0x1014 COB-ID EMCY.
 pub const EMCY_COB_ID: u16 = 0x1014;
 /// 0x6007 Abort connection option code.
-pub const ABORT_CONNECTION_OPTION: u16 = 0x6007;
+pub const ABORT_CONNECTION_OPTION: u16 = obj::ABORT_CONNECTION_OPTION;
 /// 0x6080 Max motor speed (u32, increments/s).
 pub const MAX_MOTOR_SPEED: u16 = 0x6080;
 
@@ -42,6 +42,9 @@ impl DriveNode {
     pub(crate) fn reset_communication(&mut self) {
         self.heartbeat_ms = self.config.heartbeat_ms;
         self.next_heartbeat = None;
+        self.heartbeat_consumers = [0; HEARTBEAT_CONSUMERS];
+        self.consumer_seen = [None; HEARTBEAT_CONSUMERS];
+        self.connection_fault = None;
         self.rpdo = default_pdos(self.node, true);
         self.tpdo = default_pdos(self.node, false);
         self.server = ServerTransfer::Idle;
@@ -73,12 +76,14 @@ impl DriveNode {
             (obj::DEVICE_TYPE, 0) | (EMCY_COB_ID, 0) => 4,
             (obj::ERROR_REGISTER, 0) => 1,
             (obj::HEARTBEAT_PRODUCER, 0) => 2,
+            (obj::HEARTBEAT_CONSUMER, 0) => 1,
+            (obj::HEARTBEAT_CONSUMER, 1..=4) => 4,
             (obj::IDENTITY, 0) => 1,
             (obj::IDENTITY, 1..=4) => 4,
             (0x1400..=0x1403 | 0x1600..=0x1603 | 0x1800..=0x1803 | 0x1A00..=0x1A03, 0) => 1,
             (0x1400..=0x1403 | 0x1800..=0x1803, 1) => 4,
             (0x1400..=0x1403 | 0x1800..=0x1803, 2) => 1,
-            (0x1800..=0x1803, 3 | 5) => 2,
+            (0x1800..=0x1803, 3) | (0x1400..=0x1403 | 0x1800..=0x1803, 5) => 2,
             (0x1600..=0x1603 | 0x1A00..=0x1A03, 1..=8) => 4,
             (ABORT_CONNECTION_OPTION, 0) => 2,
             (obj::ERROR_CODE | obj::CONTROLWORD | obj::STATUSWORD, 0) => 2,
@@ -100,6 +105,7 @@ impl DriveNode {
                 | HARDWARE_VERSION
                 | SOFTWARE_VERSION
                 | EMCY_COB_ID
+                | obj::HEARTBEAT_CONSUMER
                 | obj::HEARTBEAT_PRODUCER
                 | obj::IDENTITY
                 | 0x1400..=0x1403
@@ -142,6 +148,14 @@ impl DriveNode {
             (SOFTWARE_VERSION, 0) => Ok(Value::Bytes(self.config.software_version.as_bytes())),
             (EMCY_COB_ID, 0) => small(u32::from(self.node.cob(cob::EMCY)), 4),
             (obj::HEARTBEAT_PRODUCER, 0) => small(u32::from(self.heartbeat_ms), 2),
+            (obj::HEARTBEAT_CONSUMER, 0) => small(HEARTBEAT_CONSUMERS as u32, 1),
+            (obj::HEARTBEAT_CONSUMER, 1..=4) => small(
+                self.heartbeat_consumers
+                    .get(usize::from(sub) - 1)
+                    .copied()
+                    .unwrap_or(0),
+                4,
+            ),
             (obj::IDENTITY, 0) => small(4, 1),
             (obj::IDENTITY, 1..=4) => small(
                 self.config
@@ -154,12 +168,12 @@ impl DriveNode {
             (0x1400..=0x1403 | 0x1800..=0x1803, _) => {
                 let (slot, receive) = self.pdo_slot(index).ok_or(SdoAbortCode::NoObject)?;
                 match (sub, receive) {
-                    (0, true) => small(2, 1),
+                    (0, true) => small(5, 1),
                     (0, false) => small(5, 1),
                     (1, _) => small(slot.cob_id, 4),
                     (2, _) => small(u32::from(slot.transmission_type), 1),
                     (3, false) => small(u32::from(slot.inhibit), 2),
-                    (5, false) => small(u32::from(slot.event_timer), 2),
+                    (5, _) => small(u32::from(slot.event_timer), 2),
                     _ => Err(SdoAbortCode::NoSubIndex),
                 }
             }
@@ -209,6 +223,7 @@ impl DriveNode {
                 };
             }
             (obj::HEARTBEAT_PRODUCER, 0)
+            | (obj::HEARTBEAT_CONSUMER, 1..=4)
             | (ABORT_CONNECTION_OPTION, 0)
             | (obj::CONTROLWORD, 0)
             | (obj::QUICK_STOP_OPTION, 0)
@@ -217,7 +232,8 @@ impl DriveNode {
             | (obj::QUICK_STOP_DECELERATION, 0)
             | (obj::TARGET_VELOCITY, 0)
             | (0x1400..=0x1403 | 0x1800..=0x1803, 1 | 2)
-            | (0x1800..=0x1803, 3 | 5)
+            | (0x1800..=0x1803, 3)
+            | (0x1400..=0x1403 | 0x1800..=0x1803, 5)
             | (0x1600..=0x1603 | 0x1A00..=0x1A03, 0..=8) => {}
             _ => {
                 // Readable means it exists: read-only; otherwise it is missing.
@@ -249,6 +265,28 @@ impl DriveNode {
             (obj::HEARTBEAT_PRODUCER, 0) => {
                 self.heartbeat_ms = v as u16;
                 self.next_heartbeat = None;
+            }
+            (obj::HEARTBEAT_CONSUMER, 1..=4) => {
+                let i = usize::from(sub) - 1;
+                let (node, ms) = consumer_entry(v);
+                // CiA 301: bits 31..24 are reserved, and one node is consumed once.
+                if v >> 24 != 0 || (ms > 0 && node == 0) {
+                    return Err(SdoAbortCode::InvalidValue);
+                }
+                let twice = self.heartbeat_consumers.iter().enumerate().any(|(j, e)| {
+                    let (other, other_ms) = consumer_entry(*e);
+                    j != i && ms > 0 && other_ms > 0 && other == node
+                });
+                if twice {
+                    return Err(SdoAbortCode::ParameterIncompatible);
+                }
+                if let (Some(entry), Some(seen)) = (
+                    self.heartbeat_consumers.get_mut(i),
+                    self.consumer_seen.get_mut(i),
+                ) {
+                    *entry = v;
+                    *seen = None;
+                }
             }
             (ABORT_CONNECTION_OPTION, 0) => {
                 let option = v as u16 as i16;

@@ -15,4 +15,4 @@ pub use dictionary::{
     SOFTWARE_VERSION, USER_DATA, USER_DATA_MAX,
 };
 pub use emulator::CanOpenDriveEmulator;
-pub use node::{DriveNode, EmulatorStats};
+pub use node::{ConnectionFault, DriveNode, EmulatorStats, HEARTBEAT_CONSUMERS};

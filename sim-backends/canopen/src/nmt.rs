@@ -72,6 +72,12 @@ impl DriveNode {
             self.controlword = 0;
             self.sm.apply(0);
         }
+        if before != self.nmt {
+            // RPDO deadlines run in operational only, from the first RPDO there.
+            for slot in &mut self.rpdo {
+                slot.next_event = None;
+            }
+        }
         if self.nmt == Some(NmtState::Operational) && before != self.nmt {
             for slot in &mut self.tpdo {
                 slot.syncs = 0;

@@ -5,7 +5,7 @@
 
 use std::collections::VecDeque;
 
-use tandem_cia402::{DriveState, DriveStateMachine, ModeOfOperation, WheelModel};
+use tandem_cia402::{Controlword, DriveState, DriveStateMachine, ModeOfOperation, WheelModel};
 use tandem_hal::{InvalidConfig, MonoTime};
 
 use tandem_canopen::cob::Cob;
@@ -19,6 +19,37 @@ use crate::sdo_server::ServerTransfer;
 
 /// Error register bits set by an injected fault: generic (bit 0) and device profile (bit 5).
 const FAULT_REGISTER: u8 = 0x21;
+/// Error register bits set by a lost connection: generic (bit 0) and communication (bit 4).
+const COMMUNICATION_REGISTER: u8 = 0x11;
+/// Entries of the consumer heartbeat time 0x1016 (sub 1..=4).
+pub const HEARTBEAT_CONSUMERS: usize = 4;
+
+/// How an emulated drive lost its master (`docs/protocols/canopen.md` §2.8): it reacted by
+/// 0x6007 and sent the EMCY of [`code`](ConnectionFault::code).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum ConnectionFault {
+    /// No heartbeat of `node` within its consumer heartbeat time (0x1016).
+    HeartbeatLost {
+        /// The node whose heartbeat stopped (the master's).
+        node: u8,
+    },
+    /// No RPDO `pdo` (1..=4) within its event timer (0x1400 + pdo - 1 sub 5).
+    RpdoTimeout {
+        /// The RPDO number.
+        pdo: u8,
+    },
+}
+
+impl ConnectionFault {
+    /// The EMCY error code (CiA 301): 0x8130 life guard or heartbeat error, 0x8250 RPDO
+    /// timeout.
+    pub const fn code(self) -> u16 {
+        match self {
+            ConnectionFault::HeartbeatLost { .. } => 0x8130,
+            ConnectionFault::RpdoTimeout { .. } => 0x8250,
+        }
+    }
+}
 
 /// Counters of an emulated node.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -47,6 +78,8 @@ pub struct EmulatorStats {
     pub heartbeats: u64,
     /// Boot-up messages sent.
     pub boot_ups: u64,
+    /// Connections lost (heartbeat consumer or RPDO timeouts), each reacted to by 0x6007.
+    pub connection_faults: u64,
 }
 
 /// An emulated CiA 402 drive without I/O: feed it frames and the time, take the frames it
@@ -70,6 +103,12 @@ pub struct DriveNode {
     pub(crate) mode: i8,
     pub(crate) quick_stop_option: i16,
     pub(crate) abort_connection_option: i16,
+    /// 0x1016 sub 1..=4: `node << 16 | time_ms`.
+    pub(crate) heartbeat_consumers: [u32; HEARTBEAT_CONSUMERS],
+    /// The last heartbeat of each consumed node; `None` until the first (CiA 301: monitoring
+    /// starts with the first heartbeat received).
+    pub(crate) consumer_seen: [Option<MonoTime>; HEARTBEAT_CONSUMERS],
+    pub(crate) connection_fault: Option<ConnectionFault>,
     pub(crate) quick_stop_deceleration: u32,
     pub(crate) max_speed: u32,
     pub(crate) error_register: u8,
@@ -105,6 +144,9 @@ impl DriveNode {
             mode: 0,
             quick_stop_option: 6,
             abort_connection_option: 2,
+            heartbeat_consumers: [0; HEARTBEAT_CONSUMERS],
+            consumer_seen: [None; HEARTBEAT_CONSUMERS],
+            connection_fault: None,
             quick_stop_deceleration: config.quick_stop_deceleration,
             max_speed: config.max_speed,
             error_register: 0,
@@ -176,6 +218,28 @@ impl DriveNode {
     /// The error code 0x603F.
     pub fn error_code(&self) -> u16 {
         self.sm.error_code()
+    }
+
+    /// The abort connection option code 0x6007 (CiA 402: 0 none, 1 fault, 2 disable voltage,
+    /// 3 quick stop).
+    pub fn abort_connection_option(&self) -> i16 {
+        self.abort_connection_option
+    }
+
+    /// The consumer heartbeat time entries 0x1016 sub 1..=4 (`node << 16 | time_ms`).
+    pub fn heartbeat_consumers(&self) -> [u32; HEARTBEAT_CONSUMERS] {
+        self.heartbeat_consumers
+    }
+
+    /// The event timer of RPDO `n` (1..=4), ms (0: no deadline monitoring).
+    pub fn rpdo_event_timer(&self, n: usize) -> Option<u16> {
+        Some(self.rpdo.get(n.checked_sub(1)?)?.event_timer)
+    }
+
+    /// The lost connection the drive reacted to, until the master is back (its heartbeat
+    /// or the RPDO again, with the EMCY "no error") or a reset.
+    pub fn connection_fault(&self) -> Option<ConnectionFault> {
+        self.connection_fault
     }
 
     /// The counters.
@@ -271,13 +335,15 @@ impl DriveNode {
             Cob::Nmt => self.on_nmt(frame, now),
             Cob::Sync => self.on_sync(frame),
             Cob::SdoRequest(n) if n == self.node => self.on_sdo(frame, now),
-            _ => self.on_maybe_rpdo(frame),
+            Cob::Heartbeat(n) => self.on_consumed_heartbeat(n, frame, now),
+            _ => self.on_maybe_rpdo(frame, now),
         }
     }
 
     /// Ends the step at `now`: the drive cycle (the state machine on the current
     /// controlword), the heartbeat and the event-timer TPDOs.
     pub fn finish(&mut self, now: MonoTime) {
+        self.watch_connection(now);
         self.drive_cycle();
         if self.offline {
             return;
@@ -329,6 +395,103 @@ impl DriveNode {
         self.stats.emcys += 1;
     }
 
+    /// Checks the heartbeat consumers and the RPDO deadlines at `now` (`canopen.md` §2.8).
+    /// An offline node checks them too: a pulled cable is a lost master.
+    fn watch_connection(&mut self, now: MonoTime) {
+        if self.nmt.is_none() {
+            return;
+        }
+        let mut lost = None;
+        for (entry, seen) in self.heartbeat_consumers.iter().zip(&mut self.consumer_seen) {
+            let (node, ms) = consumer_entry(*entry);
+            let Some(last) = *seen else {
+                continue;
+            };
+            if ms > 0
+                && now.saturating_duration_since(last)
+                    > core::time::Duration::from_millis(u64::from(ms))
+            {
+                // Monitoring stops until the next heartbeat of that node.
+                *seen = None;
+                lost = lost.or(Some(ConnectionFault::HeartbeatLost { node }));
+            }
+        }
+        if self.nmt == Some(NmtState::Operational) {
+            for (i, slot) in self.rpdo.iter_mut().enumerate() {
+                if let Some(deadline) = slot.next_event
+                    && slot.valid()
+                    && slot.event_timer > 0
+                    && now > deadline
+                {
+                    slot.next_event = None;
+                    lost = lost.or(Some(ConnectionFault::RpdoTimeout { pdo: i as u8 + 1 }));
+                }
+            }
+        }
+        if let Some(fault) = lost {
+            self.lose_connection(fault);
+        }
+    }
+
+    /// The reaction to a lost master: the EMCY of the fault (once per loss), then 0x6007
+    /// (CiA 402): 1 fault, 2 disable voltage, 3 quick stop. The controlword is replaced so
+    /// that the drive keeps the reaction until the master commands again.
+    fn lose_connection(&mut self, fault: ConnectionFault) {
+        if self.connection_fault.is_some() {
+            return;
+        }
+        self.connection_fault = Some(fault);
+        self.stats.connection_faults += 1;
+        self.error_register |= COMMUNICATION_REGISTER;
+        let emcy = Emcy {
+            code: fault.code(),
+            register: self.error_register,
+            manufacturer: [0; 5],
+        };
+        self.push(emcy.frame(self.node));
+        self.stats.emcys += 1;
+        match self.abort_connection_option {
+            1 => self.sm.inject_fault(fault.code()),
+            2 => {
+                self.controlword = Controlword::DISABLE_VOLTAGE.bits();
+                self.sm.apply(self.controlword);
+            }
+            3 => {
+                self.controlword = Controlword::QUICK_STOP.bits();
+                self.sm.apply(self.controlword);
+            }
+            _ => {}
+        }
+    }
+
+    /// The master is back (`fault` cleared): the EMCY "no error" unless a drive fault
+    /// remains.
+    pub(crate) fn regain_connection(&mut self, fault: ConnectionFault) {
+        if self.connection_fault != Some(fault) {
+            return;
+        }
+        self.connection_fault = None;
+        if self.sm.state().is_fault() {
+            self.error_register = FAULT_REGISTER;
+        } else {
+            self.send_error_reset();
+        }
+    }
+
+    fn on_consumed_heartbeat(&mut self, node: NodeId, frame: &CanFrame, now: MonoTime) {
+        if frame.len() != 1 {
+            self.stats.malformed += 1;
+            return;
+        }
+        for (entry, seen) in self.heartbeat_consumers.iter().zip(&mut self.consumer_seen) {
+            let (consumed, ms) = consumer_entry(*entry);
+            if ms > 0 && consumed == node.get() {
+                *seen = Some(now);
+            }
+        }
+        self.regain_connection(ConnectionFault::HeartbeatLost { node: node.get() });
+    }
+
     /// The state machine on the current controlword; the EMCY "error reset" when a fault
     /// was reset.
     pub(crate) fn drive_cycle(&mut self) {
@@ -370,4 +533,9 @@ impl DriveNode {
     pub(crate) fn velocity_counts(&self) -> i32 {
         self.wheel.velocity_counts()
     }
+}
+
+/// The node and the time (ms) of a 0x1016 entry (bits 23..16 and 15..0; CiA 301).
+pub(crate) const fn consumer_entry(entry: u32) -> (u8, u16) {
+    (((entry >> 16) & 0xFF) as u8, (entry & 0xFFFF) as u16)
 }

@@ -14,7 +14,7 @@ use tandem_canopen::nmt::NmtState;
 use tandem_canopen::pdo::{COB_ID_INVALID, decode_mapping_entry};
 use tandem_canopen::sdo::SdoAbortCode;
 
-use crate::node::DriveNode;
+use crate::node::{ConnectionFault, DriveNode};
 
 /// One PDO's communication and mapping parameters.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -29,6 +29,8 @@ pub(crate) struct PdoSlot {
     pub(crate) syncs: u8,
     /// Data of a synchronous RPDO waiting for the next SYNC.
     pub(crate) pending: Option<CanFrame>,
+    /// A TPDO's next event-timer transmission; an RPDO's deadline (armed by each RPDO
+    /// received while its event timer is set).
     pub(crate) next_event: Option<MonoTime>,
 }
 
@@ -169,7 +171,7 @@ impl DriveNode {
         }
     }
 
-    pub(crate) fn on_maybe_rpdo(&mut self, frame: &CanFrame) {
+    pub(crate) fn on_maybe_rpdo(&mut self, frame: &CanFrame, now: MonoTime) {
         if self.nmt != Some(NmtState::Operational) {
             return;
         }
@@ -188,11 +190,16 @@ impl DriveNode {
             return;
         }
         self.stats.rpdos += 1;
+        // CiA 301 RPDO deadline monitoring: each RPDO is due within the event timer of the
+        // previous one (`canopen.md` §2.8).
+        slot.next_event = (slot.event_timer > 0)
+            .then(|| now + Duration::from_millis(u64::from(slot.event_timer)));
         if slot.transmission_type <= 240 {
             slot.pending = Some(*frame);
         } else {
             self.apply_rpdo(i, frame);
         }
+        self.regain_connection(ConnectionFault::RpdoTimeout { pdo: i as u8 + 1 });
     }
 
     fn apply_rpdo(&mut self, i: usize, frame: &CanFrame) {
@@ -320,7 +327,7 @@ impl DriveNode {
                 }
                 slot.inhibit = v as u16;
             }
-            5 if !receive => {
+            5 => {
                 slot.event_timer = v as u16;
                 slot.next_event = None;
             }

@@ -40,7 +40,9 @@ use crate::config::{CanOpenBaseConfig, Settings};
 use crate::emcy::Emcy;
 use crate::error::CanOpenError;
 use crate::frame::{CanFrame, NodeId};
-use crate::nmt::{HeartbeatConsumer, Liveness, NmtCommand, NmtState, SyncProducer};
+use crate::nmt::{
+    HeartbeatConsumer, HeartbeatProducer, Liveness, NmtCommand, NmtState, SyncProducer,
+};
 use crate::sdo::{SdoClient, SdoError, SdoOutcome, SdoStep};
 
 /// Where a drive's node is in its life, as the master sees it.
@@ -106,6 +108,9 @@ pub struct DriveInfo {
     pub fault_resets: u32,
     /// Configurations started (1 at start-up, +1 per retry or reboot).
     pub configurations: u32,
+    /// Optional configuration writes it refused (an abort) in its last configuration: 1 for
+    /// a drive without an RPDO event timer (0x1400 sub 5).
+    pub optional_refused: u32,
 }
 
 /// Counters of the master.
@@ -153,6 +158,8 @@ struct Drive {
     user_request: Option<UserSdo>,
     /// Whether the client runs the user's transfer.
     user_in_flight: bool,
+    /// Optional configuration writes the drive refused in its last configuration.
+    optional_refused: u32,
     /// The user's finished transfer.
     user_result: Option<Result<SdoOutcome, SdoError>>,
 }
@@ -185,6 +192,7 @@ pub struct Session {
     s: Settings,
     drives: Vec<Drive>,
     sync: SyncProducer,
+    heartbeat: HeartbeatProducer,
     core: DriveTrainCore,
     last_poll: Option<MonoTime>,
     started: bool,
@@ -255,6 +263,7 @@ impl Session {
                 user_request: None,
                 user_in_flight: false,
                 user_result: None,
+                optional_refused: 0,
             });
         }
         let train = DriveTrain {
@@ -266,6 +275,7 @@ impl Session {
         };
         Ok(Session {
             sync: SyncProducer::new(s.sync_period),
+            heartbeat: HeartbeatProducer::new(s.master_node, s.master_heartbeat),
             core: DriveTrainCore::new(train, s.sync_period),
             s,
             drives,
@@ -311,6 +321,10 @@ impl Session {
     /// RPDOs and the SYNC, after running the drive-train core on the newest TPDOs. Frames to
     /// send go to `out`.
     pub fn poll(&mut self, now: MonoTime, out: &mut impl FnMut(CanFrame)) {
+        // First, so that a drive's consumer sees the master before it is configured to.
+        if let Some(heartbeat) = self.heartbeat.poll(now, NmtState::Operational) {
+            out(heartbeat);
+        }
         if !self.started {
             self.started = true;
             for i in 0..self.drives.len() {
@@ -432,6 +446,7 @@ impl Session {
             device_name: d.device_name.clone(),
             fault_resets: core.fault_resets,
             configurations: d.configurations,
+            optional_refused: d.optional_refused,
         })
     }
 
@@ -445,6 +460,11 @@ impl Session {
         self.drives
             .iter()
             .all(|d| d.phase == NodePhase::Operational)
+    }
+
+    /// The master's own heartbeat producer (its node id, period, heartbeats sent).
+    pub fn heartbeat_producer(&self) -> &HeartbeatProducer {
+        &self.heartbeat
     }
 
     /// When the next SYNC is due (`None` before the first).
@@ -510,6 +530,7 @@ impl Session {
         d.failure = None;
         d.configurations += 1;
         d.user_in_flight = false;
+        d.optional_refused = 0;
         let node = d.node;
         self.core.reset_drive(i);
         out(NmtCommand::EnterPreOperational.frame(Some(node)));
@@ -527,7 +548,9 @@ impl Session {
             Step::ReadDeviceType => d.sdo.upload(obj::DEVICE_TYPE, 0, now),
             Step::ReadDeviceName => d.sdo.upload(DEVICE_NAME, 0, now),
             Step::ReadModeDisplay => d.sdo.upload(obj::MODES_OF_OPERATION_DISPLAY, 0, now),
-            Step::Write(w, _) => d.sdo.download(w.index, w.sub, w.data(), now),
+            Step::Write(w, _) | Step::OptionalWrite(w, _) => {
+                d.sdo.download(w.index, w.sub, w.data(), now)
+            }
         };
         match request {
             Ok(frame) => out(frame),
@@ -623,6 +646,10 @@ impl Session {
                     // The producer runs from now: the first heartbeat is due within the timeout.
                     d.heartbeat.arm(now);
                 }
+            }
+            // A drive without the object: it runs without that monitoring.
+            (Step::OptionalWrite(..), Err(SdoError::Aborted { .. })) => {
+                d.optional_refused += 1;
             }
             (step, Ok(_)) => {
                 // An upload answer to a download or the reverse cannot happen: the client

@@ -18,6 +18,8 @@ pub(super) enum Step {
     ReadDeviceName,
     ReadModeDisplay,
     Write(SdoWrite, &'static str),
+    /// A write that a drive without the object may refuse (SDO abort): it is skipped.
+    OptionalWrite(SdoWrite, &'static str),
 }
 
 impl Step {
@@ -26,7 +28,7 @@ impl Step {
             Step::ReadDeviceType => "read 0x1000 device type",
             Step::ReadDeviceName => "read 0x1008 device name",
             Step::ReadModeDisplay => "read 0x6061 mode display",
-            Step::Write(_, what) => what,
+            Step::Write(_, what) | Step::OptionalWrite(_, what) => what,
         }
     }
 }
@@ -65,6 +67,24 @@ pub(super) fn configuration_steps(
             SdoWrite::u16(obj::HEARTBEAT_PRODUCER, 0, s.heartbeat_ms),
             "write 0x1017 heartbeat period",
         ),
+        // The drive watches the master (`docs/protocols/canopen.md` §2.8): its heartbeat
+        // within the consumer time, else a quick stop by 0x6007 = 3.
+        Step::Write(
+            SdoWrite::u32(
+                obj::HEARTBEAT_CONSUMER,
+                1,
+                u32::from(s.master_node.get()) << 16 | u32::from(s.consumer_heartbeat_ms),
+            ),
+            "write 0x1016:1 consumer heartbeat time",
+        ),
+        Step::Write(
+            SdoWrite::i16(
+                obj::ABORT_CONNECTION_OPTION,
+                0,
+                obj::ABORT_CONNECTION_QUICK_STOP,
+            ),
+            "write 0x6007 abort connection option 3 (quick stop)",
+        ),
         Step::Write(
             SdoWrite::i8(
                 obj::MODES_OF_OPERATION,
@@ -91,5 +111,10 @@ pub(super) fn configuration_steps(
                 .map(|w| Step::Write(w, what)),
         );
     }
+    // After the remap, which leaves RPDO1 valid: its deadline (CiA 301 RPDO event timer).
+    steps.push(Step::OptionalWrite(
+        SdoWrite::u16(obj::RPDO1_COMM, 5, s.rpdo_timeout_ms),
+        "write 0x1400:5 RPDO1 event timer",
+    ));
     Ok(steps)
 }
