@@ -1,10 +1,11 @@
 //! `tandem base jog`: bring-up of the base by hand. A small twist while a key is held, a quick
-//! stop as soon as it is released.
+//! stop as soon as it is released, and whenever the command ends: an error, a signal (SIGINT,
+//! SIGTERM, SIGHUP) or a closed terminal ends in the base's quick stop ([`SafeStop`]).
 // A hand-driven tool: it reads the wall clock and paces itself with sleeps; the drivers never do.
 #![allow(clippy::disallowed_methods)]
 
 use std::io::{IsTerminal, Read};
-use std::net::SocketAddr;
+use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, SocketAddr};
 use std::path::PathBuf;
 use std::sync::atomic::Ordering;
 use std::sync::mpsc;
@@ -15,7 +16,9 @@ use tandem_canopen::{CanOpenBase, CanOpenBaseConfig, SocketCanBus, UdpBus};
 use tandem_hal::{MonotonicClock, OmniBase, Twist2};
 use tandem_sim::{SimBaseConfig, SimWorld};
 
+use crate::args::{run_seconds, timeout_seconds};
 use crate::drone::interrupt_flag;
+use crate::out::{errln, outln};
 use crate::term::RawTerminal;
 
 /// The jog loop's period.
@@ -42,9 +45,14 @@ pub struct JogArgs {
     /// CiA 402 drives on this SocketCAN interface.
     #[arg(long, value_name = "IFACE", conflicts_with = "udp_peer")]
     can: Option<String>,
-    /// CiA 402 drives on a UDP-encapsulated CAN bus at this address (`tandem canopen emulate`).
+    /// CiA 402 drives on a UDP-encapsulated CAN bus at this address (`tandem canopen emulate`);
+    /// only datagrams from it are heard.
     #[arg(long, value_name = "ADDR:PORT")]
     udp_peer: Option<SocketAddr>,
+    /// The local address of the UDP bus (default: the loopback for a peer on the loopback,
+    /// else the unspecified address of the peer's family, port 0).
+    #[arg(long, value_name = "ADDR:PORT", requires = "udp_peer")]
+    bind: Option<SocketAddr>,
     /// A rig file whose `[base.canopen]`, `[base.ethercat]` (or `[base.sim]`) section describes the base.
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
@@ -57,14 +65,14 @@ pub struct JogArgs {
     /// How long after the last key event a key counts as released, s (longer than the
     /// keyboard's repeat interval; the first repeat comes later, so the first press holds for
     /// `--first-hold`).
-    #[arg(long, default_value_t = 0.12, value_name = "SECONDS")]
-    hold: f64,
+    #[arg(long, default_value = "0.12", value_name = "SECONDS", value_parser = timeout_seconds)]
+    hold: Duration,
     /// How long the first press of a key holds before repeats are expected, s.
-    #[arg(long, default_value_t = 0.6, value_name = "SECONDS")]
-    first_hold: f64,
+    #[arg(long, default_value = "0.6", value_name = "SECONDS", value_parser = timeout_seconds)]
+    first_hold: Duration,
     /// Stop after this many seconds.
-    #[arg(long = "for", value_name = "SECONDS")]
-    run_for: Option<f64>,
+    #[arg(long = "for", value_name = "SECONDS", value_parser = run_seconds)]
+    run_for: Option<Duration>,
 }
 
 /// The twist a key asks for, at `speed` and `turn` (base frame: X forward, Y left, yaw
@@ -103,12 +111,27 @@ fn rig(args: &JogArgs) -> anyhow::Result<tandem_rig::RigConfig> {
     }
 }
 
+/// The local address of the UDP bus to `peer`: `bind` when given, else the loopback for a peer
+/// on the loopback (nothing else can reach it), else the unspecified address of its family.
+fn udp_local(peer: SocketAddr, bind: Option<SocketAddr>) -> SocketAddr {
+    if let Some(bind) = bind {
+        return bind;
+    }
+    let ip = match peer.ip() {
+        IpAddr::V4(ip) if ip.is_loopback() => IpAddr::V4(Ipv4Addr::LOCALHOST),
+        IpAddr::V6(ip) if ip.is_loopback() => IpAddr::V6(Ipv6Addr::LOCALHOST),
+        IpAddr::V4(_) => IpAddr::V4(Ipv4Addr::UNSPECIFIED),
+        IpAddr::V6(_) => IpAddr::V6(Ipv6Addr::UNSPECIFIED),
+    };
+    SocketAddr::new(ip, 0)
+}
+
 fn jog(args: &JogArgs) -> anyhow::Result<()> {
     positive(args.speed, "--speed")?;
     positive(args.turn, "--turn")?;
-    let hold = Duration::from_secs_f64(positive(args.hold, "--hold")?);
-    let first_hold = Duration::from_secs_f64(positive(args.first_hold, "--first-hold")?);
-    let limit = args.run_for.map(|s| Duration::from_secs_f64(s.max(0.0)));
+    let hold = args.hold;
+    let first_hold = args.first_hold;
+    let limit = args.run_for;
     let rig = rig(args)?;
     let clock = MonotonicClock::new();
     if let Some(iface) = &args.ecat {
@@ -120,12 +143,15 @@ fn jog(args: &JogArgs) -> anyhow::Result<()> {
             &config,
         )?;
         for d in base.drives() {
-            eprintln!(
+            errln!(
                 "wheel {}: {:#06x} `{}` serial {:#x}",
-                d.index, d.address, d.name, d.serial
+                d.index,
+                d.address,
+                d.name,
+                d.serial
             );
         }
-        eprintln!(
+        errln!(
             "in OP, {} at {} s",
             match base.sync_mode() {
                 tandem_ethercat::SyncMode::DcSync0 => "DC SYNC0",
@@ -144,7 +170,8 @@ fn jog(args: &JogArgs) -> anyhow::Result<()> {
         });
     }
     if let Some(peer) = args.udp_peer {
-        let bus = UdpBus::with_peers("0.0.0.0:0".parse()?, &[peer])?;
+        // Only the peer is heard: peer learning stays off.
+        let bus = UdpBus::with_peers(udp_local(peer, args.bind), &[peer])?;
         let config: CanOpenBaseConfig = rig.base.canopen.clone();
         let mut base = CanOpenBase::connect(bus, clock, &config)?;
         return drive(&mut base, args, hold, first_hold, limit, |b| {
@@ -157,7 +184,7 @@ fn jog(args: &JogArgs) -> anyhow::Result<()> {
         .add_base(&sim_config)
         .map_err(|e| anyhow::anyhow!("[base.sim] {e}"))?;
     let mut last = Instant::now();
-    eprintln!("simulated base (no hardware)");
+    errln!("simulated base (no hardware)");
     drive(
         &mut base.clone(),
         args,
@@ -172,21 +199,91 @@ fn jog(args: &JogArgs) -> anyhow::Result<()> {
         },
     )?;
     let pose = base.true_pose();
-    println!(
+    outln!(
         "final pose: x {:.3} m, y {:.3} m, theta {:.3} rad",
-        pose.x, pose.y, pose.theta
-    );
+        pose.x,
+        pose.y,
+        pose.theta
+    )?;
     Ok(())
 }
 
-/// The jog loop on any base; `tick` runs the base's I/O (or the simulation) each period.
+/// How long the safe stop keeps running the base's I/O for the quick stop to reach the drives
+/// and the base to come to rest.
+const STOP_PATIENCE: Duration = Duration::from_secs(2);
+
+/// The base while the jog runs: dropped in any way (an error through `?`, the end of the
+/// loop), it quick-stops the base and keeps its I/O running until the base reports rest in
+/// quick stop or [`STOP_PATIENCE`] has passed, so the quick stop reaches the drives before the
+/// command exits.
+struct SafeStop<'a, B: OmniBase, T: FnMut(&mut B) -> anyhow::Result<()>> {
+    base: &'a mut B,
+    tick: T,
+    /// Whether the jog enabled the base.
+    engaged: bool,
+}
+
+impl<B: OmniBase, T: FnMut(&mut B) -> anyhow::Result<()>> SafeStop<'_, B, T> {
+    fn tick(&mut self) -> anyhow::Result<()> {
+        (self.tick)(self.base)
+    }
+
+    /// The quick stop, then the I/O that carries it until the base is at rest: the quick
+    /// stop's outcome and the I/O's.
+    fn halt(&mut self) -> (Result<(), B::Error>, anyhow::Result<()>) {
+        self.engaged = false;
+        let stopped = self.base.quick_stop();
+        let began = Instant::now();
+        let mut io = Ok(());
+        while began.elapsed() < STOP_PATIENCE {
+            if let Err(e) = self.tick() {
+                io = Err(e);
+                break;
+            }
+            let at_rest = self.base.state().is_ok_and(|s| {
+                s.drive.quick_stop && s.twist.linear_speed() < 1e-3 && s.twist.wz.abs() < 1e-3
+            });
+            if at_rest {
+                break;
+            }
+            std::thread::sleep(PERIOD);
+        }
+        errln!("quick stop\r");
+        (stopped, io)
+    }
+
+    /// The safe stop on the normal way out, with its first error.
+    fn stop(&mut self) -> anyhow::Result<()>
+    where
+        B::Error: Send + Sync + 'static,
+    {
+        if !self.engaged {
+            return Ok(());
+        }
+        let (stopped, io) = self.halt();
+        stopped.map_err(anyhow::Error::from)?;
+        io
+    }
+}
+
+impl<B: OmniBase, T: FnMut(&mut B) -> anyhow::Result<()>> Drop for SafeStop<'_, B, T> {
+    fn drop(&mut self) {
+        if self.engaged {
+            // On the way out through an error: that error is the one reported.
+            let _ = self.halt();
+        }
+    }
+}
+
+/// The jog loop on any base; `tick` runs the base's I/O (or the simulation) each period. The
+/// base ends quick-stopped however the loop ends ([`SafeStop`]).
 fn drive<B: OmniBase>(
     base: &mut B,
     args: &JogArgs,
     hold: Duration,
     first_hold: Duration,
     limit: Option<Duration>,
-    mut tick: impl FnMut(&mut B) -> anyhow::Result<()>,
+    tick: impl FnMut(&mut B) -> anyhow::Result<()>,
 ) -> anyhow::Result<()>
 where
     B::Error: Send + Sync + 'static,
@@ -206,18 +303,23 @@ where
             }
         })
         .context("reading the keyboard")?;
-    eprint!("w/s forward/back, a/d left/right, q/e turn, space stops, x quits\r\n");
+    errln!("w/s forward/back, a/d left/right, q/e turn, space stops, x quits\r");
     let interrupted = interrupt_flag();
     let began = Instant::now();
+    let mut base = SafeStop {
+        base,
+        tick,
+        engaged: false,
+    };
     // The key held, since when it was first pressed, and its last event.
     let mut held: Option<(u8, Instant, Instant)> = None;
     let mut moving = false;
     let mut input_closed = false;
     while !interrupted.load(Ordering::Acquire) && limit.is_none_or(|l| began.elapsed() < l) {
-        tick(base)?;
+        base.tick()?;
         loop {
             match inbox.try_recv() {
-                Ok(b'x' | b'X' | 3) => return stop(base, moving),
+                Ok(b'x' | b'X' | 3) => return base.stop(),
                 Ok(b' ') => held = None,
                 Ok(key) if key_twist(key, 1.0, 1.0).is_some() => {
                     let now = Instant::now();
@@ -229,6 +331,10 @@ where
                 Ok(_) => {}
                 Err(mpsc::TryRecvError::Empty) => break,
                 Err(mpsc::TryRecvError::Disconnected) => {
+                    if !input_closed && tty {
+                        // A closed terminal releases the key at once.
+                        held = None;
+                    }
                     input_closed = true;
                     break;
                 }
@@ -243,20 +349,24 @@ where
         }
         match held {
             Some((key, ..)) => {
-                let state = base.state().map_err(anyhow::Error::from)?;
+                let state = base.base.state().map_err(anyhow::Error::from)?;
                 if !state.drive.enabled {
-                    base.enable().map_err(anyhow::Error::from)?;
+                    base.engaged = true;
+                    base.base.enable().map_err(anyhow::Error::from)?;
                 } else if let Some(twist) = key_twist(key, args.speed, args.turn) {
-                    base.set_twist_clamped(twist).map_err(anyhow::Error::from)?;
+                    base.engaged = true;
+                    base.base
+                        .set_twist_clamped(twist)
+                        .map_err(anyhow::Error::from)?;
                     if !moving {
-                        eprint!("moving {}\r\n", char::from(key));
+                        errln!("moving {}\r", char::from(key));
                     }
                     moving = true;
                 }
             }
             None if moving => {
-                base.quick_stop().map_err(anyhow::Error::from)?;
-                eprint!("released: quick stop\r\n");
+                base.base.quick_stop().map_err(anyhow::Error::from)?;
+                errln!("released: quick stop\r");
                 moving = false;
             }
             None if input_closed => break,
@@ -264,16 +374,5 @@ where
         }
         std::thread::sleep(PERIOD);
     }
-    stop(base, moving)
-}
-
-fn stop<B: OmniBase>(base: &mut B, moving: bool) -> anyhow::Result<()>
-where
-    B::Error: Send + Sync + 'static,
-{
-    if moving {
-        base.quick_stop().map_err(anyhow::Error::from)?;
-        eprint!("quick stop\r\n");
-    }
-    Ok(())
+    base.stop()
 }

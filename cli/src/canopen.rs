@@ -14,7 +14,13 @@ use tandem_canopen_emulator::{CanOpenDriveEmulator, DriveEmulatorConfig};
 use tandem_cli::sdo_value::{ObjectAddress, SdoCommand, hex, show_read};
 use tandem_hal::{Clock, MonotonicClock};
 
+use crate::args::run_seconds;
 use crate::drone::interrupt_flag;
+use crate::out::{errln, outln};
+
+/// Datagrams (and bridged frames) one turn of the emulator's loop moves at most, so that a
+/// flood cannot hold the drives' steps.
+const MAX_FRAMES_PER_TURN: usize = 128;
 
 /// `tandem canopen` subcommands.
 #[derive(Debug, clap::Subcommand)]
@@ -35,7 +41,7 @@ pub enum CanOpenCommand {
     #[command(subcommand)]
     Sdo(SdoCommand<CanSdoTarget>),
     /// Emulate CiA 402 CSV drives on a UDP-encapsulated bus (this kernel has no CAN), until
-    /// Ctrl-C; they answer whoever sends them frames.
+    /// Ctrl-C; they hear only the masters named by `--peer`, or anyone with `--learn-peers`.
     Emulate {
         /// The UDP address to listen on (port 0: any free port).
         #[arg(long, default_value = "127.0.0.1:0", value_name = "ADDR:PORT")]
@@ -43,9 +49,16 @@ pub enum CanOpenCommand {
         /// Node ids, comma-separated.
         #[arg(long, default_value = "1,2,3", value_name = "LIST")]
         nodes: String,
+        /// A master (or another bus member) the drives hear and answer; repeatable. Datagrams
+        /// from anyone else are dropped and counted.
+        #[arg(long, value_name = "ADDR:PORT")]
+        peer: Vec<SocketAddr>,
+        /// Hear anyone, and answer every sender of a valid frame from then on.
+        #[arg(long)]
+        learn_peers: bool,
         /// Stop after this many seconds.
-        #[arg(long = "for", value_name = "SECONDS")]
-        run_for: Option<f64>,
+        #[arg(long = "for", value_name = "SECONDS", value_parser = run_seconds)]
+        run_for: Option<Duration>,
     },
 }
 
@@ -115,8 +128,10 @@ pub fn run(command: CanOpenCommand) -> anyhow::Result<()> {
         CanOpenCommand::Emulate {
             bind,
             nodes,
+            peer,
+            learn_peers,
             run_for,
-        } => emulate(bind, &nodes, run_for),
+        } => emulate(bind, &nodes, &peer, learn_peers, run_for),
     }
 }
 
@@ -140,7 +155,7 @@ where
             let owner = ("node", u64::from(target.node));
             let shown =
                 show_read(owner, object, *value_type, &bytes, *json).map_err(anyhow::Error::msg)?;
-            println!("{shown}");
+            outln!("{shown}")?;
         }
         SdoCommand::Write {
             target,
@@ -155,7 +170,7 @@ where
                 .map_err(|e| anyhow::anyhow!("VALUE: {e}"))?;
             write_object(bus, &clock, node, object.index, object.sub, &bytes, timeout)?
                 .with_context(|| format!("writing {object} of node {}", target.node))?;
-            eprintln!("{object} <- {} ({})", value.trim(), hex(&bytes));
+            errln!("{object} <- {} ({})", value.trim(), hex(&bytes));
         }
     }
     Ok(())
@@ -163,14 +178,14 @@ where
 
 fn print_nodes(nodes: &[NodeInfo], json: bool) -> anyhow::Result<()> {
     if json {
-        println!("{}", serde_json::to_string_pretty(nodes)?);
+        outln!("{}", serde_json::to_string_pretty(nodes)?)?;
         return Ok(());
     }
     if nodes.is_empty() {
-        println!("no node answered");
+        outln!("no node answered")?;
     }
     for n in nodes {
-        println!(
+        outln!(
             "node {:3}  profile {:3}  vendor {:#010x}  product {:#010x}  revision {:#010x}  serial {}  {}",
             n.node,
             n.profile(),
@@ -179,7 +194,7 @@ fn print_nodes(nodes: &[NodeInfo], json: bool) -> anyhow::Result<()> {
             n.identity[2],
             n.identity[3],
             n.name.as_deref().unwrap_or("")
-        );
+        )?;
     }
     Ok(())
 }
@@ -202,14 +217,21 @@ fn parse_nodes(list: &str) -> anyhow::Result<Vec<u8>> {
     Ok(nodes)
 }
 
-/// The drives on an in-memory bus, bridged to one UDP socket.
-fn emulate(bind: SocketAddr, list: &str, run_for: Option<f64>) -> anyhow::Result<()> {
+/// The drives on an in-memory bus, bridged to one UDP socket that hears `peers` (or anyone,
+/// learning them, with `learn`).
+fn emulate(
+    bind: SocketAddr,
+    list: &str,
+    peers: &[SocketAddr],
+    learn: bool,
+    limit: Option<Duration>,
+) -> anyhow::Result<()> {
     let ids = parse_nodes(list)?;
-    let limit = match run_for {
-        Some(s) if s.is_finite() && s >= 0.0 => Some(Duration::from_secs_f64(s)),
-        Some(s) => bail!("--for: `{s}` is not a number of seconds"),
-        None => None,
-    };
+    if peers.is_empty() && !learn {
+        bail!(
+            "whom do the drives answer? name the master with --peer ADDR:PORT, or hear anyone with --learn-peers"
+        );
+    }
     let hub = MemBus::new();
     let mut bridge = hub.endpoint();
     let mut drives = Vec::new();
@@ -219,9 +241,9 @@ fn emulate(bind: SocketAddr, list: &str, run_for: Option<f64>) -> anyhow::Result
                 .map_err(|e| anyhow::anyhow!("node {id}: {e}"))?,
         );
     }
-    let mut udp = UdpBus::bind(bind)?;
-    udp.learn_peers(true);
-    eprintln!(
+    let mut udp = UdpBus::with_peers(bind, peers)?;
+    udp.learn_peers(learn);
+    errln!(
         "CiA 402 drives {} on UDP {} (tandem canopen scan --udp-peer {})",
         list,
         udp.local_addr()?,
@@ -231,18 +253,35 @@ fn emulate(bind: SocketAddr, list: &str, run_for: Option<f64>) -> anyhow::Result
     let interrupted = interrupt_flag();
     let began = Instant::now();
     while !interrupted.load(Ordering::Acquire) && limit.is_none_or(|l| began.elapsed() < l) {
-        while let Some(frame) = udp.try_recv()? {
-            hub.inject(&frame);
+        for _ in 0..MAX_FRAMES_PER_TURN {
+            match udp.try_recv()? {
+                // Through the bridge's endpoint, so that it is not sent back where it came from.
+                Some(frame) => bridge.send(&frame)?,
+                None => break,
+            }
         }
         let now = clock.now();
         for drive in &mut drives {
             drive.step(now)?;
         }
-        while let Some(frame) = bridge.try_recv()? {
-            // Before the first frame from a master there is nobody to send to.
-            let _ = udp.send(&frame);
+        for _ in 0..MAX_FRAMES_PER_TURN {
+            match bridge.try_recv()? {
+                // Before the first frame from a learned master there is nobody to send to.
+                Some(frame) => {
+                    let _ = udp.send(&frame);
+                }
+                None => break,
+            }
         }
-        std::thread::sleep(Duration::from_micros(500));
+        udp.wait_readable(Duration::from_micros(500))?;
     }
+    let stats = udp.stats();
+    errln!(
+        "stopped: {} frames received, {} sent, {} malformed, {} from strangers dropped",
+        stats.received,
+        stats.sent,
+        stats.malformed,
+        stats.foreign
+    );
     Ok(())
 }

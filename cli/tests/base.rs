@@ -64,3 +64,152 @@ fn the_keys_map_to_their_directions() {
     assert!(!stderr.contains("moving"), "{stderr}");
     assert!(final_pose(&stdout).0.abs() < 1e-9);
 }
+
+/// What the in-test drives saw, per node 1..=3.
+#[derive(Debug, Default)]
+struct Seen {
+    /// The wheel's speed, increments/s.
+    velocity: [f64; 3],
+    /// An RPDO1 controlword "enable operation" (0x000F) arrived.
+    enabled: [bool; 3],
+    /// An RPDO1 controlword "quick stop" (0x0002) arrived after operation was enabled: the
+    /// master's own quick stop, not the drive's reaction to a lost master.
+    quick_stop: [bool; 3],
+}
+
+/// Three emulated drives (nodes 1..=3) on an in-memory bus bridged to a loopback UDP socket,
+/// paced by the wall clock on their own thread until `stop`; the socket answers whoever talks
+/// to it (the jog binds a free port).
+fn emulated_drives() -> (
+    std::net::SocketAddr,
+    std::sync::Arc<std::sync::Mutex<Seen>>,
+    std::sync::Arc<std::sync::atomic::AtomicBool>,
+    std::thread::JoinHandle<()>,
+) {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::{Arc, Mutex};
+    use tandem_canopen::{CanBus, MemBus, UdpBus};
+    use tandem_canopen_emulator::{CanOpenDriveEmulator, DriveEmulatorConfig};
+    use tandem_hal::{Clock, MonotonicClock};
+
+    let mut udp = UdpBus::bind("127.0.0.1:0".parse().unwrap()).unwrap();
+    udp.learn_peers(true);
+    let address = udp.local_addr().unwrap();
+    let seen = Arc::new(Mutex::new(Seen::default()));
+    let stop = Arc::new(AtomicBool::new(false));
+    let (seen_in, stop_in) = (Arc::clone(&seen), Arc::clone(&stop));
+    let thread = std::thread::spawn(move || {
+        let hub = MemBus::new();
+        let mut bridge = hub.endpoint();
+        let mut drives: Vec<_> = (1..=3)
+            .map(|n| {
+                CanOpenDriveEmulator::bind(hub.endpoint(), DriveEmulatorConfig::new(n)).unwrap()
+            })
+            .collect();
+        let clock = MonotonicClock::new();
+        while !stop_in.load(Ordering::Acquire) {
+            while let Some(frame) = udp.try_recv().unwrap() {
+                if (0x201..=0x203).contains(&frame.id()) && frame.len() >= 2 {
+                    let wheel = usize::from(frame.id() - 0x201);
+                    let cw = u16::from_le_bytes([frame.data()[0], frame.data()[1]]);
+                    let mut seen = seen_in.lock().unwrap();
+                    if cw & 0x008F == 0x000F {
+                        seen.enabled[wheel] = true;
+                    }
+                    if cw & 0x0086 == 0x0002 && seen.enabled[wheel] {
+                        seen.quick_stop[wheel] = true;
+                    }
+                }
+                bridge.send(&frame).unwrap();
+            }
+            let now = clock.now();
+            for d in &mut drives {
+                d.step(now).unwrap();
+            }
+            while let Some(frame) = bridge.try_recv().unwrap() {
+                let _ = udp.send(&frame);
+            }
+            {
+                let mut seen = seen_in.lock().unwrap();
+                for (v, d) in seen.velocity.iter_mut().zip(&drives) {
+                    *v = d.node().velocity();
+                }
+            }
+            udp.wait_readable(std::time::Duration::from_micros(500))
+                .unwrap();
+        }
+    });
+    (address, seen, stop, thread)
+}
+
+/// Waits for `done` on what the drives saw, up to `limit` of wall time.
+#[allow(clippy::disallowed_methods)] // A bound on the wait, not a timing assertion.
+fn wait_for(
+    seen: &std::sync::Mutex<Seen>,
+    limit: std::time::Duration,
+    done: impl Fn(&Seen) -> bool,
+) -> bool {
+    let began = std::time::Instant::now();
+    loop {
+        if done(&seen.lock().unwrap()) {
+            return true;
+        }
+        if began.elapsed() > limit {
+            return false;
+        }
+        std::thread::yield_now();
+    }
+}
+
+#[test]
+fn sigterm_mid_motion_quick_stops_the_canopen_drives() {
+    use std::sync::atomic::Ordering;
+    use std::time::Duration;
+    let (address, seen, stop, thread) = emulated_drives();
+    // The drives' own watch on the master far away: only the jog's safe stop can stop them
+    // in the time this test waits.
+    let config = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("jog-sigterm.toml");
+    std::fs::write(
+        &config,
+        "[base.canopen]\nconsumer_heartbeat_time = 30.0\nrpdo_timeout = 30.0\n",
+    )
+    .unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_tandem"))
+        .args(["base", "jog", "--for", "120", "--first-hold", "100"])
+        .args(["--udp-peer", &address.to_string()])
+        .arg("--config")
+        .arg(&config)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut keys = child.stdin.take().unwrap();
+    keys.write_all(b"w").unwrap();
+    let moving = wait_for(&seen, Duration::from_secs(60), |s| {
+        s.velocity.iter().any(|v| v.abs() > 100.0)
+    });
+    if !moving {
+        let _ = child.kill();
+        let out = child.wait_with_output().unwrap();
+        panic!("never moved: {}", String::from_utf8_lossy(&out.stderr));
+    }
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(i32::try_from(child.id()).unwrap()),
+        nix::sys::signal::Signal::SIGTERM,
+    )
+    .unwrap();
+    let out = child.wait_with_output().unwrap();
+    drop(keys);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains("quick stop"), "{stderr}");
+    let stopped = wait_for(&seen, Duration::from_secs(20), |s| {
+        s.velocity.iter().all(|v| *v == 0.0)
+    });
+    stop.store(true, Ordering::Release);
+    thread.join().unwrap();
+    let seen = seen.lock().unwrap();
+    assert_eq!(seen.quick_stop, [true; 3], "{seen:?}\n{stderr}");
+    assert!(stopped, "{seen:?}");
+}

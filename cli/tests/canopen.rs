@@ -17,7 +17,7 @@ fn tandem() -> Command {
 /// `tandem canopen emulate ARGS` in its own process, and the UDP address it prints.
 fn emulator(args: &[&str]) -> (std::process::Child, String) {
     let mut emulator = tandem()
-        .args(["canopen", "emulate", "--for", "30"])
+        .args(["canopen", "emulate", "--for", "30", "--learn-peers"])
         .args(args)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
@@ -126,9 +126,83 @@ fn the_errors_say_what_is_missing() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("vcan0"));
     let out = tandem()
-        .args(["canopen", "emulate", "--nodes", "1,200", "--for", "0"])
+        .args(["canopen", "emulate", "--nodes", "1,200", "--for", "1"])
         .output()
         .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("200"));
+    // Whom to answer must be said.
+    let out = tandem()
+        .args(["canopen", "emulate", "--for", "1"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--peer"));
+    let out = tandem()
+        .args(["canopen", "emulate", "--learn-peers", "--for", "0"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("range"));
+}
+
+/// An SDO upload request for `index` to node 2, in the 11-byte UDP framing.
+fn upload_request(index: u16) -> [u8; 11] {
+    let [lo, hi] = index.to_le_bytes();
+    [0x02, 0x06, 8, 0x40, lo, hi, 0, 0, 0, 0, 0]
+}
+
+#[test]
+fn the_emulator_hears_only_its_peers_and_counts_strangers() {
+    use std::net::UdpSocket;
+    use std::time::Duration;
+    let master = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let stranger = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let peer = master.local_addr().unwrap().to_string();
+    let mut emulator = tandem()
+        .args(["canopen", "emulate", "--for", "30", "--nodes", "2"])
+        .args(["--peer", &peer])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stderr = BufReader::new(emulator.stderr.take().unwrap());
+    let mut line = String::new();
+    stderr.read_line(&mut line).unwrap();
+    let at = line.find("UDP ").unwrap_or_else(|| panic!("{line}")) + 4;
+    let address: String = line[at..]
+        .chars()
+        .take_while(|c| !c.is_whitespace())
+        .collect();
+    // The stranger asks first, for the name; then the master, for the device type. Heard,
+    // the stranger's question would be answered first (to the peer).
+    stranger.send_to(&upload_request(0x1008), &address).unwrap();
+    master.send_to(&upload_request(0x1000), &address).unwrap();
+    master
+        .set_read_timeout(Some(Duration::from_secs(20)))
+        .unwrap();
+    // The first SDO response (boot-up and heartbeats may come before it).
+    let mut answer = [0u8; 16];
+    loop {
+        let (len, _) = master.recv_from(&mut answer).unwrap();
+        assert_eq!(len, 11);
+        if u16::from_le_bytes([answer[0], answer[1]]) == 0x582 {
+            break;
+        }
+    }
+    assert_eq!(&answer[4..6], &[0x00, 0x10], "{:02x?}", &answer[..11]);
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(emulator.id() as i32),
+        nix::sys::signal::Signal::SIGTERM,
+    )
+    .unwrap();
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut stderr, &mut rest).unwrap();
+    assert!(emulator.wait().unwrap().success(), "{rest}");
+    assert!(rest.contains(" 1 from strangers dropped"), "{rest}");
+    stranger.set_nonblocking(true).unwrap();
+    assert!(
+        stranger.recv_from(&mut answer).is_err(),
+        "nothing to the stranger"
+    );
 }
