@@ -149,6 +149,9 @@ fn configures_every_drive_by_sdo_and_starts_it() {
         );
         assert_eq!(n.tpdo_transmission_type(1), Some(1));
         assert_eq!(n.tpdo_transmission_type(2), Some(1));
+        assert_eq!(n.heartbeat_consumers()[0], 127 << 16 | 100);
+        assert_eq!(n.abort_connection_option(), 3);
+        assert_eq!(n.rpdo_event_timer(1), Some(100));
         let info = rig.base.drive(wheel).unwrap();
         assert_eq!(info.node.get(), NODES[wheel]);
         assert_eq!(info.phase, NodePhase::Operational);
@@ -540,6 +543,47 @@ fn bad_configurations_name_the_key() {
         toml::from_str("nodes = [4, 5, 6, 7]\nsync_period = 0.005").unwrap();
     assert!(parsed.validate().is_ok());
     assert!(toml::from_str::<CanOpenBaseConfig>("node = [1]").is_err());
+}
+
+#[test]
+fn the_keys_of_the_masters_watch_are_checked() {
+    type Breakage = fn(&mut CanOpenBaseConfig);
+    let cases: [(Breakage, &str); 7] = [
+        (|c| c.master_node = 0, "master_node"),
+        (|c| c.master_node = 2, "master_node"),
+        (
+            |c| c.master_heartbeat_period = 0.0205,
+            "master_heartbeat_period",
+        ),
+        (
+            |c| c.consumer_heartbeat_time = 0.02,
+            "consumer_heartbeat_time",
+        ),
+        (
+            |c| c.consumer_heartbeat_time = 70.0,
+            "consumer_heartbeat_time",
+        ),
+        (|c| c.rpdo_timeout = 0.01, "rpdo_timeout"),
+        (|c| c.rpdo_timeout = -1.0, "rpdo_timeout"),
+    ];
+    for (breakage, key) in cases {
+        let mut config = CanOpenBaseConfig::default();
+        breakage(&mut config);
+        let err = config.validate().unwrap_err();
+        assert_eq!(err.key, key, "{err}");
+    }
+    // A rig file without the keys keeps loading, with the defaults.
+    let parsed: CanOpenBaseConfig = toml::from_str("nodes = [1, 2, 3]").unwrap();
+    assert_eq!(parsed.master_node, 127);
+    assert_eq!(parsed.master_heartbeat_period, 0.02);
+    assert_eq!(parsed.consumer_heartbeat_time, 0.1);
+    assert_eq!(parsed.rpdo_timeout, 0.1);
+    let parsed: CanOpenBaseConfig = toml::from_str(
+        "master_node = 100
+consumer_heartbeat_time = 0.25",
+    )
+    .unwrap();
+    assert!(parsed.validate().is_ok());
 }
 
 /// The base shared between the contract (which commands it) and the harness (which polls

@@ -66,11 +66,10 @@ impl DriveNode {
         if before == Some(NmtState::Operational)
             && self.nmt != Some(NmtState::Operational)
             && self.sm.operation_enabled()
-            && self.abort_connection_option == 2
         {
-            // 0x6007 = 2: disable voltage.
-            self.controlword = 0;
-            self.sm.apply(0);
+            // The process data stop: the reaction of 0x6007 (`canopen.md` §2.8), with the
+            // communication error code of CiA 301 for a fault.
+            self.abort_connection(0x8100);
         }
         if before != self.nmt {
             // RPDO deadlines run in operational only, from the first RPDO there.

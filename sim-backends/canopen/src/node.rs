@@ -450,8 +450,14 @@ impl DriveNode {
         };
         self.push(emcy.frame(self.node));
         self.stats.emcys += 1;
+        self.abort_connection(fault.code());
+    }
+
+    /// The reaction of 0x6007 to a lost connection (CiA 402): 1 fault with `code`, 2 disable
+    /// voltage, 3 quick stop, anything else none.
+    pub(crate) fn abort_connection(&mut self, code: u16) {
         match self.abort_connection_option {
-            1 => self.sm.inject_fault(fault.code()),
+            1 => self.sm.inject_fault(code),
             2 => {
                 self.controlword = Controlword::DISABLE_VOLTAGE.bits();
                 self.sm.apply(self.controlword);

@@ -14,7 +14,9 @@ use tandem_canopen::pdo::{PdoConfig, PdoDirection, mapping_entry};
 use tandem_canopen::{
     CanFrame, Emcy, NmtCommand, NmtState, NodeId, SdoAbortCode, SdoClient, SdoError, SdoOutcome,
 };
-use tandem_canopen_emulator::{DriveEmulatorConfig, DriveNode, USER_DATA, USER_DATA_MAX};
+use tandem_canopen_emulator::{
+    ConnectionFault, DriveEmulatorConfig, DriveNode, USER_DATA, USER_DATA_MAX,
+};
 use tandem_cia402::{CsvRxPdo, DriveState};
 use tandem_hal::MonoTime;
 
@@ -520,4 +522,149 @@ fn power_cycle_boots_again_with_defaults() {
     b.node.set_offline(true);
     assert!(b.step(&[NmtCommand::Start.frame(None)]).is_empty());
     assert_eq!(b.node.nmt_state(), Some(NmtState::PreOperational));
+}
+
+/// The master's heartbeat (node 127, operational).
+fn master_heartbeat() -> CanFrame {
+    NmtState::Operational.heartbeat(NodeId::new(127).unwrap())
+}
+
+/// A bench in operation enabled at 50 000 inc/s, consuming node 127's heartbeat within 100 ms
+/// and reacting to a lost connection by 0x6007 = `option`.
+fn watching(option: i16) -> Bench {
+    let mut b = Bench::new();
+    b.configure_csv();
+    b.write(0x1016, 1, &(127u32 << 16 | 100).to_le_bytes())
+        .unwrap();
+    b.write(0x6007, 0, &option.to_le_bytes()).unwrap();
+    for cw in [0x0006, 0x0007, 0x000F] {
+        b.cycle(cw, 0);
+    }
+    for _ in 0..40 {
+        b.step(&[master_heartbeat()]);
+        b.cycle(0x000F, 50_000);
+    }
+    assert_eq!(b.node.drive_state(), DriveState::OperationEnabled);
+    assert!(b.node.velocity() > 0.0);
+    b
+}
+
+fn emcy_of(frames: &[CanFrame]) -> Option<Emcy> {
+    frames
+        .iter()
+        .find(|f| f.id() == 0x080 + u16::from(ID))
+        .and_then(|f| Emcy::decode(f.data()))
+}
+
+#[test]
+fn the_consumer_heartbeat_time_is_an_array_of_node_and_time() {
+    let mut b = Bench::new();
+    assert_eq!(b.read_u32(0x1016, 0), 4);
+    assert_eq!(b.read_u32(0x1016, 1), 0);
+    b.write(0x1016, 1, &(127u32 << 16 | 100).to_le_bytes())
+        .unwrap();
+    assert_eq!(b.read_u32(0x1016, 1), 127 << 16 | 100);
+    assert_eq!(b.node.heartbeat_consumers()[0], 127 << 16 | 100);
+    // One node in two active entries, reserved bits, node 0 with a time: refused.
+    let twice = b.write(0x1016, 2, &(127u32 << 16 | 50).to_le_bytes());
+    assert_eq!(b.abort_of(twice), SdoAbortCode::ParameterIncompatible);
+    let reserved = b.write(0x1016, 2, &(1u32 << 24 | 5 << 16 | 50).to_le_bytes());
+    assert_eq!(b.abort_of(reserved), SdoAbortCode::InvalidValue);
+    let nobody = b.write(0x1016, 2, &50u32.to_le_bytes());
+    assert_eq!(b.abort_of(nobody), SdoAbortCode::InvalidValue);
+    let sub0 = b.write(0x1016, 0, &[2]);
+    assert_eq!(b.abort_of(sub0), SdoAbortCode::ReadOnly);
+    // 0x6007 takes 0..=3; the RPDO event timer is sub 5 of 0x1400.
+    b.write(0x6007, 0, &3i16.to_le_bytes()).unwrap();
+    assert_eq!(b.node.abort_connection_option(), 3);
+    let bad = b.write(0x6007, 0, &4i16.to_le_bytes());
+    assert_eq!(b.abort_of(bad), SdoAbortCode::InvalidValue);
+    assert_eq!(b.read_u32(0x1400, 0), 5);
+    b.write(0x1400, 5, &100u16.to_le_bytes()).unwrap();
+    assert_eq!(b.node.rpdo_event_timer(1), Some(100));
+    // Reset communication forgets them.
+    b.nmt(NmtCommand::ResetCommunication);
+    assert_eq!(b.node.heartbeat_consumers(), [0; 4]);
+    assert_eq!(b.node.rpdo_event_timer(1), Some(0));
+}
+
+#[test]
+fn a_lost_master_heartbeat_quick_stops_with_emcy_0x8130_until_it_is_back() {
+    let mut b = watching(3);
+    // The RPDOs go on; only the heartbeat stops. 100 ms after the last one (the step before
+    // the last cycle): the event.
+    let last = b.now - 1;
+    let mut emcy = None;
+    while emcy.is_none() {
+        emcy = emcy_of(&b.cycle(0x000F, 50_000));
+        assert!(b.now - last <= 101, "no heartbeat event");
+    }
+    assert!(b.now - last > 100);
+    assert_eq!(
+        emcy,
+        Some(Emcy {
+            code: 0x8130,
+            register: 0x11,
+            manufacturer: [0; 5]
+        })
+    );
+    assert_eq!(
+        b.node.connection_fault(),
+        Some(ConnectionFault::HeartbeatLost { node: 127 })
+    );
+    assert_eq!(b.node.drive_state(), DriveState::QuickStopActive);
+    assert_eq!(b.node.controlword(), 0x0002);
+    // Braking at 0x6085 (4 000 000 inc/s^2) from 50 000 inc/s: 12.5 ms.
+    for _ in 0..14 {
+        b.step(&[]);
+    }
+    assert_eq!(b.node.velocity(), 0.0);
+    assert_eq!(b.node.stats().connection_faults, 1);
+    // The master is back: EMCY "no error", the fault cleared; the drive stays stopped until
+    // commanded.
+    let out = b.step(&[master_heartbeat()]);
+    assert_eq!(emcy_of(&out), Some(Emcy::default()));
+    assert_eq!(b.node.connection_fault(), None);
+    assert_eq!(b.node.drive_state(), DriveState::QuickStopActive);
+}
+
+#[test]
+fn a_healthy_master_heartbeat_keeps_the_drive_running() {
+    let mut b = watching(3);
+    for _ in 0..500 {
+        if b.now.is_multiple_of(20) {
+            b.step(&[master_heartbeat()]);
+        }
+        assert_eq!(emcy_of(&b.cycle(0x000F, 50_000)), None);
+    }
+    assert_eq!(b.node.connection_fault(), None);
+    assert_eq!(b.node.drive_state(), DriveState::OperationEnabled);
+}
+
+#[test]
+fn an_rpdo_timeout_sends_emcy_0x8250_and_reacts_by_0x6007() {
+    for (option, state) in [
+        (1, DriveState::Fault),
+        (2, DriveState::SwitchOnDisabled),
+        (3, DriveState::QuickStopActive),
+        (0, DriveState::OperationEnabled),
+    ] {
+        let mut b = watching(option);
+        b.write(0x1400, 5, &50u16.to_le_bytes()).unwrap();
+        b.cycle(0x000F, 50_000);
+        let last = b.now;
+        // The heartbeat goes on; the RPDOs stop.
+        let mut emcy = None;
+        while emcy.is_none() {
+            emcy = emcy_of(&b.step(&[master_heartbeat()]));
+            assert!(b.now - last <= 51, "no RPDO timeout (option {option})");
+        }
+        assert_eq!(emcy.unwrap().code, 0x8250, "option {option}");
+        assert_eq!(
+            b.node.connection_fault(),
+            Some(ConnectionFault::RpdoTimeout { pdo: 1 })
+        );
+        b.step(&[master_heartbeat()]);
+        assert_eq!(b.node.drive_state(), state, "option {option}");
+    }
 }

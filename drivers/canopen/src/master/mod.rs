@@ -2,11 +2,14 @@
 //! it produces the frames to send ([`CanOpenBase`](crate::CanOpenBase) adds the bus).
 //!
 //! What it does, by spec section (`docs/protocols/canopen.md`):
-//! - 5.2 start-up, per drive: NMT enter pre-operational, then by SDO: read 0x1000 (the low 16
+//! - 2.7 start-up, per drive: NMT enter pre-operational, then by SDO: read 0x1000 (the low 16
 //!   bits must be 402), read 0x1008 (the name, optional), 0x1017 = the heartbeat period (the
-//!   heartbeat consumer starts then), 0x6060 = 9 (CSV) checked through 0x6061, 0x6085 = the
+//!   heartbeat consumer starts then), 0x1016 sub 1 = the master's heartbeat and the consumer
+//!   time, 0x6007 = 3 (§2.8), 0x6060 = 9 (CSV) checked through 0x6061, 0x6085 = the
 //!   quick-stop deceleration, then the remap sequence for RPDO1 = {0x6040, 0x60FF}, TPDO1 =
-//!   {0x6041, 0x606C} and TPDO2 = {0x6064, 0x603F}, all synchronous (type 1); then NMT start.
+//!   {0x6041, 0x606C} and TPDO2 = {0x6064, 0x603F}, all synchronous (type 1), then RPDO1's
+//!   event timer (optional: skipped on an abort); then NMT start.
+//! - 2.8 the master's own heartbeat, every `master_heartbeat_period` from the first poll.
 //!   A failed step is retried from the start after `retry_delay`; a boot-up message starts
 //!   the drive's configuration again.
 //! - 5.2 every `sync_period`: one RPDO1 per drive (controlword, target velocity), then SYNC;
