@@ -376,3 +376,24 @@ where
     }
     base.stop()
 }
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn the_udp_bus_binds_the_loopback_for_a_loopback_peer_else_the_peers_family() {
+        let local = |peer: &str, bind: Option<&str>| {
+            udp_local(peer.parse().unwrap(), bind.map(|b| b.parse().unwrap())).to_string()
+        };
+        assert_eq!(local("127.0.0.1:15000", None), "127.0.0.1:0");
+        assert_eq!(local("[::1]:15000", None), "[::1]:0");
+        assert_eq!(local("192.168.1.20:15000", None), "0.0.0.0:0");
+        assert_eq!(local("[fd00::20]:15000", None), "[::]:0");
+        assert_eq!(
+            local("192.168.1.20:15000", Some("192.168.1.2:0")),
+            "192.168.1.2:0"
+        );
+    }
+}

@@ -65,6 +65,29 @@ fn the_keys_map_to_their_directions() {
     assert!(final_pose(&stdout).0.abs() < 1e-9);
 }
 
+#[test]
+fn bad_durations_and_a_bind_without_a_peer_are_refused() {
+    for args in [
+        &["--hold", "0"][..],
+        &["--first-hold=-1"],
+        &["--for", "1e300"],
+        &["--bind", "127.0.0.1:0"],
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_tandem"))
+            .args(["base", "jog"])
+            .args(args)
+            .stdin(Stdio::null())
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{args:?}");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            stderr.contains("range") || stderr.contains("--udp-peer"),
+            "{args:?}: {stderr}"
+        );
+    }
+}
+
 /// What the in-test drives saw, per node 1..=3.
 #[derive(Debug, Default)]
 struct Seen {
