@@ -382,6 +382,8 @@ pub(crate) fn canopen(
         move |e| EmulateError::start(EmulatedLink::Base, "canopen", what)(boxed(e))
     };
     let mut udp = UdpBus::bind(bind).map_err(udp_error("binding the UDP bus"))?;
+    // The master binds an ephemeral port only known once it sends; the bus is on the loopback,
+    // so only this machine can be learnt.
     udp.learn_peers(true);
     let addr = udp
         .local_addr()

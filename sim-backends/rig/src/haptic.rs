@@ -119,7 +119,7 @@ impl HapticEmulator {
                 let r = mock.record();
                 HapticReport {
                     device: "rosbridge",
-                    received: r.forces.len() as u64,
+                    received: r.forces_received,
                     sent: r.poses_published + r.buttons_published,
                     connected: r.open_connections > 0,
                     killed: false,
