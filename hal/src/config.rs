@@ -86,3 +86,295 @@ pub fn finite(key: &str, values: &[f64]) -> Result<(), InvalidConfig> {
         ))
     }
 }
+
+/// A number as a person reads it: plain in the usual range, in exponent form when huge or tiny
+/// (`1e30`, not thirty-one digits).
+pub fn number(value: f64) -> String {
+    let magnitude = value.abs();
+    if value.is_finite() && magnitude != 0.0 && !(1e-4..1e7).contains(&magnitude) {
+        format!("{value:e}")
+    } else {
+        format!("{value}")
+    }
+}
+
+/// `value` followed by its unit (`2 m/s`; the bare number when `unit` is empty).
+fn with_unit(value: f64, unit: &str) -> String {
+    if unit.is_empty() {
+        number(value)
+    } else {
+        format!("{} {unit}", number(value))
+    }
+}
+
+/// `value` must be finite and at most `max` (in `unit`, which the message repeats); `what`
+/// says whose limit it is (`an omni base`): `1e30 m/s is above the 5 m/s limit for an omni
+/// base`.
+pub fn at_most(
+    key: &str,
+    value: f64,
+    max: f64,
+    unit: &str,
+    what: &str,
+) -> Result<(), InvalidConfig> {
+    if !value.is_finite() {
+        Err(InvalidConfig::new(
+            key,
+            format!("must be a finite number, got {value}"),
+        ))
+    } else if value > max {
+        Err(InvalidConfig::new(
+            key,
+            format!(
+                "{} is above the {} limit for {what}",
+                with_unit(value, unit),
+                with_unit(max, unit)
+            ),
+        ))
+    } else {
+        Ok(())
+    }
+}
+
+/// `value` must be finite, > 0 and at most `max` ([`positive`], then [`at_most`]).
+pub fn positive_at_most(
+    key: &str,
+    value: f64,
+    max: f64,
+    unit: &str,
+    what: &str,
+) -> Result<(), InvalidConfig> {
+    if value.is_finite() && value <= 0.0 {
+        return Err(InvalidConfig::new(
+            key,
+            format!("must be positive, got {}", with_unit(value, unit)),
+        ));
+    }
+    at_most(key, value, max, unit, what)
+}
+
+/// `value` must be finite, >= 0 and at most `max` ([`non_negative`], then [`at_most`]).
+pub fn non_negative_at_most(
+    key: &str,
+    value: f64,
+    max: f64,
+    unit: &str,
+    what: &str,
+) -> Result<(), InvalidConfig> {
+    if value.is_finite() && value < 0.0 {
+        return Err(InvalidConfig::new(
+            key,
+            format!("must be zero or positive, got {}", with_unit(value, unit)),
+        ));
+    }
+    at_most(key, value, max, unit, what)
+}
+
+/// `value` must be finite and in `[min, max]` (in `unit`); a signed range, for coordinates and
+/// angles.
+pub fn between(
+    key: &str,
+    value: f64,
+    min: f64,
+    max: f64,
+    unit: &str,
+    what: &str,
+) -> Result<(), InvalidConfig> {
+    if value.is_finite() && (min..=max).contains(&value) {
+        Ok(())
+    } else {
+        Err(InvalidConfig::new(
+            key,
+            format!(
+                "{} is outside [{}, {}] {unit} for {what}",
+                with_unit(value, unit),
+                number(min),
+                number(max)
+            ),
+        ))
+    }
+}
+
+/// Every value must be finite with a magnitude of at most `max` (in `unit`): the signed
+/// range `[-max, max]` for each component of a vector or a pose.
+pub fn each_within(
+    key: &str,
+    values: &[f64],
+    max: f64,
+    unit: &str,
+    what: &str,
+) -> Result<(), InvalidConfig> {
+    for (i, &value) in values.iter().enumerate() {
+        between(key, value, -max, max, unit, what).map_err(|e| InvalidConfig {
+            reason: format!("element {i}: {}", e.reason),
+            ..e
+        })?;
+    }
+    Ok(())
+}
+
+/// Every value must be finite, > 0 and at most `max` (in `unit`).
+pub fn each_positive_at_most(
+    key: &str,
+    values: &[f64],
+    max: f64,
+    unit: &str,
+    what: &str,
+) -> Result<(), InvalidConfig> {
+    for (i, &value) in values.iter().enumerate() {
+        positive_at_most(key, value, max, unit, what).map_err(|e| InvalidConfig {
+            reason: format!("element {i}: {}", e.reason),
+            ..e
+        })?;
+    }
+    Ok(())
+}
+
+/// Every value must be finite, >= 0 and at most `max` (in `unit`).
+pub fn each_non_negative_at_most(
+    key: &str,
+    values: &[f64],
+    max: f64,
+    unit: &str,
+    what: &str,
+) -> Result<(), InvalidConfig> {
+    for (i, &value) in values.iter().enumerate() {
+        non_negative_at_most(key, value, max, unit, what).map_err(|e| InvalidConfig {
+            reason: format!("element {i}: {}", e.reason),
+            ..e
+        })?;
+    }
+    Ok(())
+}
+
+/// A count or an integer setting must be at most `max`.
+pub fn count_at_most(key: &str, value: u64, max: u64, what: &str) -> Result<(), InvalidConfig> {
+    if value > max {
+        Err(InvalidConfig::new(
+            key,
+            format!("{value} is above the {max} limit for {what}"),
+        ))
+    } else {
+        Ok(())
+    }
+}
+
+/// A list must have exactly `expected` elements (a wrong length is refused, never truncated or
+/// padded).
+pub fn length(key: &str, got: usize, expected: usize) -> Result<(), InvalidConfig> {
+    if got == expected {
+        Ok(())
+    } else {
+        Err(InvalidConfig::new(
+            key,
+            format!("must have {expected} elements, got {got}"),
+        ))
+    }
+}
+
+/// A port a peer sends to or that names a remote must not be 0 (0 only means "any port" for a
+/// local socket being bound).
+pub fn port_nonzero(key: &str, port: u16) -> Result<(), InvalidConfig> {
+    if port == 0 {
+        Err(InvalidConfig::new(
+            key,
+            "must be a port number from 1 to 65535: the peer has to know it, and 0 means any",
+        ))
+    } else {
+        Ok(())
+    }
+}
+
+/// Deserialises a fixed-length array and refuses any other length, naming both: serde's own
+/// array impl reads the first `N` elements of a longer TOML array and drops the rest. Use with
+/// `#[serde(deserialize_with = "tandem_hal::config::exact_array")]`.
+///
+/// # Errors
+/// The deserialiser's error, or an invalid length (`invalid length 4, expected an array of
+/// length 3`).
+pub fn exact_array<'de, D, T, const N: usize>(deserializer: D) -> Result<[T; N], D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: serde::Deserialize<'de>,
+{
+    use serde::de::Error as _;
+    let items = <Vec<T> as serde::Deserialize>::deserialize(deserializer)?;
+    let got = items.len();
+    items
+        .try_into()
+        .map_err(|_| D::Error::invalid_length(got, &format!("an array of length {N}").as_str()))
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bounds_say_value_limit_and_unit() {
+        let e = positive_at_most("max_linear_speed", 1e30, 5.0, "m/s", "an omni base").unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "`max_linear_speed`: 1e30 m/s is above the 5 m/s limit for an omni base"
+        );
+        let e = positive_at_most("x", -1.0, 5.0, "m", "a wheel").unwrap_err();
+        assert_eq!(e.to_string(), "`x`: must be positive, got -1 m");
+        let e = non_negative_at_most("x", f64::NAN, 5.0, "s", "a delay").unwrap_err();
+        assert_eq!(e.to_string(), "`x`: must be a finite number, got NaN");
+        assert!(non_negative_at_most("x", 0.0, 5.0, "s", "a delay").is_ok());
+        assert!(positive_at_most("x", 5.0, 5.0, "s", "a delay").is_ok());
+        let e = each_within("pose", &[0.0, -1e30], 1e3, "m", "a pose").unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "`pose`: element 1: -1e30 m is outside [-1000, 1000] m for a pose"
+        );
+        let e = at_most("gain", 2e7, 1e6, "", "a ratio").unwrap_err();
+        assert_eq!(e.to_string(), "`gain`: 2e7 is above the 1000000 limit for a ratio");
+    }
+
+    #[test]
+    fn lengths_counts_and_ports() {
+        assert_eq!(
+            length("rest_posture", 8, 7).unwrap_err().to_string(),
+            "`rest_posture`: must have 7 elements, got 8"
+        );
+        assert!(length("x", 3, 3).is_ok());
+        assert!(count_at_most("n", 10, 10, "a thing").is_ok());
+        assert!(count_at_most("n", 11, 10, "a thing").is_err());
+        assert!(port_nonzero("p", 0).is_err());
+        assert!(port_nonzero("p", 1).is_ok());
+    }
+
+    #[derive(Debug, serde::Deserialize)]
+    struct Three {
+        #[serde(deserialize_with = "exact_array")]
+        v: [f64; 3],
+    }
+
+    #[test]
+    fn exact_arrays_refuse_extra_and_missing_elements() {
+        let ok: Three = serde::Deserialize::deserialize(serde::de::value::MapDeserializer::<
+            _,
+            serde::de::value::Error,
+        >::new(
+            [("v", serde::de::value::SeqDeserializer::new([1.0, 2.0, 3.0].into_iter()))].into_iter(),
+        ))
+        .unwrap();
+        assert_eq!(ok.v, [1.0, 2.0, 3.0]);
+        for n in [2, 4] {
+            let items = vec![1.0; n];
+            let e = <Three as serde::Deserialize>::deserialize(serde::de::value::MapDeserializer::<
+                _,
+                serde::de::value::Error,
+            >::new(
+                [("v", serde::de::value::SeqDeserializer::new(items.into_iter()))].into_iter(),
+            ))
+            .unwrap_err();
+            assert!(
+                e.to_string()
+                    .contains(&format!("invalid length {n}, expected an array of length 3")),
+                "{e}"
+            );
+        }
+    }
+}
