@@ -87,6 +87,69 @@ pub fn finite(key: &str, values: &[f64]) -> Result<(), InvalidConfig> {
     }
 }
 
+/// Physical upper bounds shared by the configurations of every crate. Each is generous: it
+/// refuses a value no real device of the kind reaches (a typo, a unit slip, `1e30`), never a
+/// real robot's setting. A crate with bounds of its own keeps them beside its configuration.
+pub mod bounds {
+    /// m/s: a wheeled indoor mobile base; the fastest omni bases drive about 3 m/s.
+    pub const BASE_SPEED: f64 = 5.0;
+    /// rad/s: a base's yaw rate; over 1.5 turns per second.
+    pub const BASE_ANGULAR_SPEED: f64 = 10.0;
+    /// m/s^2: a base's acceleration or deceleration; 2 g on the wheels' grip.
+    pub const BASE_ACCELERATION: f64 = 20.0;
+    /// rad/s^2: a base's yaw acceleration.
+    pub const BASE_ANGULAR_ACCELERATION: f64 = 50.0;
+    /// m: a wheel's distance from the base's centre (a 10 m wide base is not a mobile base).
+    pub const WHEEL_DISTANCE: f64 = 5.0;
+    /// m: a wheel's radius.
+    pub const WHEEL_RADIUS: f64 = 1.0;
+    /// Motor revolutions per wheel revolution: gearboxes stop well below this.
+    pub const GEAR_RATIO: f64 = 10_000.0;
+    /// Encoder increments per motor revolution: 24-bit absolute encoders give 1.7e7.
+    pub const ENCODER_COUNTS: f64 = 1e9;
+    /// m: a position in the world, or a frame's offset in a scene (an arena is tens of metres).
+    pub const PLACEMENT: f64 = 1000.0;
+    /// m: a mounting offset on one robot (a tool, a camera, the arm on the base).
+    pub const MOUNT_OFFSET: f64 = 10.0;
+    /// rad: an angle given as a rotation or a heading (two full turns either way).
+    pub const ANGLE: f64 = 4.0 * core::f64::consts::PI;
+    /// N: a haptic device's force (desktop devices render 3 to 40 N).
+    pub const HAPTIC_FORCE: f64 = 100.0;
+    /// m: a haptic device's workspace half extent (desk-sized devices reach tens of centimetres).
+    pub const HAPTIC_WORKSPACE: f64 = 2.0;
+    /// Hz: a device or control rate; nothing here runs faster than 100 kHz.
+    pub const RATE_HZ: f64 = 100_000.0;
+    /// s: a timeout, a period or a delay of a link or a bring-up step (an hour).
+    pub const TIMEOUT: f64 = 3600.0;
+    /// s: a time constant of a modelled response.
+    pub const TIME_CONSTANT: f64 = 60.0;
+    /// m/s: a drone's speed (an AR.Drone flies about 5 m/s; racing drones 50).
+    pub const DRONE_SPEED: f64 = 50.0;
+    /// rad/s: a drone's yaw rate.
+    pub const DRONE_YAW_RATE: f64 = 20.0;
+    /// m: a drone's altitude indoors or over a work site.
+    pub const ALTITUDE: f64 = 500.0;
+    /// Attempts or retries of a protocol step.
+    pub const ATTEMPTS: u64 = 1_000_000;
+    /// 1/s: a proportional gain on a position or an orientation error (a 0.1 ms time constant).
+    pub const GAIN: f64 = 10_000.0;
+    /// N/m: a virtual spring's stiffness (a stiff haptic wall is a few kN/m).
+    pub const STIFFNESS: f64 = 100_000.0;
+    /// N s/m: a virtual damper.
+    pub const DAMPING: f64 = 10_000.0;
+    /// N m/rad: an arm joint's impedance stiffness (a torque-controlled joint renders a few
+    /// thousand; a rigid joint is position control, not a stiffness).
+    pub const JOINT_STIFFNESS: f64 = 100_000.0;
+    /// N m/rad: a Cartesian rotational stiffness.
+    pub const ROTATIONAL_STIFFNESS: f64 = 10_000.0;
+    /// A dimensionless scale factor or ratio.
+    pub const SCALE: f64 = 1_000_000.0;
+    /// Charge per s (full battery = 1): a battery drained in a second.
+    pub const DRAIN: f64 = 1.0;
+    /// m, rad: the standard deviation of simulated noise or drift.
+    pub const NOISE: f64 = 10.0;
+}
+
 /// A number as a person reads it: plain in the usual range, in exponent form when huge or tiny
 /// (`1e30`, not thirty-one digits).
 pub fn number(value: f64) -> String {
@@ -144,12 +207,7 @@ pub fn positive_at_most(
     unit: &str,
     what: &str,
 ) -> Result<(), InvalidConfig> {
-    if value.is_finite() && value <= 0.0 {
-        return Err(InvalidConfig::new(
-            key,
-            format!("must be positive, got {}", with_unit(value, unit)),
-        ));
-    }
+    positive(key, value)?;
     at_most(key, value, max, unit, what)
 }
 
@@ -161,12 +219,7 @@ pub fn non_negative_at_most(
     unit: &str,
     what: &str,
 ) -> Result<(), InvalidConfig> {
-    if value.is_finite() && value < 0.0 {
-        return Err(InvalidConfig::new(
-            key,
-            format!("must be zero or positive, got {}", with_unit(value, unit)),
-        ));
-    }
+    non_negative(key, value)?;
     at_most(key, value, max, unit, what)
 }
 
@@ -285,6 +338,27 @@ pub fn port_nonzero(key: &str, port: u16) -> Result<(), InvalidConfig> {
     }
 }
 
+/// Every explicitly given wheel sits within [`bounds::WHEEL_DISTANCE`] of the centre, has a
+/// radius in `(0, `[`bounds::WHEEL_RADIUS`]`]` and a finite drive direction; the error's key is
+/// `key[i]`.
+pub fn wheels(key: &str, wheels: &[crate::wheels::Wheel]) -> Result<(), InvalidConfig> {
+    const BASE: &str = "an omni base";
+    for (i, wheel) in wheels.iter().enumerate() {
+        let at = format!("{key}[{i}]");
+        each_within(&at, &wheel.position, bounds::WHEEL_DISTANCE, "m", BASE)
+            .map_err(|e| InvalidConfig::new(format!("{at}.position"), e.reason))?;
+        finite(&format!("{at}.drive_direction"), &wheel.drive_direction)?;
+        positive_at_most(
+            &format!("{at}.radius"),
+            wheel.radius,
+            bounds::WHEEL_RADIUS,
+            "m",
+            BASE,
+        )?;
+    }
+    Ok(())
+}
+
 /// Deserialises a fixed-length array and refuses any other length, naming both: serde's own
 /// array impl reads the first `N` elements of a longer TOML array and drops the rest. Use with
 /// `#[serde(deserialize_with = "tandem_hal::config::exact_array")]`.
@@ -318,9 +392,11 @@ mod tests {
             "`max_linear_speed`: 1e30 m/s is above the 5 m/s limit for an omni base"
         );
         let e = positive_at_most("x", -1.0, 5.0, "m", "a wheel").unwrap_err();
-        assert_eq!(e.to_string(), "`x`: must be positive, got -1 m");
+        assert_eq!(e.to_string(), "`x`: must be a positive number, got -1");
         let e = non_negative_at_most("x", f64::NAN, 5.0, "s", "a delay").unwrap_err();
-        assert_eq!(e.to_string(), "`x`: must be a finite number, got NaN");
+        assert_eq!(e.to_string(), "`x`: must be zero or positive, got NaN");
+        let e = at_most("x", f64::INFINITY, 5.0, "s", "a delay").unwrap_err();
+        assert_eq!(e.to_string(), "`x`: must be a finite number, got inf");
         assert!(non_negative_at_most("x", 0.0, 5.0, "s", "a delay").is_ok());
         assert!(positive_at_most("x", 5.0, 5.0, "s", "a delay").is_ok());
         let e = each_within("pose", &[0.0, -1e30], 1e3, "m", "a pose").unwrap_err();
@@ -329,7 +405,10 @@ mod tests {
             "`pose`: element 1: -1e30 m is outside [-1000, 1000] m for a pose"
         );
         let e = at_most("gain", 2e7, 1e6, "", "a ratio").unwrap_err();
-        assert_eq!(e.to_string(), "`gain`: 2e7 is above the 1000000 limit for a ratio");
+        assert_eq!(
+            e.to_string(),
+            "`gain`: 2e7 is above the 1000000 limit for a ratio"
+        );
     }
 
     #[test]
@@ -345,6 +424,32 @@ mod tests {
         assert!(port_nonzero("p", 1).is_ok());
     }
 
+    #[test]
+    fn explicit_wheels_are_bounded() {
+        let wheel = crate::wheels::Wheel {
+            position: [0.3, 0.0],
+            drive_direction: [0.0, 1.0],
+            radius: 0.1,
+        };
+        assert!(wheels("wheels", &[wheel, wheel]).is_ok());
+        let far = crate::wheels::Wheel {
+            position: [1e30, 0.0],
+            ..wheel
+        };
+        assert_eq!(
+            wheels("wheels", &[wheel, far]).unwrap_err().key,
+            "wheels[1].position"
+        );
+        let flat = crate::wheels::Wheel {
+            radius: -0.1,
+            ..wheel
+        };
+        assert_eq!(
+            wheels("wheels", &[flat]).unwrap_err().key,
+            "wheels[0].radius"
+        );
+    }
+
     #[derive(Debug, serde::Deserialize)]
     struct Three {
         #[serde(deserialize_with = "exact_array")]
@@ -357,22 +462,32 @@ mod tests {
             _,
             serde::de::value::Error,
         >::new(
-            [("v", serde::de::value::SeqDeserializer::new([1.0, 2.0, 3.0].into_iter()))].into_iter(),
+            [(
+                "v",
+                serde::de::value::SeqDeserializer::new([1.0, 2.0, 3.0].into_iter()),
+            )]
+            .into_iter(),
         ))
         .unwrap();
         assert_eq!(ok.v, [1.0, 2.0, 3.0]);
         for n in [2, 4] {
             let items = vec![1.0; n];
-            let e = <Three as serde::Deserialize>::deserialize(serde::de::value::MapDeserializer::<
-                _,
-                serde::de::value::Error,
-            >::new(
-                [("v", serde::de::value::SeqDeserializer::new(items.into_iter()))].into_iter(),
-            ))
-            .unwrap_err();
+            let e =
+                <Three as serde::Deserialize>::deserialize(serde::de::value::MapDeserializer::<
+                    _,
+                    serde::de::value::Error,
+                >::new(
+                    [(
+                        "v",
+                        serde::de::value::SeqDeserializer::new(items.into_iter()),
+                    )]
+                    .into_iter(),
+                ))
+                .unwrap_err();
             assert!(
-                e.to_string()
-                    .contains(&format!("invalid length {n}, expected an array of length 3")),
+                e.to_string().contains(&format!(
+                    "invalid length {n}, expected an array of length 3"
+                )),
                 "{e}"
             );
         }
