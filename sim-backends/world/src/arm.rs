@@ -30,6 +30,7 @@ pub struct SimLwrConfig {
     /// may shrink the limits.
     pub velocity_scale: f64,
     /// Starting joint positions, rad (default a bent "ready" pose away from singularities).
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub initial_positions: [f64; 7],
 }
 
@@ -50,8 +51,21 @@ impl SimLwrConfig {
     /// # Errors
     /// The first [`InvalidConfig`], naming the key.
     pub fn validate(&self) -> Result<(), InvalidConfig> {
-        non_negative("tracking_time_constant", self.tracking_time_constant)?;
-        positive("joint_stiffness", self.joint_stiffness)?;
+        use tandem_hal::config::{bounds as b, non_negative_at_most, positive_at_most};
+        non_negative_at_most(
+            "tracking_time_constant",
+            self.tracking_time_constant,
+            b::TIME_CONSTANT,
+            "s",
+            "a simulated arm's response",
+        )?;
+        positive_at_most(
+            "joint_stiffness",
+            self.joint_stiffness,
+            b::JOINT_STIFFNESS,
+            "N m/rad",
+            "an arm joint's impedance",
+        )?;
         in_range("velocity_scale", self.velocity_scale, 1e-6, 1.0)?;
         LWR4_LIMITS
             .check_positions(&self.initial_positions)

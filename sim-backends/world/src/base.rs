@@ -11,7 +11,7 @@ use tandem_hal::{
     WheelState, Wheels, types::wrap_angle,
 };
 
-use crate::config::{InvalidConfig, finite, non_negative, positive};
+use crate::config::InvalidConfig;
 use crate::error::SimError;
 use crate::noise::Noise;
 use crate::world::{Model, SimLink, SimWorld, seconds_between};
@@ -51,6 +51,7 @@ pub struct SimBaseConfig {
     pub wheels: Vec<WheelConfig>,
     /// The true starting pose `[x, y, theta]` in the world frame `s`, m and rad (default the
     /// origin). Odometry starts at zero wherever the base starts.
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub initial_pose: [f64; 3],
     /// Odometry position error growth, m per sqrt(m) of wheel travel (default 0: exact).
     pub odometry_position_noise: f64,
@@ -85,19 +86,100 @@ impl SimBaseConfig {
     /// # Errors
     /// The first [`InvalidConfig`], naming the key.
     pub fn validate(&self) -> Result<(), InvalidConfig> {
-        positive("max_linear_speed", self.max_linear_speed)?;
-        positive("max_angular_speed", self.max_angular_speed)?;
-        positive("max_linear_acceleration", self.max_linear_acceleration)?;
-        positive("max_angular_acceleration", self.max_angular_acceleration)?;
-        positive("quick_stop_deceleration", self.quick_stop_deceleration)?;
-        positive(
+        use tandem_hal::config::{
+            bounds as b, each_within, non_negative_at_most as nn, positive_at_most as pos,
+        };
+        const BASE: &str = "an omni base";
+        pos(
+            "max_linear_speed",
+            self.max_linear_speed,
+            b::BASE_SPEED,
+            "m/s",
+            BASE,
+        )?;
+        pos(
+            "max_angular_speed",
+            self.max_angular_speed,
+            b::BASE_ANGULAR_SPEED,
+            "rad/s",
+            BASE,
+        )?;
+        pos(
+            "max_linear_acceleration",
+            self.max_linear_acceleration,
+            b::BASE_ACCELERATION,
+            "m/s^2",
+            BASE,
+        )?;
+        pos(
+            "max_angular_acceleration",
+            self.max_angular_acceleration,
+            b::BASE_ANGULAR_ACCELERATION,
+            "rad/s^2",
+            BASE,
+        )?;
+        pos(
+            "quick_stop_deceleration",
+            self.quick_stop_deceleration,
+            b::BASE_ACCELERATION,
+            "m/s^2",
+            BASE,
+        )?;
+        pos(
             "quick_stop_angular_deceleration",
             self.quick_stop_angular_deceleration,
+            b::BASE_ANGULAR_ACCELERATION,
+            "rad/s^2",
+            BASE,
         )?;
-        non_negative("enable_delay", self.enable_delay)?;
-        finite("initial_pose", &self.initial_pose)?;
-        non_negative("odometry_position_noise", self.odometry_position_noise)?;
-        non_negative("odometry_heading_noise", self.odometry_heading_noise)?;
+        nn(
+            "enable_delay",
+            self.enable_delay,
+            b::TIMEOUT,
+            "s",
+            "a drive's enable",
+        )?;
+        if self.wheels.is_empty() {
+            pos(
+                "wheel_distance",
+                self.wheel_distance,
+                b::WHEEL_DISTANCE,
+                "m",
+                BASE,
+            )?;
+            pos(
+                "wheel_radius",
+                self.wheel_radius,
+                b::WHEEL_RADIUS,
+                "m",
+                BASE,
+            )?;
+        } else {
+            tandem_hal::config::wheels("wheels", &self.wheels)?;
+        }
+        let [x, y, theta] = self.initial_pose;
+        each_within(
+            "initial_pose",
+            &[x, y],
+            b::PLACEMENT,
+            "m",
+            "a world position",
+        )?;
+        each_within("initial_pose", &[theta], b::ANGLE, "rad", "a heading")?;
+        nn(
+            "odometry_position_noise",
+            self.odometry_position_noise,
+            b::NOISE,
+            "m/sqrt(m)",
+            "simulated odometry",
+        )?;
+        nn(
+            "odometry_heading_noise",
+            self.odometry_heading_noise,
+            b::NOISE,
+            "rad/sqrt(m)",
+            "simulated odometry",
+        )?;
         self.layout().map(|_| ())
     }
 

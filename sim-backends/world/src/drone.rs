@@ -10,7 +10,7 @@ use tandem_hal::{
     MonoTime, types::wrap_angle,
 };
 
-use crate::config::{InvalidConfig, finite, in_range, non_negative, positive};
+use crate::config::{InvalidConfig, finite, in_range, non_negative};
 use crate::error::SimError;
 use crate::noise::Noise;
 use crate::world::{Model, SimLink, SimWorld, seconds_between};
@@ -52,9 +52,11 @@ pub struct SimDroneConfig {
     /// above the workspace origin, looks at it with a level drone).
     pub camera_pitch: f64,
     /// Camera position in the body frame, m (default 0.1 m forward).
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub camera_offset: [f64; 3],
     /// True starting pose `[x, y, yaw]` on the ground in the world frame `s`, m and rad
     /// (default the origin). The drone's `odom` frame is this pose.
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub initial_pose: [f64; 3],
     /// Starting battery charge, 0 to 1 (default 1.0).
     pub battery_initial: f64,
@@ -111,14 +113,95 @@ impl SimDroneConfig {
     /// # Errors
     /// The first [`InvalidConfig`], naming the key.
     pub fn validate(&self) -> Result<(), InvalidConfig> {
-        positive("max_horizontal_speed", self.max_horizontal_speed)?;
-        positive("max_vertical_speed", self.max_vertical_speed)?;
-        positive("max_yaw_rate", self.max_yaw_rate)?;
-        positive("velocity_time_constant", self.velocity_time_constant)?;
-        positive("vertical_time_constant", self.vertical_time_constant)?;
-        positive("yaw_time_constant", self.yaw_time_constant)?;
-        positive("max_altitude", self.max_altitude)?;
-        non_negative("min_altitude", self.min_altitude)?;
+        use tandem_hal::config::{
+            bounds as b, each_within, non_negative_at_most as nn, positive_at_most as pos,
+        };
+        const DRONE: &str = "a camera drone";
+        const MODEL: &str = "a simulated drone's response";
+        pos(
+            "max_horizontal_speed",
+            self.max_horizontal_speed,
+            b::DRONE_SPEED,
+            "m/s",
+            DRONE,
+        )?;
+        pos(
+            "max_vertical_speed",
+            self.max_vertical_speed,
+            b::DRONE_SPEED,
+            "m/s",
+            DRONE,
+        )?;
+        pos(
+            "max_yaw_rate",
+            self.max_yaw_rate,
+            b::DRONE_YAW_RATE,
+            "rad/s",
+            DRONE,
+        )?;
+        pos(
+            "velocity_time_constant",
+            self.velocity_time_constant,
+            b::TIME_CONSTANT,
+            "s",
+            MODEL,
+        )?;
+        pos(
+            "vertical_time_constant",
+            self.vertical_time_constant,
+            b::TIME_CONSTANT,
+            "s",
+            MODEL,
+        )?;
+        pos(
+            "yaw_time_constant",
+            self.yaw_time_constant,
+            b::TIME_CONSTANT,
+            "s",
+            MODEL,
+        )?;
+        pos("max_altitude", self.max_altitude, b::ALTITUDE, "m", DRONE)?;
+        nn("min_altitude", self.min_altitude, b::ALTITUDE, "m", DRONE)?;
+        let [x, y, yaw] = self.initial_pose;
+        each_within(
+            "initial_pose",
+            &[x, y],
+            b::PLACEMENT,
+            "m",
+            "a world position",
+        )?;
+        each_within("initial_pose", &[yaw], b::ANGLE, "rad", "a heading")?;
+        each_within(
+            "camera_offset",
+            &self.camera_offset,
+            b::MOUNT_OFFSET,
+            "m",
+            "a camera mount",
+        )?;
+        nn(
+            "battery_drain_flying",
+            self.battery_drain_flying,
+            b::DRAIN,
+            "charge/s",
+            DRONE,
+        )?;
+        nn(
+            "battery_drain_landed",
+            self.battery_drain_landed,
+            b::DRAIN,
+            "charge/s",
+            DRONE,
+        )?;
+        nn("position_noise", self.position_noise, b::NOISE, "m", MODEL)?;
+        nn("yaw_noise", self.yaw_noise, b::NOISE, "rad", MODEL)?;
+        nn(
+            "position_drift",
+            self.position_drift,
+            b::NOISE,
+            "m/sqrt(s)",
+            MODEL,
+        )?;
+        nn("yaw_drift", self.yaw_drift, b::NOISE, "rad/sqrt(s)", MODEL)?;
         in_range(
             "takeoff_altitude",
             self.takeoff_altitude,

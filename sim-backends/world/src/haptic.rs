@@ -12,7 +12,7 @@ use tandem_hal::{
     haptic::check_force,
 };
 
-use crate::config::{InvalidConfig, non_negative, positive};
+use crate::config::InvalidConfig;
 use crate::error::SimError;
 use crate::world::{Model, SimLink, SimWorld, seconds_between};
 
@@ -319,6 +319,7 @@ impl HapticSource for HapticRecording {
 pub struct SimHapticConfig {
     /// Half extents of the reachable box around the `mo` origin, m (default 0.08, 0.08, 0.06:
     /// the Omni's usable reach; the bubble radius `R_V` = 0.05 m leaves a rate zone inside it).
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub workspace_half_extents: [f64; 3],
     /// Largest renderable force, N (default 3.3, the Omni's nominal maximum).
     pub max_force: f64,
@@ -407,13 +408,27 @@ impl SimHapticConfig {
     /// # Errors
     /// The first [`InvalidConfig`], naming the key.
     pub fn validate(&self) -> Result<(), InvalidConfig> {
+        use tandem_hal::config::{bounds as b, non_negative_at_most, positive_at_most};
+        const DEVICE: &str = "a haptic device";
         for (axis, h) in ["x", "y", "z"].iter().zip(self.workspace_half_extents) {
-            positive("workspace_half_extents", h)
-                .map_err(|e| InvalidConfig::new(e.key, format!("{axis}: {}", e.reason)))?;
+            positive_at_most(
+                "workspace_half_extents",
+                h,
+                b::HAPTIC_WORKSPACE,
+                "m",
+                DEVICE,
+            )
+            .map_err(|e| InvalidConfig::new(e.key, format!("{axis}: {}", e.reason)))?;
         }
-        positive("max_force", self.max_force)?;
-        positive("rate_hz", self.rate_hz)?;
-        non_negative("position_resolution", self.position_resolution)?;
+        positive_at_most("max_force", self.max_force, b::HAPTIC_FORCE, "N", DEVICE)?;
+        positive_at_most("rate_hz", self.rate_hz, b::RATE_HZ, "Hz", DEVICE)?;
+        non_negative_at_most(
+            "position_resolution",
+            self.position_resolution,
+            b::HAPTIC_WORKSPACE,
+            "m",
+            DEVICE,
+        )?;
         self.input.validate().map_err(|e| e.within("input"))
     }
 
