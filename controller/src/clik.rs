@@ -45,7 +45,7 @@
 
 use nalgebra::{Matrix3, Rotation3, SMatrix, SVector, UnitQuaternion, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
-use tandem_hal::config::{InvalidConfig, non_negative, positive};
+use tandem_hal::config::InvalidConfig;
 use tandem_hal::{BaseLimits, JointLimits, LWR4_LIMITS};
 
 use crate::kinematics::{ARM_DOF, BASE_DOF, WHOLE_BODY_DOF, WholeBody, split};
@@ -88,6 +88,7 @@ pub struct ClikConfig {
     pub posture_gain: f64,
     /// The arm posture the secondary task pulls toward, rad (default: elbow up, the simulated
     /// LWR's start).
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub rest_posture: [f64; ARM_DOF],
 }
 
@@ -118,14 +119,47 @@ impl ClikConfig {
     /// # Errors
     /// [`InvalidConfig`] with the key relative to this struct, e.g. `pseudoinverse.damping`.
     pub fn validate(&self) -> Result<(), InvalidConfig> {
-        positive("position_gain", self.position_gain)?;
-        positive("orientation_gain", self.orientation_gain)?;
+        use tandem_hal::config::{
+            bounds as b, each_within, non_negative_at_most, positive_at_most,
+        };
+        positive_at_most(
+            "position_gain",
+            self.position_gain,
+            b::GAIN,
+            "1/s",
+            "K_P (Eq. 7)",
+        )?;
+        positive_at_most(
+            "orientation_gain",
+            self.orientation_gain,
+            b::GAIN,
+            "1/s",
+            "K_o (Eq. 7)",
+        )?;
         self.pseudoinverse
             .validate()
             .map_err(|e| e.within("pseudoinverse"))?;
-        non_negative("joint_position_margin", self.joint_position_margin)?;
-        non_negative("posture_gain", self.posture_gain)?;
-        tandem_hal::config::finite("rest_posture", &self.rest_posture)
+        non_negative_at_most(
+            "joint_position_margin",
+            self.joint_position_margin,
+            core::f64::consts::PI,
+            "rad",
+            "a joint's margin",
+        )?;
+        non_negative_at_most(
+            "posture_gain",
+            self.posture_gain,
+            b::GAIN,
+            "1/s",
+            "the null-space pull",
+        )?;
+        each_within(
+            "rest_posture",
+            &self.rest_posture,
+            b::ANGLE,
+            "rad",
+            "a joint position",
+        )
     }
 }
 

@@ -13,7 +13,7 @@
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
-use tandem_hal::config::{InvalidConfig, non_negative, positive};
+use tandem_hal::config::InvalidConfig;
 
 use crate::mapping::MappingConfig;
 
@@ -64,14 +64,27 @@ impl ForceLaw {
     /// # Errors
     /// The first [`InvalidConfig`], naming its key.
     pub fn validate(&self) -> Result<(), InvalidConfig> {
+        use tandem_hal::config::{bounds as b, non_negative_at_most as nn};
         match *self {
             ForceLaw::SpringDamper { stiffness, damping } => {
-                non_negative("stiffness", stiffness)?;
-                non_negative("damping", damping)
+                nn(
+                    "stiffness",
+                    stiffness,
+                    b::STIFFNESS,
+                    "N/m",
+                    "a haptic spring",
+                )?;
+                nn("damping", damping, b::DAMPING, "N s/m", "a haptic damper")
             }
             ForceLaw::Paper { gain, damping } => {
-                non_negative("gain", gain)?;
-                non_negative("damping", damping)
+                nn("gain", gain, b::HAPTIC_FORCE, "N", "the paper's force law")?;
+                nn(
+                    "damping",
+                    damping,
+                    b::TIME_CONSTANT,
+                    "s",
+                    "the paper's force law",
+                )
             }
         }
     }
@@ -119,7 +132,13 @@ impl FeedbackConfig {
     /// `law.stiffness` or `max_force`).
     pub fn validate(&self) -> Result<(), InvalidConfig> {
         self.law.validate().map_err(|e| e.within("law"))?;
-        positive("max_force", self.max_force)
+        tandem_hal::config::positive_at_most(
+            "max_force",
+            self.max_force,
+            tandem_hal::config::bounds::HAPTIC_FORCE,
+            "N",
+            "a haptic device",
+        )
     }
 }
 

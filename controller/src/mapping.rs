@@ -42,8 +42,10 @@ const DIRECTION_EPS: f64 = 1e-9;
 pub struct CameraPlacement {
     /// Position of the camera origin in `so`, m (default `(3, 0, 5)`: behind the operator's
     /// side of the workspace and above it).
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub position: [f64; 3],
     /// The point the optical axis passes through, in `so`, m (default the `so` origin).
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub look_at: [f64; 3],
 }
 
@@ -114,6 +116,7 @@ impl CameraPlacement {
 pub struct MappingConfig {
     /// The position scaling `K_S` (diagonal, along `mo`'s X, Y, Z), dimensionless (world metres
     /// per haptic metre; default 8, 8, 8).
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub scale: [f64; 3],
     /// The bubble radius `R_V`: radius of the vertical cylinder about `mo`'s Z axis inside which
     /// the mapping is pure position control, m (default 0.05).
@@ -156,12 +159,52 @@ impl MappingConfig {
     /// The first [`InvalidConfig`], naming its key relative to this section (for example
     /// `bubble_radius` or `camera.look_at`).
     pub fn validate(&self) -> Result<(), InvalidConfig> {
-        finite("scale", &self.scale)?;
-        for s in self.scale {
-            positive("scale", s)?;
-        }
-        positive("bubble_radius", self.bubble_radius)?;
-        non_negative("rate_gain", self.rate_gain)?;
+        use crate::config::{MAX_BUBBLE_RADIUS, MAX_MAPPING_SCALE};
+        use tandem_hal::config::{
+            bounds as b, each_positive_at_most, each_within, non_negative_at_most, positive_at_most,
+        };
+        each_positive_at_most(
+            "scale",
+            &self.scale,
+            MAX_MAPPING_SCALE,
+            "",
+            "the mapping's K_S",
+        )?;
+        positive_at_most(
+            "bubble_radius",
+            self.bubble_radius,
+            MAX_BUBBLE_RADIUS,
+            "m",
+            "R_V",
+        )?;
+        non_negative_at_most(
+            "rate_gain",
+            self.rate_gain,
+            b::BASE_SPEED,
+            "m/s",
+            "k_V (Eq. 3)",
+        )?;
+        non_negative_at_most(
+            "yaw_rate_gain",
+            self.yaw_rate_gain,
+            b::DRONE_YAW_RATE,
+            "rad/s",
+            "k_R (Eq. 6)",
+        )?;
+        each_within(
+            "camera.position",
+            &self.camera.position,
+            b::PLACEMENT,
+            "m",
+            "a camera placement in so",
+        )?;
+        each_within(
+            "camera.look_at",
+            &self.camera.look_at,
+            b::PLACEMENT,
+            "m",
+            "a camera placement in so",
+        )?;
         in_range(
             "yaw_deadband",
             self.yaw_deadband,

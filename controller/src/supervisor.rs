@@ -281,8 +281,13 @@ impl WatchdogConfig {
     pub fn validate(&self) -> Result<(), InvalidConfig> {
         for link in Link::ALL {
             let secs = self.limit_secs(link);
-            positive(link.as_str(), secs)?;
-            in_range(link.as_str(), secs, 0.0, 10.0)?;
+            tandem_hal::config::positive_at_most(
+                link.as_str(),
+                secs,
+                crate::config::MAX_WATCHDOG,
+                "s",
+                "a link's watchdog",
+            )?;
         }
         Ok(())
     }
@@ -341,10 +346,36 @@ impl Default for OutputLimits {
 impl OutputLimits {
     /// Every cap must be positive; the joint fraction at most 1.
     pub fn validate(&self) -> Result<(), InvalidConfig> {
-        positive("base_linear_speed", self.base_linear_speed)?;
-        positive("base_angular_speed", self.base_angular_speed)?;
-        positive("base_linear_acceleration", self.base_linear_acceleration)?;
-        positive("base_angular_acceleration", self.base_angular_acceleration)?;
+        use tandem_hal::config::{bounds as b, positive_at_most as pos};
+        const BASE: &str = "an omni base";
+        pos(
+            "base_linear_speed",
+            self.base_linear_speed,
+            b::BASE_SPEED,
+            "m/s",
+            BASE,
+        )?;
+        pos(
+            "base_angular_speed",
+            self.base_angular_speed,
+            b::BASE_ANGULAR_SPEED,
+            "rad/s",
+            BASE,
+        )?;
+        pos(
+            "base_linear_acceleration",
+            self.base_linear_acceleration,
+            b::BASE_ACCELERATION,
+            "m/s^2",
+            BASE,
+        )?;
+        pos(
+            "base_angular_acceleration",
+            self.base_angular_acceleration,
+            b::BASE_ANGULAR_ACCELERATION,
+            "rad/s^2",
+            BASE,
+        )?;
         positive("joint_speed_fraction", self.joint_speed_fraction)?;
         in_range("joint_speed_fraction", self.joint_speed_fraction, 0.0, 1.0)
     }

@@ -14,7 +14,7 @@
 
 use nalgebra::{SMatrix, SVector};
 use serde::{Deserialize, Serialize};
-use tandem_hal::config::{InvalidConfig, positive};
+use tandem_hal::config::InvalidConfig;
 
 /// The most sweeps of the Jacobi SVD; a cold start on a 6x10 Jacobian converges in 5 to 7,
 /// a warm start in 1 to 3.
@@ -95,9 +95,21 @@ impl Pseudoinverse {
     pub fn validate(&self) -> Result<(), InvalidConfig> {
         match *self {
             Pseudoinverse::Truncated { min_singular_value } => {
-                positive("min_singular_value", min_singular_value)
+                tandem_hal::config::positive_at_most(
+                    "min_singular_value",
+                    min_singular_value,
+                    crate::config::MAX_SINGULAR_VALUE,
+                    "",
+                    "a Jacobian's singular value",
+                )
             }
-            Pseudoinverse::Damped { damping } => positive("damping", damping),
+            Pseudoinverse::Damped { damping } => tandem_hal::config::positive_at_most(
+                "damping",
+                damping,
+                crate::config::MAX_SINGULAR_VALUE,
+                "",
+                "a Jacobian's singular value",
+            ),
         }
     }
 }

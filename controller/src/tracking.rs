@@ -14,7 +14,7 @@
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 use tandem_hal::camera::yaw_of;
-use tandem_hal::config::{InvalidConfig, non_negative, positive};
+use tandem_hal::config::InvalidConfig;
 use tandem_hal::types::wrap_angle;
 use tandem_hal::{CameraLimits, DroneState, DroneVelocity};
 
@@ -69,11 +69,45 @@ impl TrackingConfig {
     /// The first [`InvalidConfig`], naming its key relative to this section (for example
     /// `yaw_gain` or `drone_origin.rpy`).
     pub fn validate(&self) -> Result<(), InvalidConfig> {
-        non_negative("position_gain", self.position_gain)?;
-        non_negative("yaw_gain", self.yaw_gain)?;
-        positive("max_horizontal_speed", self.max_horizontal_speed)?;
-        positive("max_vertical_speed", self.max_vertical_speed)?;
-        positive("max_yaw_rate", self.max_yaw_rate)?;
+        use tandem_hal::config::{
+            bounds as b, non_negative_at_most as nn, positive_at_most as pos,
+        };
+        const DRONE: &str = "a camera drone";
+        nn(
+            "position_gain",
+            self.position_gain,
+            b::GAIN,
+            "1/s",
+            "the drone's tracking",
+        )?;
+        nn(
+            "yaw_gain",
+            self.yaw_gain,
+            b::GAIN,
+            "1/s",
+            "the drone's tracking",
+        )?;
+        pos(
+            "max_horizontal_speed",
+            self.max_horizontal_speed,
+            b::DRONE_SPEED,
+            "m/s",
+            DRONE,
+        )?;
+        pos(
+            "max_vertical_speed",
+            self.max_vertical_speed,
+            b::DRONE_SPEED,
+            "m/s",
+            DRONE,
+        )?;
+        pos(
+            "max_yaw_rate",
+            self.max_yaw_rate,
+            b::DRONE_YAW_RATE,
+            "rad/s",
+            DRONE,
+        )?;
         self.drone_origin
             .validate()
             .map_err(|e| e.within("drone_origin"))

@@ -2,7 +2,7 @@
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
-use tandem_hal::config::{InvalidConfig, finite};
+use tandem_hal::config::InvalidConfig;
 
 /// A rigid transform `T_child^parent` written as a translation and fixed-axis roll, pitch, yaw.
 ///
@@ -16,8 +16,10 @@ use tandem_hal::config::{InvalidConfig, finite};
 #[serde(deny_unknown_fields, default)]
 pub struct TransformConfig {
     /// Origin of the child frame in the parent frame (m).
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub translation: [f64; 3],
     /// Roll, pitch, yaw of the child frame in the parent frame (rad), `R = Rz Ry Rx`.
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub rpy: [f64; 3],
 }
 
@@ -56,8 +58,15 @@ impl TransformConfig {
 
     /// Every component must be finite.
     pub fn validate(&self) -> Result<(), InvalidConfig> {
-        finite("translation", &self.translation)?;
-        finite("rpy", &self.rpy)
+        use tandem_hal::config::{bounds as b, each_within};
+        each_within(
+            "translation",
+            &self.translation,
+            b::PLACEMENT,
+            "m",
+            "a frame's offset",
+        )?;
+        each_within("rpy", &self.rpy, b::ANGLE, "rad", "a rotation")
     }
 }
 
