@@ -153,7 +153,58 @@ impl OperatorProfile {
     pub fn validate(&self) -> Result<(), InvalidConfig> {
         in_range("reaction_delay", self.reaction_delay, 0.0, 5.0)?;
         in_range("perception_period", self.perception_period, 0.001, 1.0)?;
-        non_negative("perception_noise", self.perception_noise)?;
+        use crate::trial::bounds as b;
+        use tandem_hal::config::{non_negative_at_most as nn, positive_at_most as pos};
+        const HAND: &str = "a simulated operator";
+        nn(
+            "perception_noise",
+            self.perception_noise,
+            b::HAND_ERROR,
+            "m",
+            HAND,
+        )?;
+        pos("hand_gain", self.hand_gain, b::GAIN, "1/s", HAND)?;
+        pos("max_hand_speed", self.max_hand_speed, b::SPEED, "m/s", HAND)?;
+        pos(
+            "hand_stiffness",
+            self.hand_stiffness,
+            b::HAND_STIFFNESS,
+            "N/m",
+            HAND,
+        )?;
+        pos("hand_mass", self.hand_mass, b::HAND_MASS, "kg", HAND)?;
+        pos(
+            "hand_damping_ratio",
+            self.hand_damping_ratio,
+            b::DAMPING_RATIO,
+            "",
+            HAND,
+        )?;
+        nn(
+            "tremor_amplitude",
+            self.tremor_amplitude,
+            b::HAND_ERROR,
+            "m",
+            HAND,
+        )?;
+        nn(
+            "tremor_frequency",
+            self.tremor_frequency,
+            b::FREQUENCY,
+            "Hz",
+            HAND,
+        )?;
+        nn(
+            "yaw_tolerance",
+            self.yaw_tolerance,
+            core::f64::consts::PI,
+            "rad",
+            HAND,
+        )?;
+        nn("yaw_gain", self.yaw_gain, b::RATIO, "", HAND)?;
+        pos("twist_rate", self.twist_rate, b::YAW_RATE, "rad/s", HAND)?;
+        nn("standoff", self.standoff, b::DISTANCE, "m", HAND)?;
+        nn("engage_after", self.engage_after, b::DURATION, "s", HAND)?;
         in_range("depth_perception", self.depth_perception, 0.0, 2.0)?;
         in_range(
             "direction_error",
@@ -161,19 +212,8 @@ impl OperatorProfile {
             -core::f64::consts::FRAC_PI_2,
             core::f64::consts::FRAC_PI_2,
         )?;
-        positive("hand_gain", self.hand_gain)?;
-        positive("max_hand_speed", self.max_hand_speed)?;
-        positive("hand_stiffness", self.hand_stiffness)?;
-        positive("hand_mass", self.hand_mass)?;
-        positive("hand_damping_ratio", self.hand_damping_ratio)?;
-        non_negative("tremor_amplitude", self.tremor_amplitude)?;
-        non_negative("tremor_frequency", self.tremor_frequency)?;
-        non_negative("yaw_tolerance", self.yaw_tolerance)?;
-        non_negative("yaw_gain", self.yaw_gain)?;
         in_range("max_twist", self.max_twist, 0.0, core::f64::consts::PI)?;
-        positive("twist_rate", self.twist_rate)?;
-        non_negative("standoff", self.standoff)?;
-        non_negative("engage_after", self.engage_after)
+        Ok(())
     }
 }
 

@@ -18,7 +18,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Deserialize;
 use tandem_hal::types::wrap_angle;
 
-use tandem_hal::config::{InvalidConfig, finite, in_range, non_negative, positive};
+use tandem_hal::config::{InvalidConfig, in_range, positive};
 
 /// The ChaCha8 stream the scenario draws its poles from. The simulated devices of a
 /// [`SimWorld`](tandem_sim::SimWorld) use the streams 0, 1, 2, ... (one per device), so a scenario
@@ -59,9 +59,11 @@ const MIN_HORIZONTAL_OFFSET: f64 = 1e-9;
 #[non_exhaustive]
 pub struct ScenarioConfig {
     /// Centre of the arena in the world XY plane, m (default `[0, 0]`).
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub centre: [f64; 2],
     /// Extent of the arena along world X and Y, m (default `[8, 8]`). The walls stand at
     /// `centre +- size / 2`.
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub size: [f64; 2],
     /// Radius of the sphere, m (default 0.15).
     pub sphere_radius: f64,
@@ -70,11 +72,13 @@ pub struct ScenarioConfig {
     pub height: f64,
     /// Starting position of the sphere's centre in world XY, m (default `[-1.5, 0]`). The whole
     /// sphere must lie inside the arena.
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub initial_position: [f64; 2],
     /// Starting heading of the spot's outward normal in world XY, rad from world X (default 0).
     pub initial_yaw: f64,
     /// A new pole is drawn after a uniform random time in `[min, max]`, s (default `[5, 8]`,
     /// the paper's 5-8 s).
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub pole_interval: [f64; 2],
     /// Poles are drawn at least this far inside the walls, measured from the sphere's surface,
     /// m (default 1.0, as far as the walls reach, so that a pole is never inside a wall's
@@ -142,13 +146,79 @@ impl ScenarioConfig {
     /// # Errors
     /// The first [`InvalidConfig`], naming the key.
     pub fn validate(&self) -> Result<(), InvalidConfig> {
-        finite("centre", &self.centre)?;
+        use crate::trial::bounds as b;
+        use tandem_hal::config::{
+            each_positive_at_most, each_within, non_negative_at_most as nn, positive_at_most as pos,
+        };
+        const ARENA: &str = "the arena";
+        const SPHERE: &str = "the sphere's motion";
+        each_within("centre", &self.centre, b::DISTANCE, "m", ARENA)?;
+        each_positive_at_most("size", &self.size, b::DISTANCE, "m", ARENA)?;
         let [size_x, size_y] = self.size;
-        positive("size", size_x)?;
-        positive("size", size_y)?;
-        positive("sphere_radius", self.sphere_radius)?;
-        finite("height", &[self.height])?;
-        non_negative("pole_margin", self.pole_margin)?;
+        pos("sphere_radius", self.sphere_radius, b::DISTANCE, "m", ARENA)?;
+        each_within("height", &[self.height], b::DISTANCE, "m", ARENA)?;
+        nn("pole_margin", self.pole_margin, b::DISTANCE, "m", ARENA)?;
+        each_within(
+            "initial_position",
+            &self.initial_position,
+            b::DISTANCE,
+            "m",
+            ARENA,
+        )?;
+        each_within(
+            "initial_yaw",
+            &[self.initial_yaw],
+            tandem_hal::config::bounds::ANGLE,
+            "rad",
+            ARENA,
+        )?;
+        each_positive_at_most(
+            "pole_interval",
+            &self.pole_interval,
+            b::DURATION,
+            "s",
+            SPHERE,
+        )?;
+        pos("max_speed", self.max_speed, b::SPEED, "m/s", SPHERE)?;
+        pos(
+            "max_acceleration",
+            self.max_acceleration,
+            b::ACCELERATION,
+            "m/s^2",
+            SPHERE,
+        )?;
+        pos(
+            "max_yaw_rate",
+            self.max_yaw_rate,
+            b::YAW_RATE,
+            "rad/s",
+            SPHERE,
+        )?;
+        pos(
+            "max_yaw_acceleration",
+            self.max_yaw_acceleration,
+            b::ACCELERATION,
+            "rad/s^2",
+            SPHERE,
+        )?;
+        pos("attraction", self.attraction, b::GAIN, "1/s^2", SPHERE)?;
+        nn("damping", self.damping, b::GAIN, "1/s", SPHERE)?;
+        pos(
+            "wall_influence",
+            self.wall_influence,
+            b::DISTANCE,
+            "m",
+            ARENA,
+        )?;
+        nn("wall_gain", self.wall_gain, b::WALL_GAIN, "m^4/s^2", SPHERE)?;
+        pos(
+            "yaw_attraction",
+            self.yaw_attraction,
+            b::GAIN,
+            "1/s^2",
+            SPHERE,
+        )?;
+        nn("yaw_damping", self.yaw_damping, b::GAIN, "1/s", SPHERE)?;
         let room = 2.0 * (self.sphere_radius + self.pole_margin);
         if !(room < size_x && room < size_y) {
             return Err(InvalidConfig::new(
@@ -159,7 +229,6 @@ impl ScenarioConfig {
                 ),
             ));
         }
-        finite("initial_position", &self.initial_position)?;
         let [x, y] = self.initial_position;
         if !inside_arena(self.centre, self.size, x, y, self.sphere_radius) {
             return Err(InvalidConfig::new(
@@ -170,7 +239,6 @@ impl ScenarioConfig {
                 ),
             ));
         }
-        finite("initial_yaw", &[self.initial_yaw])?;
         let [min_interval, max_interval] = self.pole_interval;
         positive("pole_interval", min_interval)?;
         if !(max_interval.is_finite() && max_interval >= min_interval) {
@@ -179,16 +247,7 @@ impl ScenarioConfig {
                 format!("must be [min, max] with min <= max, got [{min_interval}, {max_interval}]"),
             ));
         }
-        positive("max_speed", self.max_speed)?;
-        positive("max_acceleration", self.max_acceleration)?;
-        positive("max_yaw_rate", self.max_yaw_rate)?;
-        positive("max_yaw_acceleration", self.max_yaw_acceleration)?;
-        positive("attraction", self.attraction)?;
-        non_negative("damping", self.damping)?;
-        positive("wall_influence", self.wall_influence)?;
-        non_negative("wall_gain", self.wall_gain)?;
-        positive("yaw_attraction", self.yaw_attraction)?;
-        non_negative("yaw_damping", self.yaw_damping)
+        Ok(())
     }
 }
 
@@ -591,7 +650,13 @@ impl IndexConfig {
     pub fn validate(&self) -> Result<(), InvalidConfig> {
         positive("alpha_0", self.alpha_0)?;
         in_range("alpha_0", self.alpha_0, 0.0, PI)?;
-        positive("d_0", self.d_0)
+        tandem_hal::config::positive_at_most(
+            "d_0",
+            self.d_0,
+            crate::trial::bounds::DISTANCE,
+            "m",
+            "the index's distance (Eq. 8)",
+        )
     }
 }
 

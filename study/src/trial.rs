@@ -23,7 +23,7 @@ use tandem_controller::runtime::{DeviceCallError, Devices, Runtime};
 use tandem_controller::supervisor::{FaultCause, Mode};
 use tandem_hal::ManualClock;
 use tandem_hal::camera::yaw_of;
-use tandem_hal::config::{InvalidConfig, positive};
+use tandem_hal::config::InvalidConfig;
 use tandem_hal::types::wrap_angle;
 use tandem_sim::{
     SimBaseConfig, SimDrone, SimDroneConfig, SimHaptic, SimHapticConfig, SimLwr, SimLwrConfig,
@@ -61,6 +61,38 @@ impl core::str::FromStr for OperatorKind {
             other => Err(format!("unknown operator `{other}` (novice or expert)")),
         }
     }
+}
+
+/// Upper bounds of the study's settings: generous for a person at a desk and a sphere in a
+/// room, so that they only refuse a slip (`1e30`, a unit mistake).
+pub(crate) mod bounds {
+    /// s: a trial, a settling phase or an operator's delay (a week, the longest run `tandem`
+    /// accepts).
+    pub const DURATION: f64 = 7.0 * 86_400.0;
+    /// m: a distance in the arena (the arena itself is tens of metres).
+    pub const DISTANCE: f64 = tandem_hal::config::bounds::PLACEMENT;
+    /// m/s: the sphere's or the hand's speed.
+    pub const SPEED: f64 = 10.0;
+    /// m/s^2 or rad/s^2: the sphere's acceleration.
+    pub const ACCELERATION: f64 = 100.0;
+    /// rad/s: the sphere's yaw rate or the hand's twist rate.
+    pub const YAW_RATE: f64 = 20.0;
+    /// 1/s or 1/s^2: a gain of the sphere's or the hand's dynamics (1 ms time constant).
+    pub const GAIN: f64 = 1000.0;
+    /// m^4/s^2: the walls' repulsion.
+    pub const WALL_GAIN: f64 = 1000.0;
+    /// N/m: the hand's stiffness (an arm's muscles stiffen to a few kN/m).
+    pub const HAND_STIFFNESS: f64 = 100_000.0;
+    /// kg: the hand's effective mass.
+    pub const HAND_MASS: f64 = 100.0;
+    /// A damping ratio (1: critical).
+    pub const DAMPING_RATIO: f64 = 100.0;
+    /// m: a person's tremor or perception error.
+    pub const HAND_ERROR: f64 = 1.0;
+    /// Hz: a tremor frequency.
+    pub const FREQUENCY: f64 = 1000.0;
+    /// rad per rad: the twist per heading error.
+    pub const RATIO: f64 = 100.0;
 }
 
 /// `[study]`: the virtual user study. In a study the simulated operator holds the stylus, so
@@ -111,10 +143,29 @@ impl StudyConfig {
     /// # Errors
     /// [`InvalidConfig`] naming the key, relative to `[study]`.
     pub fn validate(&self) -> Result<(), InvalidConfig> {
-        positive("duration", self.duration)?;
-        positive("settle_timeout", self.settle_timeout)?;
-        positive("settle_distance", self.settle_distance)?;
-        positive("settle_heading", self.settle_heading)?;
+        use tandem_hal::config::positive_at_most as pos;
+        pos("duration", self.duration, bounds::DURATION, "s", "a trial")?;
+        pos(
+            "settle_timeout",
+            self.settle_timeout,
+            bounds::DURATION,
+            "s",
+            "a trial",
+        )?;
+        pos(
+            "settle_distance",
+            self.settle_distance,
+            bounds::DISTANCE,
+            "m",
+            "the arena",
+        )?;
+        pos(
+            "settle_heading",
+            self.settle_heading,
+            core::f64::consts::PI,
+            "rad",
+            "a heading",
+        )?;
         self.index.validate().map_err(|e| e.within("index"))?;
         self.scenario.validate().map_err(|e| e.within("scenario"))?;
         self.novice.validate().map_err(|e| e.within("novice"))?;
