@@ -4,7 +4,7 @@ use core::net::{IpAddr, Ipv4Addr};
 use core::time::Duration;
 
 use serde::Deserialize;
-use tandem_hal::config::{InvalidConfig, in_range, positive};
+use tandem_hal::config::{InvalidConfig, in_range};
 use tandem_hal::{CameraLimits, Isometry3};
 
 /// Standard gravity, m/s^2 (the tilt-to-speed model).
@@ -90,6 +90,7 @@ pub struct ArDroneConfig {
     /// either tilt the drone's camera mount or set this to what the rig really has).
     pub camera_pitch: f64,
     /// Camera position in the body frame, m (default 0.2 m forward, the front camera).
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub camera_offset: [f64; 3],
 }
 
@@ -158,8 +159,35 @@ impl ArDroneConfig {
         in_range("euler_angle_max", self.euler_angle_max, 0.01, 0.52)?;
         in_range("control_vz_max", self.control_vz_max, 0.2, 2.0)?;
         in_range("control_yaw", self.control_yaw, 0.7, 6.11)?;
-        positive("max_horizontal_speed", self.max_horizontal_speed)?;
-        positive("tilt_drag", self.tilt_drag)?;
+        use tandem_hal::config::{bounds as b, each_within, port_nonzero, positive_at_most};
+        // The drone listens on these (ardrone.md §1): the driver must name them.
+        port_nonzero("at_port", self.at_port)?;
+        port_nonzero("navdata_port", self.navdata_port)?;
+        port_nonzero("video_port", self.video_port)?;
+        port_nonzero("control_port", self.control_port)?;
+        positive_at_most(
+            "max_horizontal_speed",
+            self.max_horizontal_speed,
+            b::DRONE_SPEED,
+            "m/s",
+            "a camera drone",
+        )?;
+        // A drag of 100/s settles the tilt-to-speed model in 10 ms: faster than the drone's
+        // own attitude loop.
+        positive_at_most(
+            "tilt_drag",
+            self.tilt_drag,
+            100.0,
+            "1/s",
+            "the tilt-to-speed model",
+        )?;
+        each_within(
+            "camera_offset",
+            &self.camera_offset,
+            b::MOUNT_OFFSET,
+            "m",
+            "a camera mount",
+        )?;
         in_range("velocity_gain", self.velocity_gain, 0.0, 100.0)?;
         in_range(
             "velocity_integral_gain",
@@ -185,7 +213,7 @@ impl ArDroneConfig {
             -core::f64::consts::FRAC_PI_2,
             core::f64::consts::FRAC_PI_2,
         )?;
-        tandem_hal::config::finite("camera_offset", &self.camera_offset)
+        Ok(())
     }
 
     /// The command limits: the configured horizontal speed, bounded by what the tilt limit

@@ -4,7 +4,7 @@ use core::net::{IpAddr, Ipv4Addr};
 use core::time::Duration;
 
 use serde::Deserialize;
-use tandem_hal::config::{InvalidConfig, finite, in_range};
+use tandem_hal::config::{InvalidConfig, in_range};
 use tandem_hal::{JointLimits, LWR4_LIMITS};
 
 use crate::codec::DEFAULT_PORT;
@@ -32,13 +32,17 @@ pub struct FriRemoteConfig {
     /// 0.9: the KRC refuses "excessive commanded joint speed" at the limit itself, section 5).
     pub velocity_scale: f64,
     /// Joint stiffness sent in joint-impedance mode, N m/rad (default 1000 per joint).
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub joint_stiffness: [f64; 7],
     /// Joint damping sent in joint-impedance mode, normalised (default 0.7 per joint).
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub joint_damping: [f64; 7],
     /// Cartesian stiffness sent in Cartesian-impedance mode, `[Cx Cy Cz N/m, Ca Cb Cc N m/rad]`
     /// (default 2000 N/m and 200 N m/rad).
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub cartesian_stiffness: [f64; 6],
     /// Cartesian damping sent in Cartesian-impedance mode, normalised (default 0.7).
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub cartesian_damping: [f64; 6],
 }
 
@@ -75,29 +79,41 @@ impl FriRemoteConfig {
     pub fn validate(&self) -> Result<(), InvalidConfig> {
         in_range("stale_after", self.stale_after, 0.002, 10.0)?;
         in_range("velocity_scale", self.velocity_scale, 0.01, 1.0)?;
-        for (key, values) in [
-            ("joint_stiffness", &self.joint_stiffness[..]),
-            ("joint_damping", &self.joint_damping[..]),
-            ("cartesian_stiffness", &self.cartesian_stiffness[..]),
-            ("cartesian_damping", &self.cartesian_damping[..]),
-        ] {
-            finite(key, values)?;
-            if values.iter().any(|v| *v < 0.0) {
-                return Err(InvalidConfig::new(key, "must not be negative"));
-            }
-        }
-        if self
-            .joint_damping
-            .iter()
-            .chain(&self.cartesian_damping)
-            .any(|d| *d > 1.0)
-        {
-            return Err(InvalidConfig::new(
-                "joint_damping",
-                "damping is normalised: at most 1.0",
-            ));
-        }
-        Ok(())
+        use tandem_hal::config::{bounds as b, each_non_negative_at_most as each, port_nonzero};
+        // The KRC sends to this port (fri.md §2.1, KRL friSetup): it must be a fixed, known one.
+        port_nonzero("port", self.port)?;
+        const IMPEDANCE: &str = "the LWR's impedance control (fri.md §1.5)";
+        each(
+            "joint_stiffness",
+            &self.joint_stiffness,
+            b::JOINT_STIFFNESS,
+            "N m/rad",
+            IMPEDANCE,
+        )?;
+        // Damping ratios are normalised (fri.md §1.5): 1 is critical damping.
+        each("joint_damping", &self.joint_damping, 1.0, "", IMPEDANCE)?;
+        let [x, y, z, a, bb, c] = self.cartesian_stiffness;
+        each(
+            "cartesian_stiffness",
+            &[x, y, z],
+            b::STIFFNESS,
+            "N/m",
+            IMPEDANCE,
+        )?;
+        each(
+            "cartesian_stiffness",
+            &[a, bb, c],
+            b::ROTATIONAL_STIFFNESS,
+            "N m/rad",
+            IMPEDANCE,
+        )?;
+        each(
+            "cartesian_damping",
+            &self.cartesian_damping,
+            1.0,
+            "",
+            IMPEDANCE,
+        )
     }
 
     /// The joint limits the remote enforces: the LWR 4+'s, speeds scaled by

@@ -43,6 +43,9 @@ use tandem_hal::config::InvalidConfig;
 /// The `SCHED_FIFO` priorities Linux accepts.
 pub const PRIORITIES: core::ops::RangeInclusive<u8> = 1..=99;
 
+/// The highest CPU number a `cpu_set_t` holds (CPU_SETSIZE is 1024).
+const MAX_CPU: u64 = 1023;
+
 /// `[runtime]` of a rig file: the real-time settings of the control thread and of the drivers'
 /// I/O threads. Every key is optional; the default changes nothing.
 #[derive(Clone, Debug, PartialEq, Eq, Default, Deserialize)]
@@ -85,6 +88,18 @@ impl RealtimeConfig {
             }
         }
         let Some(online) = online else {
+            for cpu in self.cpu.iter().chain(&self.io_cpus) {
+                tandem_hal::config::count_at_most(
+                    if self.cpu == Some(*cpu) {
+                        "cpu"
+                    } else {
+                        "io_cpus"
+                    },
+                    *cpu as u64,
+                    MAX_CPU,
+                    "a CPU number (CPU_SETSIZE)",
+                )?;
+            }
             return Ok(());
         };
         let is_online = |cpu: usize| online.is_set(cpu).unwrap_or(false);

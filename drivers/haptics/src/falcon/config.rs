@@ -4,7 +4,7 @@ use core::time::Duration;
 use std::path::PathBuf;
 
 use serde::Deserialize;
-use tandem_hal::config::{InvalidConfig, finite, in_range};
+use tandem_hal::config::{InvalidConfig, in_range};
 use tandem_hal::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 /// The default serial port: a udev symlink to the Falcon's `ttyUSB*` (see the module docs).
@@ -27,6 +27,7 @@ pub struct FalconConfig {
     pub max_force: f64,
     /// The device-frame point that becomes the `mo` origin, m (default `[0, 0, 0.11]`, the
     /// workspace centre).
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub origin: [f64; 3],
     /// How the device is turned on the desk: its yaw about `mo` Z, degrees, counter-clockwise
     /// seen from above (default 0: the grip points at the operator).
@@ -111,7 +112,13 @@ impl FalconConfig {
             ));
         }
         in_range("max_force", self.max_force, 0.1, 9.0)?;
-        finite("origin", &self.origin)?;
+        tandem_hal::config::each_within(
+            "origin",
+            &self.origin,
+            tandem_hal::config::bounds::HAPTIC_WORKSPACE,
+            "m",
+            "a haptic device's origin",
+        )?;
         in_range("yaw_deg", self.yaw_deg, -360.0, 360.0)?;
         in_range("stale_after", self.stale_after, 0.001, 10.0)?;
         in_range(
@@ -122,6 +129,17 @@ impl FalconConfig {
         )?;
         in_range("resend_after", self.resend_after, 0.0005, 1.0)?;
         in_range("reply_timeout", self.reply_timeout, 0.001, 10.0)?;
+        for (key, attempts) in [
+            ("handshake_attempts", u64::from(self.handshake_attempts)),
+            ("firmware_attempts", u64::from(self.firmware_attempts)),
+        ] {
+            tandem_hal::config::count_at_most(
+                key,
+                attempts,
+                tandem_hal::config::bounds::ATTEMPTS,
+                "a bring-up step",
+            )?;
+        }
         if self.handshake_attempts == 0 {
             return Err(InvalidConfig::new(
                 "handshake_attempts",

@@ -83,9 +83,11 @@ pub struct HaplyConfig {
     /// The `mo` origin in the service's frame, m. Default `[0.0, -0.12, 0.15]`, the cursor
     /// position of the service's documented inventory example (websocket-protocol page): a
     /// neutral point in front of the base. Measure yours with the handle at rest centre.
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub origin: [f64; 3],
     /// Half extents of the reachable box about the `mo` origin, m (for `info()`). Default
     /// 0.10 m each, the workspace radius Haply's tutorials clamp the Inverse3 to.
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub workspace_half_extents: [f64; 3],
     /// The nominal tick rate reported by `info()`, Hz. Default 1000: the service ticks as fast
     /// as the client replies (`docs/protocols/haptics.md` §1.3, "Loop semantics").
@@ -195,15 +197,27 @@ impl HaplyConfig {
         {
             return Err(InvalidConfig::new("device_id", "must not be empty"));
         }
-        config::positive("max_force", self.max_force)?;
+        use tandem_hal::config::bounds as b;
+        const DEVICE: &str = "a haptic device";
+        config::positive_at_most("max_force", self.max_force, b::HAPTIC_FORCE, "N", DEVICE)?;
         AxisMap::new(self.axes)?;
-        config::finite("origin", &self.origin)?;
-        for h in self.workspace_half_extents {
-            config::positive("workspace_half_extents", h)?;
-        }
-        config::positive("rate_hz", self.rate_hz)?;
-        config::positive("stale_after", self.stale_after)?;
-        config::positive("disconnect_after", self.disconnect_after)?;
+        config::each_within("origin", &self.origin, b::HAPTIC_WORKSPACE, "m", DEVICE)?;
+        config::each_positive_at_most(
+            "workspace_half_extents",
+            &self.workspace_half_extents,
+            b::HAPTIC_WORKSPACE,
+            "m",
+            DEVICE,
+        )?;
+        config::positive_at_most("rate_hz", self.rate_hz, b::RATE_HZ, "Hz", DEVICE)?;
+        config::positive_at_most("stale_after", self.stale_after, b::TIMEOUT, "s", "a link")?;
+        config::positive_at_most(
+            "disconnect_after",
+            self.disconnect_after,
+            b::TIMEOUT,
+            "s",
+            "a link",
+        )?;
         if self.disconnect_after < self.stale_after {
             return Err(InvalidConfig::new(
                 "disconnect_after",
@@ -213,7 +227,13 @@ impl HaplyConfig {
                 ),
             ));
         }
-        config::positive("connect_timeout", self.connect_timeout)?;
+        config::positive_at_most(
+            "connect_timeout",
+            self.connect_timeout,
+            b::TIMEOUT,
+            "s",
+            "a link",
+        )?;
         Ok(())
     }
 

@@ -5,7 +5,7 @@ use core::time::Duration;
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use serde::Deserialize;
-use tandem_hal::config::{InvalidConfig, finite, in_range, positive};
+use tandem_hal::config::{InvalidConfig, in_range};
 
 /// The rosbridge server's default address (`rosbridge_websocket` port 9090, `docs/protocols/haptics.md` §2.2).
 pub const DEFAULT_URL: &str = "ws://localhost:9090";
@@ -34,8 +34,10 @@ pub const OMNI_MAX_FORCE: f64 = 3.3;
 pub struct FrameTransform {
     /// The ROS frame's origin in `mo`, m (default 0: the ROS 2 node's origin, OpenHaptics'
     /// workspace centre, is `mo`'s).
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub translation: [f64; 3],
     /// `[roll, pitch, yaw]`, rad (default `[0, 0, pi/2]`, see [`RosbridgeOmniConfig`]).
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub rpy: [f64; 3],
 }
 
@@ -60,8 +62,15 @@ impl FrameTransform {
     }
 
     fn validate(&self) -> Result<(), InvalidConfig> {
-        finite("translation", &self.translation)?;
-        finite("rpy", &self.rpy)
+        use tandem_hal::config::{bounds as b, each_within};
+        each_within(
+            "translation",
+            &self.translation,
+            b::MOUNT_OFFSET,
+            "m",
+            "a device frame",
+        )?;
+        each_within("rpy", &self.rpy, b::ANGLE, "rad", "a rotation")
     }
 }
 
@@ -105,6 +114,7 @@ pub struct RosbridgeOmniConfig {
     /// A rotation applied on the tip side, `R_mi = R_mo^ros R_ros^tip R_tip`, `[roll, pitch,
     /// yaw]` rad (default 0): the ROS 2 node's orientation is `R_offset R_hd`, not a change of
     /// basis, so a rig that uses the stylus orientation calibrates this.
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub tip_rpy: [f64; 3],
     /// Metres per unit of the pose topic's positions (default 1.0: the ROS 2 node's
     /// `phantom/pose` is in metres with its default `units = mm`).
@@ -130,6 +140,7 @@ pub struct RosbridgeOmniConfig {
     pub connect_timeout: f64,
     /// Half extents of the reachable box in `mo`, m (default `[0.08, 0.08, 0.06]`, as the
     /// simulated Omni; the datasheet box is 160 W x 120 H x 70 D mm).
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub workspace_half_extents: [f64; 3],
 }
 
@@ -204,8 +215,17 @@ impl RosbridgeOmniConfig {
         self.transform
             .validate()
             .map_err(|e| e.within("transform"))?;
-        finite("tip_rpy", &self.tip_rpy)?;
-        positive("position_scale", self.position_scale)?;
+        use tandem_hal::config::{
+            bounds as b, each_positive_at_most, each_within, positive_at_most,
+        };
+        each_within("tip_rpy", &self.tip_rpy, b::ANGLE, "rad", "a rotation")?;
+        positive_at_most(
+            "position_scale",
+            self.position_scale,
+            b::SCALE,
+            "m per pose unit",
+            "a unit conversion",
+        )?;
         if !(self.max_force.is_finite() && self.max_force > 0.0 && self.max_force <= OMNI_MAX_FORCE)
         {
             return Err(InvalidConfig::new(
@@ -226,14 +246,13 @@ impl RosbridgeOmniConfig {
             600.0,
         )?;
         in_range("connect_timeout", self.connect_timeout, 0.001, 600.0)?;
-        finite("workspace_half_extents", &self.workspace_half_extents)?;
-        if self.workspace_half_extents.iter().any(|h| *h <= 0.0) {
-            return Err(InvalidConfig::new(
-                "workspace_half_extents",
-                "must be positive",
-            ));
-        }
-        Ok(())
+        each_positive_at_most(
+            "workspace_half_extents",
+            &self.workspace_half_extents,
+            b::HAPTIC_WORKSPACE,
+            "m",
+            "a haptic device",
+        )
     }
 
     /// The subscription's `throttle_rate`, ms.
