@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use serde::Deserialize;
 
-use tandem_hal::config::{InvalidConfig, non_negative, positive};
+use tandem_hal::config::InvalidConfig;
 use tandem_sim::SimDroneConfig;
 
 /// Configuration of [`ArDroneEmulator`](super::ArDroneEmulator): where it listens, the
@@ -76,8 +76,23 @@ impl ArDroneEmulatorConfig {
     /// The first [`InvalidConfig`], naming the key (`drone.*` for the dynamics).
     pub fn validate(&self) -> Result<(), InvalidConfig> {
         self.drone.validate().map_err(|e| e.within("drone"))?;
-        positive("tilt_drag", self.tilt_drag)?;
-        non_negative("lost_link_landing_delay", self.lost_link_landing_delay)?;
+        use tandem_hal::config::{bounds as b, non_negative_at_most, positive_at_most};
+        // A drag of 100/s settles the tilt-to-speed model in 10 ms, faster than the drone's own
+        // attitude loop.
+        positive_at_most(
+            "tilt_drag",
+            self.tilt_drag,
+            100.0,
+            "1/s",
+            "the tilt-to-speed model",
+        )?;
+        non_negative_at_most(
+            "lost_link_landing_delay",
+            self.lost_link_landing_delay,
+            b::TIMEOUT,
+            "s",
+            "the drone's lost-link landing",
+        )?;
         // AT and navdata are both UDP, video and control both TCP: one port cannot serve two.
         if self.navdata_port != 0 && self.navdata_port == self.at_port {
             return Err(InvalidConfig::new(

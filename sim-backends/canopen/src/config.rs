@@ -52,7 +52,14 @@ impl DriveEmulatorConfig {
     /// The first [`InvalidConfig`], naming the key.
     pub fn validate(&self) -> Result<NodeId, InvalidConfig> {
         let node = NodeId::new(self.node).map_err(|e| InvalidConfig::new("node", e.to_string()))?;
-        tandem_hal::config::positive("max_acceleration", self.max_acceleration)?;
+        // 1e12 increments/s^2: a 24-bit encoder's wheel at 60 000 rev/s^2.
+        tandem_hal::config::positive_at_most(
+            "max_acceleration",
+            self.max_acceleration,
+            1e12,
+            "increments/s^2",
+            "an emulated CiA 402 drive",
+        )?;
         if self.quick_stop_deceleration == 0 {
             return Err(InvalidConfig::new(
                 "quick_stop_deceleration",

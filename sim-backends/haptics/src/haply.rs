@@ -62,11 +62,20 @@ impl HaplyEmulatorConfig {
     /// # Errors
     /// The first invalid key.
     pub fn validate(&self) -> Result<(), InvalidConfig> {
-        check::positive("rate_hz", self.rate_hz)?;
-        check::positive("mass_kg", self.mass_kg)?;
-        check::non_negative("damping", self.damping)?;
+        use tandem_hal::config::bounds as b;
+        const CURSOR: &str = "an emulated Inverse3 cursor";
+        check::positive_at_most("rate_hz", self.rate_hz, b::RATE_HZ, "Hz", CURSOR)?;
+        // A desktop device's moving parts weigh grams to a few kilograms.
+        check::positive_at_most("mass_kg", self.mass_kg, 100.0, "kg", CURSOR)?;
+        check::non_negative_at_most("damping", self.damping, b::DAMPING, "N s/m", CURSOR)?;
         for d in &self.devices {
-            check::finite("devices.position", &d.position)?;
+            check::each_within(
+                "devices.position",
+                &d.position,
+                b::HAPTIC_WORKSPACE,
+                "m",
+                CURSOR,
+            )?;
         }
         Ok(())
     }

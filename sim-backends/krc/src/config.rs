@@ -7,7 +7,7 @@ use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 use serde::Deserialize;
 use tandem_fri::codec::DEFAULT_PORT;
 
-use tandem_hal::config::{InvalidConfig, in_range, positive};
+use tandem_hal::config::{InvalidConfig, in_range};
 use tandem_sim::SimLwrConfig;
 
 /// The KRC's own UDP port by default (CentroEPiaggio's `friSetup(.., 49939, 49939)`,
@@ -156,8 +156,19 @@ impl QualityModel {
                 format!("must lie in [1, {MAX_WINDOW}], got {}", self.window),
             ));
         }
-        positive("perfect_max_latency", self.perfect_max_latency)?;
-        positive("ok_max_latency", self.ok_max_latency)?;
+        // A mean latency of a million cycles (17 minutes at 1 kHz) describes a link that is gone.
+        for (key, latency) in [
+            ("perfect_max_latency", self.perfect_max_latency),
+            ("ok_max_latency", self.ok_max_latency),
+        ] {
+            tandem_hal::config::positive_at_most(
+                key,
+                latency,
+                1e6,
+                "cycles",
+                "an emulated KRC's quality model",
+            )?;
+        }
         if self.ok_max_latency < self.perfect_max_latency {
             return Err(InvalidConfig::new(
                 "ok_max_latency",
