@@ -20,6 +20,8 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 use tandem_controller::config::ControllerConfig;
+use tandem_controller::teleop::{DeviceLimits, Teleop};
+use tandem_hal::JointLimits;
 
 use tandem_sim::{
     InvalidConfig, SimBaseConfig, SimDrone, SimDroneConfig, SimHaptic, SimHapticConfig, SimLwr,
@@ -450,7 +452,52 @@ impl RigConfig {
             .validate()
             .map_err(|e| e.within("controller"))?;
         self.study.validate().map_err(|e| e.within("study"))?;
-        self.runtime.validate().map_err(|e| e.within("runtime"))
+        self.runtime.validate().map_err(|e| e.within("runtime"))?;
+        // The posture the CLIK pulls toward must be one the configured arm can take; the
+        // controller refuses it too, but only once the devices are connected.
+        self.arm_limits()
+            .check_positions(&self.controller.clik.rest_posture)
+            .map_err(|e| InvalidConfig::new("controller.clik.rest_posture", e))
+    }
+
+    /// The joint limits of the configured arm backend (rad, rad/s; the LWR 4+'s positions for
+    /// every backend, its speeds scaled by the backend's `velocity_scale`).
+    pub fn arm_limits(&self) -> JointLimits<7> {
+        match self.arm.backend {
+            ArmBackend::Sim => self.arm.sim.limits(),
+            ArmBackend::Fri => self.arm.fri.limits(),
+        }
+    }
+
+    /// Everything `tandem sim` and `tandem run` check before a device moves, without any
+    /// hardware: [`RigConfig::validate`], the simulated devices of the `sim` tables
+    /// ([`RigConfig::build_sim`]: recordings read, layouts built), the study's simulated rig with
+    /// its controller (what `tandem sim` builds for a trial), and the controller on the limits
+    /// of the configured devices (what `tandem run` builds once they are connected).
+    /// `tandem config check --build` and `tandem sim` run it.
+    ///
+    /// # Errors
+    /// The first [`InvalidConfig`], with its full dotted key.
+    pub fn check_buildable(&self) -> Result<(), InvalidConfig> {
+        self.validate()?;
+        self.build_sim()?;
+        tandem_study::SimRig::new(&self.study_rig(), self.study.operator, self.rig.seed).map_err(
+            |e| match e {
+                tandem_study::TrialError::Config(e) => e,
+                other => {
+                    InvalidConfig::new("rig", format!("the simulated rig does not start: {other}"))
+                }
+            },
+        )?;
+        let limits = DeviceLimits {
+            haptic: self.haptic.sim.info(),
+            base: self.base.sim.limits(),
+            arm: self.arm_limits(),
+            camera: self.drone.sim.limits(),
+        };
+        Teleop::new(self.controller, limits)
+            .map(|_| ())
+            .map_err(|e| e.within("controller"))
     }
 
     /// One line per device naming its backend, for `tandem config check`.
@@ -591,6 +638,31 @@ mod tests {
         let e = err("[rig\n");
         assert_eq!(e.key(), None);
         assert!(e.to_string().starts_with("rig.toml:1:"), "{e}");
+    }
+
+    #[test]
+    fn a_rest_posture_outside_the_arm_limits_is_refused_before_any_device_is_built() {
+        // Joint 4 (A3) of the LWR 4+ stops at 120 deg, 2.094 rad (`docs/protocols/fri.md` §4.2).
+        let text = "[controller.clik]\nrest_posture = [0.0, 0.5, 0.0, 2.5, 0.0, 1.0, 0.0]\n";
+        let e = err(text);
+        assert_eq!(e.key(), Some("controller.clik.rest_posture"), "{e}");
+        let e = err(&format!("[arm]\nbackend = \"fri\"\n{text}"));
+        assert_eq!(e.key(), Some("controller.clik.rest_posture"), "{e}");
+    }
+
+    #[test]
+    fn the_default_rig_is_buildable() {
+        RigConfig::default().check_buildable().unwrap();
+    }
+
+    #[test]
+    fn check_buildable_runs_what_the_sim_builds() {
+        // A recording that does not exist is a valid path; only building the devices reads it.
+        let mut config = RigConfig::default();
+        config.haptic.sim.input.source = tandem_sim::InputSource::Recording;
+        config.haptic.sim.input.recording = Some(PathBuf::from("/nonexistent/stylus.csv"));
+        let e = config.check_buildable().unwrap_err();
+        assert_eq!(e.key, "haptic.sim.input.recording", "{e}");
     }
 
     #[test]
