@@ -168,7 +168,9 @@ enum ConfigCommand {
     Check {
         /// The TOML file.
         file: PathBuf,
-        /// Also build the simulated devices it describes (reads recordings, checks layouts).
+        /// Also build what `tandem sim` and `tandem run` build before anything moves: the
+        /// simulated devices (reads recordings, checks layouts), the study's rig and the
+        /// controller on the configured devices' limits.
         #[arg(long)]
         build: bool,
     },
@@ -190,8 +192,9 @@ fn run(command: Command) -> anyhow::Result<()> {
             let (request, config) = kin_request(&args)?;
             let twist =
                 kin::parse_list("twist", &twist, 6, "vx, vy, vz in m/s, wx, wy, wz in rad/s")?;
-            let mut t = [0.0; 6];
-            t.copy_from_slice(&twist);
+            let t: [f64; 6] = twist
+                .try_into()
+                .map_err(|_| anyhow::anyhow!("--twist: expected 6 values"))?;
             let pseudoinverse = match (damping, min_singular_value) {
                 (Some(damping), _) => Pseudoinverse::Damped { damping },
                 (None, Some(min_singular_value)) => Pseudoinverse::Truncated { min_singular_value },
@@ -217,7 +220,7 @@ fn run(command: Command) -> anyhow::Result<()> {
             let config = RigConfig::load(&file)?;
             if build {
                 config
-                    .build_sim()
+                    .check_buildable()
                     .map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
             }
             out::outln!("{}: ok: {}", file.display(), config.summary())?;

@@ -12,6 +12,8 @@ use tandem_rig_emulator::wire::{WireOptions, WireTrialSummary, run_wire_trial};
 use tandem_study::report::{CsvRecorder, StudyReport};
 use tandem_study::{OperatorKind, Sample, SimRig, TrialObserver};
 
+use crate::out::{out, outln};
+
 /// `tandem sim` arguments.
 #[derive(Debug, clap::Args)]
 pub struct SimArgs {
@@ -25,8 +27,13 @@ pub struct SimArgs {
     #[arg(long, value_name = "novice|expert")]
     operator: Option<OperatorKind>,
     /// Scored seconds per trial (default: `[study] duration`).
-    #[arg(long, value_name = "SECONDS", allow_hyphen_values = true)]
-    duration: Option<f64>,
+    #[arg(
+        long,
+        value_name = "SECONDS",
+        allow_hyphen_values = true,
+        value_parser = crate::args::run_seconds
+    )]
+    duration: Option<Duration>,
     /// Number of trials, on consecutive seeds.
     #[arg(long, default_value_t = 1, value_name = "N")]
     trials: u32,
@@ -65,7 +72,7 @@ pub fn run(args: &SimArgs) -> anyhow::Result<()> {
         None => RigConfig::embedded_default()?,
     };
     if let Some(duration) = args.duration {
-        config.study.duration = duration;
+        config.study.duration = duration.as_secs_f64();
         config
             .study
             .validate()
@@ -74,6 +81,13 @@ pub fn run(args: &SimArgs) -> anyhow::Result<()> {
     if args.trials == 0 {
         anyhow::bail!("--trials: must be at least 1");
     }
+    config.check_buildable().map_err(|e| {
+        let file = args
+            .config
+            .as_deref()
+            .unwrap_or(std::path::Path::new(tandem_rig::DEFAULT_RIG_NAME));
+        anyhow::anyhow!("{}: {e}", file.display())
+    })?;
     let operator = args.operator.unwrap_or(config.study.operator);
     let first_seed = args.seed.unwrap_or(config.rig.seed);
     let mut recorder = match &args.record {
@@ -138,11 +152,11 @@ pub fn run(args: &SimArgs) -> anyhow::Result<()> {
                 }
             }
         }
-        println!("{}", serde_json::to_string_pretty(&value)?);
+        outln!("{}", serde_json::to_string_pretty(&value)?)?;
     } else {
-        print!("{}", report.to_text());
+        out!("{}", report.to_text())?;
         for (i, wired) in wire_results.iter().enumerate() {
-            print!("{}", wire_text(i + 1, wired));
+            out!("{}", wire_text(i + 1, wired))?;
         }
     }
     Ok(())
@@ -258,9 +272,12 @@ impl Progress {
 
     fn settling(&mut self, elapsed: f64) {
         if self.due(elapsed) {
-            eprint!(
+            // A progress line that cannot be drawn is dropped; the trial goes on.
+            let _ = write!(
+                std::io::stderr().lock(),
                 "\r\x1b[2Ktrial {}/{}: settling (camera to its pose) {elapsed:5.1} s",
-                self.trial, self.trials
+                self.trial,
+                self.trials
             );
             let _ = std::io::stderr().flush();
         }
@@ -273,7 +290,8 @@ impl Progress {
         if self.due(time) {
             const WIDTH: usize = 30;
             let done = ((time / self.duration).clamp(0.0, 1.0) * WIDTH as f64) as usize;
-            eprint!(
+            let _ = write!(
+                std::io::stderr().lock(),
                 "\r\x1b[2Ktrial {}/{}: [{}{}] {time:5.1}/{:.1} s",
                 self.trial,
                 self.trials,
@@ -286,7 +304,7 @@ impl Progress {
     }
 
     fn clear(&mut self) {
-        eprint!("\r\x1b[2K");
+        let _ = write!(std::io::stderr().lock(), "\r\x1b[2K");
         let _ = std::io::stderr().flush();
     }
 }

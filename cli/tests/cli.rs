@@ -362,3 +362,74 @@ fn sim_realtime_does_not_run_ahead_of_the_wall_clock() {
         "{wall} s wall for {simulated} s simulated"
     );
 }
+
+#[test]
+fn a_full_disk_on_stdout_exits_74_with_a_message_and_no_panic() {
+    let full = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/full")
+        .expect("/dev/full");
+    let out = Command::new(env!("CARGO_BIN_EXE_tandem"))
+        .args(["config", "print-default"])
+        .stdout(full)
+        .output()
+        .unwrap();
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(74), "{err}");
+    assert!(err.contains("cannot write to standard output"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+#[test]
+fn a_closed_pipe_on_stdout_exits_74_and_does_not_panic() {
+    // The reading end is closed before tandem starts, as `| head -c1` has closed it by the
+    // time a long output reaches its second write.
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let out = Command::new(env!("CARGO_BIN_EXE_tandem"))
+        .args(["kin", "fk", "--q", "0,0,0,0,0.5,0,-1.5,0,1,0"])
+        .stdout(writer)
+        .output()
+        .unwrap();
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(74), "{err}");
+    assert!(err.contains("cannot write to standard output"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+#[test]
+fn sim_refuses_a_huge_duration_with_the_range() {
+    for huge in ["1e30", "1e300", "inf", "604801"] {
+        let out = tandem(&["sim", "--duration", huge]);
+        let err = stderr(&out);
+        assert_eq!(out.status.code(), Some(2), "{huge}: {err}");
+        assert!(err.contains("--duration"), "{err}");
+        assert!(err.contains("at most 604800 s"), "{err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+}
+
+#[test]
+fn check_build_refuses_a_rest_posture_the_arm_cannot_take() {
+    let dir = scratch("rest-posture");
+    let file = dir.join("rig.toml");
+    // A3 (the fourth joint) of the LWR 4+ stops at 120 deg = 2.094 rad.
+    std::fs::write(
+        &file,
+        "[controller.clik]\nrest_posture = [0.0, 0.5, 0.0, 2.5, 0.0, 1.0, 0.0]\n",
+    )
+    .unwrap();
+    let built = tandem(&["config", "check", file.to_str().unwrap(), "--build"]);
+    assert_eq!(built.status.code(), Some(1));
+    let err = stderr(&built);
+    assert!(err.contains("`controller.clik.rest_posture`"), "{err}");
+    // `tandem sim` refuses the same file for the same key.
+    let sim = tandem(&["sim", "--config", file.to_str().unwrap(), "--duration", "1"]);
+    assert!(!sim.status.success());
+    assert!(
+        stderr(&sim).contains("controller.clik.rest_posture"),
+        "{}",
+        stderr(&sim)
+    );
+    std::fs::remove_dir_all(dir).unwrap();
+}
