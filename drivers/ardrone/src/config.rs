@@ -10,6 +10,10 @@ use tandem_hal::{CameraLimits, Isometry3};
 /// Standard gravity, m/s^2 (the tilt-to-speed model).
 pub const GRAVITY: f64 = 9.81;
 
+/// 1/s: the tilt-to-speed model's largest drag; 100/s settles it in 10 ms, faster than the
+/// drone's own attitude loop.
+pub(crate) const MAX_TILT_DRAG: f64 = 100.0;
+
 /// Configuration of [`ArDrone`](crate::ArDrone). Every default is the real drone's
 /// (`docs/protocols/ardrone.md` §1 and §2.6) or, where the drone has no such setting, this project's
 /// choice, said so below.
@@ -172,12 +176,10 @@ impl ArDroneConfig {
             "m/s",
             "a camera drone",
         )?;
-        // A drag of 100/s settles the tilt-to-speed model in 10 ms: faster than the drone's
-        // own attitude loop.
         positive_at_most(
             "tilt_drag",
             self.tilt_drag,
-            100.0,
+            MAX_TILT_DRAG,
             "1/s",
             "the tilt-to-speed model",
         )?;

@@ -9,6 +9,10 @@ use tandem_hal::{JointLimits, LWR4_LIMITS};
 
 use crate::codec::DEFAULT_PORT;
 
+/// The largest damping the KRC takes: FRI's damping is normalised, 1 is critical
+/// (`docs/protocols/fri.md` §1.5).
+const MAX_DAMPING: f64 = 1.0;
+
 /// Configuration of [`FriRemote`](crate::FriRemote). The port is FRI's default
 /// (`docs/protocols/fri.md` §1.3); the KRC's address has no default in FRI, so set yours.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
@@ -79,9 +83,7 @@ impl FriRemoteConfig {
     pub fn validate(&self) -> Result<(), InvalidConfig> {
         in_range("stale_after", self.stale_after, 0.002, 10.0)?;
         in_range("velocity_scale", self.velocity_scale, 0.01, 1.0)?;
-        use tandem_hal::config::{bounds as b, each_non_negative_at_most as each, port_nonzero};
-        // The KRC sends to this port (fri.md §2.1, KRL friSetup): it must be a fixed, known one.
-        port_nonzero("port", self.port)?;
+        use tandem_hal::config::{bounds as b, each_non_negative_at_most as each};
         const IMPEDANCE: &str = "the LWR's impedance control (fri.md §1.5)";
         each(
             "joint_stiffness",
@@ -90,8 +92,13 @@ impl FriRemoteConfig {
             "N m/rad",
             IMPEDANCE,
         )?;
-        // Damping ratios are normalised (fri.md §1.5): 1 is critical damping.
-        each("joint_damping", &self.joint_damping, 1.0, "", IMPEDANCE)?;
+        each(
+            "joint_damping",
+            &self.joint_damping,
+            MAX_DAMPING,
+            "",
+            IMPEDANCE,
+        )?;
         let [x, y, z, a, bb, c] = self.cartesian_stiffness;
         each(
             "cartesian_stiffness",
@@ -110,7 +117,7 @@ impl FriRemoteConfig {
         each(
             "cartesian_damping",
             &self.cartesian_damping,
-            1.0,
+            MAX_DAMPING,
             "",
             IMPEDANCE,
         )

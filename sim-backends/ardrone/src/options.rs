@@ -6,6 +6,10 @@ use std::path::PathBuf;
 use serde::Deserialize;
 
 use tandem_hal::config::InvalidConfig;
+
+/// 1/s: the tilt-to-speed model's largest drag; 100/s settles it in 10 ms, faster than the
+/// drone's own attitude loop.
+const MAX_TILT_DRAG: f64 = 100.0;
 use tandem_sim::SimDroneConfig;
 
 /// Configuration of [`ArDroneEmulator`](super::ArDroneEmulator): where it listens, the
@@ -77,12 +81,10 @@ impl ArDroneEmulatorConfig {
     pub fn validate(&self) -> Result<(), InvalidConfig> {
         self.drone.validate().map_err(|e| e.within("drone"))?;
         use tandem_hal::config::{bounds as b, non_negative_at_most, positive_at_most};
-        // A drag of 100/s settles the tilt-to-speed model in 10 ms, faster than the drone's own
-        // attitude loop.
         positive_at_most(
             "tilt_drag",
             self.tilt_drag,
-            100.0,
+            MAX_TILT_DRAG,
             "1/s",
             "the tilt-to-speed model",
         )?;

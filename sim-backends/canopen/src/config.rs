@@ -3,6 +3,9 @@
 use tandem_canopen::frame::NodeId;
 use tandem_hal::InvalidConfig;
 
+/// Increments/s^2: the largest acceleration limit, a 24-bit encoder's wheel at 60 000 rev/s^2.
+const MAX_ACCELERATION: f64 = 1e12;
+
 /// Configuration of an emulated drive.
 #[derive(Clone, Debug, PartialEq)]
 #[non_exhaustive]
@@ -52,11 +55,10 @@ impl DriveEmulatorConfig {
     /// The first [`InvalidConfig`], naming the key.
     pub fn validate(&self) -> Result<NodeId, InvalidConfig> {
         let node = NodeId::new(self.node).map_err(|e| InvalidConfig::new("node", e.to_string()))?;
-        // 1e12 increments/s^2: a 24-bit encoder's wheel at 60 000 rev/s^2.
         tandem_hal::config::positive_at_most(
             "max_acceleration",
             self.max_acceleration,
-            1e12,
+            MAX_ACCELERATION,
             "increments/s^2",
             "an emulated CiA 402 drive",
         )?;

@@ -11,6 +11,10 @@ use futures_util::{SinkExt, StreamExt};
 use parking_lot::{Condvar, Mutex};
 use tandem_hal::InvalidConfig;
 use tandem_hal::config as check;
+
+/// kg: the simulated cursor's largest mass; a desktop device's moving parts weigh grams to a few
+/// kilograms.
+const MAX_CURSOR_MASS: f64 = 100.0;
 use tokio::sync::{mpsc, oneshot};
 use tokio_tungstenite::tungstenite::Message;
 
@@ -65,8 +69,7 @@ impl HaplyEmulatorConfig {
         use tandem_hal::config::bounds as b;
         const CURSOR: &str = "an emulated Inverse3 cursor";
         check::positive_at_most("rate_hz", self.rate_hz, b::RATE_HZ, "Hz", CURSOR)?;
-        // A desktop device's moving parts weigh grams to a few kilograms.
-        check::positive_at_most("mass_kg", self.mass_kg, 100.0, "kg", CURSOR)?;
+        check::positive_at_most("mass_kg", self.mass_kg, MAX_CURSOR_MASS, "kg", CURSOR)?;
         check::non_negative_at_most("damping", self.damping, b::DAMPING, "N s/m", CURSOR)?;
         for d in &self.devices {
             check::each_within(

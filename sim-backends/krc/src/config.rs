@@ -23,6 +23,10 @@ pub const MAX_CYCLE: f64 = 0.1;
 /// Largest statistics window, measurements.
 pub const MAX_WINDOW: u32 = 10_000;
 
+/// Cycles: the largest mean latency of the quality levels; a million cycles (17 minutes at
+/// 1 kHz) describes a link that is gone.
+pub const MAX_LATENCY_CYCLES: f64 = 1e6;
+
 /// Configuration of [`KrcEmulator`](super::KrcEmulator) (TOML, every key optional, unknown
 /// keys rejected).
 #[derive(Clone, Debug, PartialEq, Deserialize)]
@@ -156,7 +160,6 @@ impl QualityModel {
                 format!("must lie in [1, {MAX_WINDOW}], got {}", self.window),
             ));
         }
-        // A mean latency of a million cycles (17 minutes at 1 kHz) describes a link that is gone.
         for (key, latency) in [
             ("perfect_max_latency", self.perfect_max_latency),
             ("ok_max_latency", self.ok_max_latency),
@@ -164,7 +167,7 @@ impl QualityModel {
             tandem_hal::config::positive_at_most(
                 key,
                 latency,
-                1e6,
+                MAX_LATENCY_CYCLES,
                 "cycles",
                 "an emulated KRC's quality model",
             )?;
