@@ -233,10 +233,10 @@ fn a_remote_port_of_zero_is_refused_and_a_local_one_allowed() {
             &format!("drone.ardrone.{key}"),
         );
     }
-    refused_at("[arm.fri]\nport = 0\n", "arm.fri.port");
-    // 0: the driver binds any free local port, or takes datagrams from any KRC port.
+    // 0: the driver binds any free local port (an emulated KRC learns it from the first
+    // datagram), or takes datagrams from any KRC port.
     RigConfig::parse(
-        "[drone.ardrone]\nlocal_navdata_port = 0\n[arm.fri]\nkrc_port = 0\n",
+        "[drone.ardrone]\nlocal_navdata_port = 0\n[arm.fri]\nport = 0\nkrc_port = 0\n",
         Path::new("x"),
     )
     .unwrap();
