@@ -4,10 +4,14 @@ use core::net::{IpAddr, Ipv4Addr};
 use core::time::Duration;
 
 use serde::Deserialize;
-use tandem_hal::config::{InvalidConfig, finite, in_range};
+use tandem_hal::config::{InvalidConfig, in_range};
 use tandem_hal::{JointLimits, LWR4_LIMITS};
 
 use crate::codec::DEFAULT_PORT;
+
+/// The largest damping the KRC takes: FRI's damping is normalised, 1 is critical
+/// (`docs/protocols/fri.md` §1.5).
+const MAX_DAMPING: f64 = 1.0;
 
 /// Configuration of [`FriRemote`](crate::FriRemote). The port is FRI's default
 /// (`docs/protocols/fri.md` §1.3); the KRC's address has no default in FRI, so set yours.
@@ -32,13 +36,17 @@ pub struct FriRemoteConfig {
     /// 0.9: the KRC refuses "excessive commanded joint speed" at the limit itself, section 5).
     pub velocity_scale: f64,
     /// Joint stiffness sent in joint-impedance mode, N m/rad (default 1000 per joint).
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub joint_stiffness: [f64; 7],
     /// Joint damping sent in joint-impedance mode, normalised (default 0.7 per joint).
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub joint_damping: [f64; 7],
     /// Cartesian stiffness sent in Cartesian-impedance mode, `[Cx Cy Cz N/m, Ca Cb Cc N m/rad]`
     /// (default 2000 N/m and 200 N m/rad).
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub cartesian_stiffness: [f64; 6],
     /// Cartesian damping sent in Cartesian-impedance mode, normalised (default 0.7).
+    #[serde(deserialize_with = "tandem_hal::config::exact_array")]
     pub cartesian_damping: [f64; 6],
     /// The longest FRI cycle the remote steps over, s, in [0.001, 0.1] (default 0.01): set
     /// it to the cycle KRL's `friOpen` names. One answer moves each joint at most its speed
@@ -82,28 +90,44 @@ impl FriRemoteConfig {
     pub fn validate(&self) -> Result<(), InvalidConfig> {
         in_range("stale_after", self.stale_after, 0.002, 10.0)?;
         in_range("velocity_scale", self.velocity_scale, 0.01, 1.0)?;
-        for (key, values) in [
-            ("joint_stiffness", &self.joint_stiffness[..]),
-            ("joint_damping", &self.joint_damping[..]),
-            ("cartesian_stiffness", &self.cartesian_stiffness[..]),
-            ("cartesian_damping", &self.cartesian_damping[..]),
-        ] {
-            finite(key, values)?;
-            if values.iter().any(|v| *v < 0.0) {
-                return Err(InvalidConfig::new(key, "must not be negative"));
-            }
-        }
-        if self
-            .joint_damping
-            .iter()
-            .chain(&self.cartesian_damping)
-            .any(|d| *d > 1.0)
-        {
-            return Err(InvalidConfig::new(
-                "joint_damping",
-                "damping is normalised: at most 1.0",
-            ));
-        }
+        use tandem_hal::config::{bounds as b, each_non_negative_at_most as each};
+        const IMPEDANCE: &str = "the LWR's impedance control (fri.md §1.5)";
+        each(
+            "joint_stiffness",
+            &self.joint_stiffness,
+            b::JOINT_STIFFNESS,
+            "N m/rad",
+            IMPEDANCE,
+        )?;
+        each(
+            "joint_damping",
+            &self.joint_damping,
+            MAX_DAMPING,
+            "",
+            IMPEDANCE,
+        )?;
+        let [x, y, z, a, bb, c] = self.cartesian_stiffness;
+        each(
+            "cartesian_stiffness",
+            &[x, y, z],
+            b::STIFFNESS,
+            "N/m",
+            IMPEDANCE,
+        )?;
+        each(
+            "cartesian_stiffness",
+            &[a, bb, c],
+            b::ROTATIONAL_STIFFNESS,
+            "N m/rad",
+            IMPEDANCE,
+        )?;
+        each(
+            "cartesian_damping",
+            &self.cartesian_damping,
+            MAX_DAMPING,
+            "",
+            IMPEDANCE,
+        )?;
         in_range("cycle", self.cycle, 0.001, 0.1)?;
         Ok(())
     }

@@ -5,7 +5,11 @@ use std::path::PathBuf;
 
 use serde::Deserialize;
 
-use tandem_hal::config::{InvalidConfig, non_negative, positive};
+use tandem_hal::config::InvalidConfig;
+
+/// 1/s: the tilt-to-speed model's largest drag; 100/s settles it in 10 ms, faster than the
+/// drone's own attitude loop.
+const MAX_TILT_DRAG: f64 = 100.0;
 use tandem_sim::SimDroneConfig;
 
 /// Configuration of [`ArDroneEmulator`](super::ArDroneEmulator): where it listens, the
@@ -76,8 +80,21 @@ impl ArDroneEmulatorConfig {
     /// The first [`InvalidConfig`], naming the key (`drone.*` for the dynamics).
     pub fn validate(&self) -> Result<(), InvalidConfig> {
         self.drone.validate().map_err(|e| e.within("drone"))?;
-        positive("tilt_drag", self.tilt_drag)?;
-        non_negative("lost_link_landing_delay", self.lost_link_landing_delay)?;
+        use tandem_hal::config::{bounds as b, non_negative_at_most, positive_at_most};
+        positive_at_most(
+            "tilt_drag",
+            self.tilt_drag,
+            MAX_TILT_DRAG,
+            "1/s",
+            "the tilt-to-speed model",
+        )?;
+        non_negative_at_most(
+            "lost_link_landing_delay",
+            self.lost_link_landing_delay,
+            b::TIMEOUT,
+            "s",
+            "the drone's lost-link landing",
+        )?;
         // AT and navdata are both UDP, video and control both TCP: one port cannot serve two.
         if self.navdata_port != 0 && self.navdata_port == self.at_port {
             return Err(InvalidConfig::new(

@@ -3,6 +3,9 @@
 use tandem_canopen::frame::NodeId;
 use tandem_hal::InvalidConfig;
 
+/// Increments/s^2: the largest acceleration limit, a 24-bit encoder's wheel at 60 000 rev/s^2.
+const MAX_ACCELERATION: f64 = 1e12;
+
 /// Configuration of an emulated drive.
 #[derive(Clone, Debug, PartialEq)]
 #[non_exhaustive]
@@ -52,7 +55,13 @@ impl DriveEmulatorConfig {
     /// The first [`InvalidConfig`], naming the key.
     pub fn validate(&self) -> Result<NodeId, InvalidConfig> {
         let node = NodeId::new(self.node).map_err(|e| InvalidConfig::new("node", e.to_string()))?;
-        tandem_hal::config::positive("max_acceleration", self.max_acceleration)?;
+        tandem_hal::config::positive_at_most(
+            "max_acceleration",
+            self.max_acceleration,
+            MAX_ACCELERATION,
+            "increments/s^2",
+            "an emulated CiA 402 drive",
+        )?;
         if self.quick_stop_deceleration == 0 {
             return Err(InvalidConfig::new(
                 "quick_stop_deceleration",

@@ -11,6 +11,10 @@ use futures_util::{SinkExt, StreamExt};
 use parking_lot::{Condvar, Mutex};
 use tandem_hal::InvalidConfig;
 use tandem_hal::config as check;
+
+/// kg: the simulated cursor's largest mass; a desktop device's moving parts weigh grams to a few
+/// kilograms.
+const MAX_CURSOR_MASS: f64 = 100.0;
 use tokio::sync::{mpsc, oneshot};
 use tokio_tungstenite::tungstenite::Message;
 
@@ -67,12 +71,20 @@ impl HaplyEmulatorConfig {
     /// # Errors
     /// The first invalid key.
     pub fn validate(&self) -> Result<(), InvalidConfig> {
-        check::positive("rate_hz", self.rate_hz)?;
-        check::positive("mass_kg", self.mass_kg)?;
-        check::non_negative("damping", self.damping)?;
-        check::positive("max_force", self.max_force)?;
+        use tandem_hal::config::bounds as b;
+        const CURSOR: &str = "an emulated Inverse3 cursor";
+        check::positive_at_most("rate_hz", self.rate_hz, b::RATE_HZ, "Hz", CURSOR)?;
+        check::positive_at_most("mass_kg", self.mass_kg, MAX_CURSOR_MASS, "kg", CURSOR)?;
+        check::non_negative_at_most("damping", self.damping, b::DAMPING, "N s/m", CURSOR)?;
+        check::positive_at_most("max_force", self.max_force, b::HAPTIC_FORCE, "N", CURSOR)?;
         for d in &self.devices {
-            check::finite("devices.position", &d.position)?;
+            check::each_within(
+                "devices.position",
+                &d.position,
+                b::HAPTIC_WORKSPACE,
+                "m",
+                CURSOR,
+            )?;
         }
         Ok(())
     }

@@ -7,7 +7,7 @@ use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 use serde::Deserialize;
 use tandem_fri::codec::DEFAULT_PORT;
 
-use tandem_hal::config::{InvalidConfig, in_range, positive};
+use tandem_hal::config::{InvalidConfig, in_range};
 use tandem_sim::SimLwrConfig;
 
 /// The KRC's own UDP port by default (CentroEPiaggio's `friSetup(.., 49939, 49939)`,
@@ -22,6 +22,10 @@ pub const MAX_CYCLE: f64 = 0.1;
 
 /// Largest statistics window, measurements.
 pub const MAX_WINDOW: u32 = 10_000;
+
+/// Cycles: the largest mean latency of the quality levels; a million cycles (17 minutes at
+/// 1 kHz) describes a link that is gone.
+pub const MAX_LATENCY_CYCLES: f64 = 1e6;
 
 /// Configuration of [`KrcEmulator`](super::KrcEmulator) (TOML, every key optional, unknown
 /// keys rejected).
@@ -156,8 +160,18 @@ impl QualityModel {
                 format!("must lie in [1, {MAX_WINDOW}], got {}", self.window),
             ));
         }
-        positive("perfect_max_latency", self.perfect_max_latency)?;
-        positive("ok_max_latency", self.ok_max_latency)?;
+        for (key, latency) in [
+            ("perfect_max_latency", self.perfect_max_latency),
+            ("ok_max_latency", self.ok_max_latency),
+        ] {
+            tandem_hal::config::positive_at_most(
+                key,
+                latency,
+                MAX_LATENCY_CYCLES,
+                "cycles",
+                "an emulated KRC's quality model",
+            )?;
+        }
         if self.ok_max_latency < self.perfect_max_latency {
             return Err(InvalidConfig::new(
                 "ok_max_latency",
