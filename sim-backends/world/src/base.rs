@@ -11,7 +11,7 @@ use tandem_hal::{
     WheelState, Wheels, types::wrap_angle,
 };
 
-use crate::config::{InvalidConfig, finite, non_negative, positive};
+use crate::config::{InvalidConfig, finite, in_range, non_negative, positive};
 use crate::error::SimError;
 use crate::noise::Noise;
 use crate::world::{Model, SimLink, SimWorld, seconds_between};
@@ -56,6 +56,10 @@ pub struct SimBaseConfig {
     pub odometry_position_noise: f64,
     /// Odometry heading error growth, rad per sqrt(m) of wheel travel (default 0: exact).
     pub odometry_heading_noise: f64,
+    /// The longest a twist holds without a new `set_twist`, s (default 0.1); after it the base
+    /// ramps to zero at its acceleration limits and holds there, as a drive's command
+    /// watchdog does when its master goes away.
+    pub command_timeout: f64,
 }
 
 impl Default for SimBaseConfig {
@@ -75,6 +79,7 @@ impl Default for SimBaseConfig {
             initial_pose: [0.0; 3],
             odometry_position_noise: 0.0,
             odometry_heading_noise: 0.0,
+            command_timeout: 0.1,
         }
     }
 }
@@ -98,6 +103,7 @@ impl SimBaseConfig {
         finite("initial_pose", &self.initial_pose)?;
         non_negative("odometry_position_noise", self.odometry_position_noise)?;
         non_negative("odometry_heading_noise", self.odometry_heading_noise)?;
+        in_range("command_timeout", self.command_timeout, 1e-3, 60.0)?;
         self.layout().map(|_| ())
     }
 
@@ -150,6 +156,9 @@ struct BaseModel {
     noise: Noise,
     link: SimLink,
     last: MonoTime,
+    command_timeout: f64,
+    /// When the last twist was accepted.
+    commanded_at: MonoTime,
     true_pose: Pose2,
     twist: Twist2,
     command: Twist2,
@@ -229,6 +238,7 @@ impl BaseModel {
             }
         }
         self.command = twist;
+        self.commanded_at = self.last;
         if !self.link.frozen {
             self.published.commanded = twist;
         }
@@ -250,7 +260,9 @@ impl Model for BaseModel {
         }
         if dt > 0.0 {
             let stopping = self.quick_stop || self.fault.is_some();
-            let target = if self.enabled && !stopping {
+            // A twist nobody repeats is not obeyed for ever: the master may be gone.
+            let fresh = seconds_between(self.commanded_at, now) <= self.command_timeout;
+            let target = if self.enabled && !stopping && fresh {
                 self.command
             } else {
                 Twist2::ZERO
@@ -347,6 +359,8 @@ impl SimWorld {
             noise: self.next_noise(),
             link: SimLink::default(),
             last: now,
+            command_timeout: config.command_timeout,
+            commanded_at: now,
             true_pose: Pose2::new(x, y, theta),
             twist: Twist2::ZERO,
             command: Twist2::ZERO,

@@ -12,7 +12,7 @@ use tandem_hal::{
     haptic::check_force,
 };
 
-use crate::config::{InvalidConfig, non_negative, positive};
+use crate::config::{InvalidConfig, in_range, non_negative, positive};
 use crate::error::SimError;
 use crate::world::{Model, SimLink, SimWorld, seconds_between};
 
@@ -328,6 +328,9 @@ pub struct SimHapticConfig {
     pub position_resolution: f64,
     /// Where the stylus input comes from when the device is built from configuration.
     pub input: HapticInputConfig,
+    /// The longest a force is rendered without a new `set_force`, s (default 0.05); after it
+    /// the device renders zero until the next force, as a device whose host went away does.
+    pub command_timeout: f64,
 }
 
 /// Which [`HapticSource`] a configured simulated haptic device replays.
@@ -397,6 +400,7 @@ impl Default for SimHapticConfig {
             rate_hz: 1000.0,
             position_resolution: 0.0,
             input: HapticInputConfig::default(),
+            command_timeout: 0.05,
         }
     }
 }
@@ -414,7 +418,8 @@ impl SimHapticConfig {
         positive("max_force", self.max_force)?;
         positive("rate_hz", self.rate_hz)?;
         non_negative("position_resolution", self.position_resolution)?;
-        self.input.validate().map_err(|e| e.within("input"))
+        self.input.validate().map_err(|e| e.within("input"))?;
+        in_range("command_timeout", self.command_timeout, 1e-3, 60.0)
     }
 
     /// The info the simulated device reports.
@@ -436,6 +441,11 @@ struct HapticModel {
     source: Box<dyn HapticSource>,
     link: SimLink,
     last: MonoTime,
+    command_timeout: f64,
+    /// The force last accepted, N in `mo`, and when.
+    commanded: Vector3<f64>,
+    commanded_at: MonoTime,
+    /// The force rendered now, N in `mo`.
     force: Vector3<f64>,
     published: HapticSample,
 }
@@ -463,6 +473,11 @@ impl Model for HapticModel {
     fn step_to(&mut self, now: MonoTime) {
         let dt = seconds_between(self.last, now);
         self.last = now;
+        self.force = if seconds_between(self.commanded_at, now) <= self.command_timeout {
+            self.commanded
+        } else {
+            Vector3::zeros()
+        };
         let (p, r, buttons) = self.read_input(now);
         if self.link.frozen {
             return;
@@ -537,6 +552,9 @@ impl SimWorld {
             source: Box::new(source),
             link: SimLink::default(),
             last: now,
+            command_timeout: config.command_timeout,
+            commanded: Vector3::zeros(),
+            commanded_at: now,
             force: Vector3::zeros(),
             published: HapticSample {
                 stamp: now,
@@ -562,9 +580,15 @@ impl HapticSource for Box<dyn HapticSource> {
 }
 
 impl SimHaptic {
-    /// The force last accepted by `set_force`, N in `mo`.
+    /// The force the device renders now, N in `mo`: the last accepted by `set_force`, or zero
+    /// once none has come for `command_timeout`.
     pub fn force(&self) -> Vector3<f64> {
         self.model.lock().force
+    }
+
+    /// The force last accepted by `set_force`, N in `mo`, whether or not it is still rendered.
+    pub fn commanded_force(&self) -> Vector3<f64> {
+        self.model.lock().commanded
     }
 
     /// Replaces the input source.
@@ -593,6 +617,8 @@ impl HapticDevice for SimHaptic {
         let mut m = self.model.lock();
         m.link.check(DEVICE)?;
         check_force(&force, m.info.max_force).map_err(SimError::command(DEVICE))?;
+        m.commanded = force;
+        m.commanded_at = m.last;
         m.force = force;
         Ok(())
     }

@@ -75,6 +75,8 @@ fn base_drives_a_circle_back_to_its_start() {
     let mut world = SimWorld::new(0);
     let mut config = SimBaseConfig::default();
     config.initial_pose = [1.0, 2.0, 0.5];
+    // One twist held for 15 s without repeating it.
+    config.command_timeout = 30.0;
     let mut base = world.add_base(&config).unwrap();
     base.enable().unwrap();
     world.run_for(Duration::from_millis(30), MS);
@@ -454,4 +456,97 @@ fn configs_name_the_bad_key() {
         "haptic.sim.workspace_half_extents"
     );
     assert_eq!(world.device_count(), 0);
+}
+
+#[test]
+fn base_without_fresh_twists_ramps_to_zero_at_its_limit_and_holds() {
+    let mut world = SimWorld::new(0);
+    let config = SimBaseConfig::default();
+    let limits = config.limits();
+    let mut base = world.add_base(&config).unwrap();
+    base.enable().unwrap();
+    world.run_for(Duration::from_millis(30), MS);
+    // Repeated every cycle, the twist is reached and kept.
+    let twist = Twist2::new(0.8, 0.0, 0.5);
+    for _ in 0..2000 {
+        base.set_twist(twist).unwrap();
+        world.step(MS);
+    }
+    assert_eq!(base.true_twist(), twist);
+    // Not repeated: held for `command_timeout`, then braked at the acceleration limits.
+    // The last twist came one step ago.
+    let timeout = Duration::from_secs_f64(config.command_timeout);
+    world.run_for(timeout - MS, MS);
+    assert_eq!(base.true_twist(), twist);
+    let mut previous = base.true_twist();
+    let mut stopped_after = None;
+    for i in 1..=2000 {
+        world.step(MS);
+        let now = base.true_twist();
+        let dv = (now.vx - previous.vx).hypot(now.vy - previous.vy);
+        assert!(
+            dv <= limits.max_linear_acceleration * 1e-3 + 1e-12,
+            "{previous:?} -> {now:?}"
+        );
+        assert!((now.wz - previous.wz).abs() <= limits.max_angular_acceleration * 1e-3 + 1e-12);
+        assert!(now.linear_speed() <= previous.linear_speed() + 1e-12);
+        if now == Twist2::ZERO && stopped_after.is_none() {
+            stopped_after = Some(i);
+        }
+        previous = now;
+    }
+    // 0.8 m/s at 1 m/s^2: 0.8 s; then it stays stopped.
+    let stopped_after = stopped_after.unwrap();
+    assert!((799..=801).contains(&stopped_after), "{stopped_after} ms");
+    assert_eq!(base.true_twist(), Twist2::ZERO);
+    assert_eq!(base.state().unwrap().commanded, twist);
+    // A fresh command is obeyed again.
+    for _ in 0..100 {
+        base.set_twist(Twist2::new(0.1, 0.0, 0.0)).unwrap();
+        world.step(MS);
+    }
+    assert!((base.true_twist().vx - 0.1).abs() < 1e-12);
+}
+
+#[test]
+fn haptic_without_fresh_forces_renders_zero() {
+    let mut world = SimWorld::new(0);
+    let config = SimHapticConfig::default();
+    let mut haptic = world
+        .add_haptic(&config, Still(HapticInput::rest()))
+        .unwrap();
+    let force = Vector3::new(0.0, 1.0, 0.5);
+    for _ in 0..100 {
+        haptic.set_force(force).unwrap();
+        world.step(MS);
+    }
+    assert_eq!(haptic.force(), force);
+    // The last force came one step ago.
+    world.run_for(Duration::from_secs_f64(config.command_timeout) - MS, MS);
+    assert_eq!(haptic.force(), force);
+    world.step(MS);
+    assert_eq!(haptic.force(), Vector3::zeros());
+    assert_eq!(haptic.commanded_force(), force);
+    world.run_for(Duration::from_secs(1), MS);
+    assert_eq!(haptic.force(), Vector3::zeros());
+    haptic.set_force(force).unwrap();
+    assert_eq!(haptic.force(), force);
+}
+
+#[test]
+fn command_timeouts_are_validated_and_default_when_absent() {
+    let base: SimBaseConfig = toml::from_str("max_linear_speed = 1.0").unwrap();
+    assert_eq!(base.command_timeout, 0.1);
+    let haptic: SimHapticConfig = toml::from_str("max_force = 3.0").unwrap();
+    assert_eq!(haptic.command_timeout, 0.05);
+    let mut world = SimWorld::new(0);
+    let mut base = SimBaseConfig::default();
+    base.command_timeout = 0.0;
+    assert_eq!(world.add_base(&base).unwrap_err().key, "command_timeout");
+    let mut haptic = SimHapticConfig::default();
+    haptic.command_timeout = f64::NAN;
+    let err = world
+        .add_haptic(&haptic, Still(HapticInput::rest()))
+        .unwrap_err();
+    assert_eq!(err.key, "command_timeout");
 }

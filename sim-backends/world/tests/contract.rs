@@ -31,10 +31,18 @@ fn sim_haptic_passes_the_contract() {
     assert_eq!(haptic.force(), nalgebra::Vector3::zeros());
 }
 
+/// The contract commands one twist and waits seconds for the base to reach it, so the command
+/// watchdog (tested in `behaviour.rs`) must not stop the base meanwhile.
+fn contract_config() -> SimBaseConfig {
+    let mut config = SimBaseConfig::default();
+    config.command_timeout = 10.0;
+    config
+}
+
 #[test]
 fn sim_base_passes_the_contract() {
     let mut world = world();
-    let mut base = world.add_base(&SimBaseConfig::default()).unwrap();
+    let mut base = world.add_base(&contract_config()).unwrap();
     let report =
         contract::omni_base(&mut base, &mut |dt| world.step(dt), &BaseOptions::default()).unwrap();
     assert_eq!(report.checks, 8, "{:?}", report.passed);
@@ -43,7 +51,7 @@ fn sim_base_passes_the_contract() {
 #[test]
 fn sim_base_with_odometry_noise_passes_the_contract() {
     let mut world = world();
-    let mut config = SimBaseConfig::default();
+    let mut config = contract_config();
     config.odometry_position_noise = 0.01;
     config.odometry_heading_noise = 0.01;
     let mut base = world.add_base(&config).unwrap();
