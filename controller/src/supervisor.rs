@@ -121,6 +121,27 @@ pub enum FaultCause {
         /// The watchdog's limit.
         limit: Duration,
     },
+    /// The newest sample of a link is stamped later than the cycle by more than its
+    /// watchdog allows: a clock that jumped or a corrupt stamp, which would otherwise keep a
+    /// frozen sample fresh for ever.
+    FutureStamp {
+        /// The link.
+        link: Link,
+        /// How far the stamp is ahead of the cycle's time on the injected clock.
+        ahead: Duration,
+        /// The watchdog's limit.
+        limit: Duration,
+    },
+    /// The controller itself was not run for longer than the arm's watchdog while engaged:
+    /// every device's command watchdog may have stopped it meanwhile, and the integrated
+    /// joints no longer describe the robot. Attributed to the arm, the link with the shortest
+    /// command watchdog.
+    Overrun {
+        /// The time since the previous cycle on the injected clock.
+        interval: Duration,
+        /// The arm's watchdog limit.
+        limit: Duration,
+    },
     /// Reading a link's state failed.
     ReadFailed {
         /// The link.
@@ -137,6 +158,12 @@ pub enum FaultCause {
     },
     /// A sample carried a NaN or infinite value.
     NonFinite {
+        /// The link.
+        link: Link,
+    },
+    /// A sample carried a value no device of its kind can measure (beyond the bounds of
+    /// `docs/controller.md` §6, reading plausibility): a corrupt reading, not physics.
+    OutOfRange {
         /// The link.
         link: Link,
     },
@@ -163,10 +190,13 @@ impl FaultCause {
     pub const fn link(&self) -> Link {
         match *self {
             FaultCause::Stale { link, .. }
+            | FaultCause::FutureStamp { link, .. }
             | FaultCause::ReadFailed { link, .. }
             | FaultCause::CommandFailed { link, .. }
-            | FaultCause::NonFinite { link } => link,
+            | FaultCause::NonFinite { link }
+            | FaultCause::OutOfRange { link } => link,
             FaultCause::DriveFault { .. } => Link::Base,
+            FaultCause::Overrun { .. } => Link::Arm,
             FaultCause::ArmLinkLost { .. } => Link::Arm,
             FaultCause::DroneEmergency => Link::Drone,
         }
@@ -196,9 +226,27 @@ impl fmt::Display for FaultCause {
                 age.as_secs_f64() * 1e3,
                 limit.as_secs_f64() * 1e3
             ),
+            FaultCause::FutureStamp { link, ahead, limit } => write!(
+                f,
+                "{link} sample stamped {:.1} ms after the cycle (limit {:.1} ms)",
+                ahead.as_secs_f64() * 1e3,
+                limit.as_secs_f64() * 1e3
+            ),
+            FaultCause::Overrun { interval, limit } => write!(
+                f,
+                "controller overrun: {:.1} ms between cycles while engaged (limit {:.1} ms)",
+                interval.as_secs_f64() * 1e3,
+                limit.as_secs_f64() * 1e3
+            ),
             FaultCause::ReadFailed { link, kind } => write!(f, "{link} state read failed: {kind}"),
             FaultCause::CommandFailed { link, kind } => write!(f, "{link} command failed: {kind}"),
             FaultCause::NonFinite { link } => write!(f, "{link} sample is not finite"),
+            FaultCause::OutOfRange { link } => {
+                write!(
+                    f,
+                    "{link} sample is outside anything the device can measure"
+                )
+            }
             FaultCause::DriveFault { wheel, code } => {
                 write!(f, "wheel {wheel} drive fault, error code {code:#06x}")
             }
@@ -452,12 +500,17 @@ pub fn assess(config: &SupervisorConfig, now: MonoTime, readings: &Readings<'_>)
     let mut watch =
         |link: Link, stamp: MonoTime, finite: bool, faults: &mut [Option<FaultCause>; 4]| {
             let age = now.saturating_duration_since(stamp);
+            // The age alone saturates at zero for a stamp ahead of the cycle; a frozen sample
+            // stamped in the future would never go stale.
+            let ahead = stamp.saturating_duration_since(now);
             if let Some(slot) = health.ages.get_mut(link.index()) {
                 *slot = age;
             }
             let limit = config.watchdog.limit(link);
             let cause = if !finite {
                 Some(FaultCause::NonFinite { link })
+            } else if ahead > limit {
+                Some(FaultCause::FutureStamp { link, ahead, limit })
             } else if age > limit {
                 Some(FaultCause::Stale { link, age, limit })
             } else {

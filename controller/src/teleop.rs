@@ -37,6 +37,25 @@ use crate::tracking::CameraTracker;
 /// and integrating a huge step would move the target by a jump.
 pub const MAX_STEP: f64 = 0.1;
 
+/// Reading plausibility (`docs/controller.md` §6): a haptic tip may be at most this many times
+/// its device's nominal half extents from the `mo` origin.
+pub const HAPTIC_REACH_FACTOR: f64 = 2.0;
+
+/// Reading plausibility: a measured base twist may be at most this many times the base's
+/// speed limits (wheel slip, a shove).
+pub const BASE_SPEED_FACTOR: f64 = 2.0;
+
+/// Reading plausibility: a measured arm joint may be at most this far beyond its position
+/// limits, rad (the hardware limit switches sit a few degrees beyond the software limits).
+pub const ARM_LIMIT_MARGIN: f64 = 0.1;
+
+/// Reading plausibility: the fastest a drone's estimated velocity may be, m/s (a free fall
+/// from the 8 m altitude ceiling reaches 12.5 m/s), and its yaw rate, rad/s.
+pub const DRONE_MAX_SPEED: f64 = 20.0;
+
+/// Reading plausibility: the fastest a drone's estimated yaw rate may be, rad/s.
+pub const DRONE_MAX_YAW_RATE: f64 = 10.0;
+
 /// The devices' own limits, read once from the devices (`limits()`, `info()`) when the
 /// controller is built.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -165,6 +184,8 @@ pub struct Teleop {
     previous_secondary: bool,
     takeoff_sent: bool,
     refusal: Option<Refusal>,
+    /// The drone was airborne at its last successful read.
+    drone_airborne: bool,
 }
 
 impl Teleop {
@@ -196,6 +217,7 @@ impl Teleop {
             previous_secondary: false,
             takeoff_sent: false,
             refusal: None,
+            drone_airborne: false,
             clik_limits,
             config,
             devices,
@@ -230,6 +252,7 @@ impl Teleop {
     /// One control cycle of `dt` seconds (the time since the previous cycle; a non-positive or
     /// non-finite `dt` integrates nothing, and at most [`MAX_STEP`] is integrated).
     pub fn step(&mut self, inputs: &TeleopInputs, dt: f64) -> TeleopOutputs {
+        let interval = dt;
         let dt = if dt.is_finite() && dt > 0.0 {
             dt.min(MAX_STEP)
         } else {
@@ -242,7 +265,19 @@ impl Teleop {
             drone: &inputs.drone,
             command_errors: &inputs.command_errors,
         };
-        let health = assess(&self.config.supervisor, inputs.now, &readings);
+        let mut health = assess(&self.config.supervisor, inputs.now, &readings);
+        if let Some(cause) = implausible(&self.devices, inputs) {
+            if cause.link() == crate::supervisor::Link::Drone
+                && !self.config.supervisor.require_drone
+            {
+                health.drone_warning = health.drone_warning.or(Some(cause));
+            } else {
+                health.fault = health.fault.or(Some(cause));
+            }
+        }
+        if let Ok(drone) = &inputs.drone {
+            self.drone_airborne = drone.flight.is_airborne();
+        }
         let (deadman, secondary) = match &inputs.haptic {
             Ok(s) => (s.buttons.primary, s.buttons.secondary),
             Err(_) => (false, false),
@@ -270,6 +305,23 @@ impl Teleop {
             }
             Transition::Refused(refusal) => self.refusal = Some(refusal),
             _ => {}
+        }
+        // Fresh samples after a stall do not make the controller's own state fresh.
+        let limit = self
+            .config
+            .supervisor
+            .watchdog
+            .limit(crate::supervisor::Link::Arm);
+        if self.supervisor.mode() == Mode::Engaged
+            && interval.is_finite()
+            && interval > limit.as_secs_f64()
+        {
+            let cause = FaultCause::Overrun {
+                interval: Duration::from_secs_f64(interval.min(3600.0)),
+                limit,
+            };
+            self.supervisor.latch(cause);
+            transition = Transition::Fault(cause);
         }
         if self.supervisor.mode() == Mode::Engaged
             && let Ok(arm) = &inputs.arm
@@ -337,7 +389,14 @@ impl Teleop {
         let tcp = self.clik.body().tcp(&self.q);
         self.mapping.engage(&haptic.pose, &tcp);
         self.clik.reset();
-        self.base_output = Twist2::ZERO;
+        // The base may still be braking from before (a hold ramps it down at its own rate):
+        // the commands continue from the twist it has, or the integrated base pose would
+        // part from the real one.
+        self.base_output = if base.twist.is_finite() {
+            self.clik_limits.base.clamp(base.twist)
+        } else {
+            Twist2::ZERO
+        };
         self.arm_output = Some(arm_start);
         self.takeoff_sent = false;
         self.refusal = None;
@@ -417,7 +476,7 @@ impl Teleop {
         mapped: &MappingOutput,
     ) -> DroneCommand {
         let Ok(drone) = &inputs.drone else {
-            return DroneCommand::Idle;
+            return self.hover_if_was_airborne();
         };
         if health.drone_warning.is_some() {
             return hover_if_airborne(drone);
@@ -458,8 +517,13 @@ impl Teleop {
                 self.arm_output = None;
                 None
             }
-            Ok(a) => Some(*self.arm_output.get_or_insert(a.measured)),
-            Err(_) => self.arm_output,
+            // Held where its own controller holds it (after it held the arm itself, as the
+            // arm's controller does outside command mode: nothing jumps), unless the reading
+            // is no position at all.
+            Ok(a) if arm_in_range(&self.devices.arm, a) => {
+                Some(*self.arm_output.get_or_insert(a.commanded))
+            }
+            _ => self.arm_output,
         };
         let drone = match &inputs.drone {
             Ok(d)
@@ -471,7 +535,8 @@ impl Teleop {
                 DroneCommand::Land
             }
             Ok(d) => hover_if_airborne(d),
-            Err(_) => DroneCommand::Idle,
+            // No state, but a drone that was flying keeps its last velocity unless told.
+            Err(_) => self.hover_if_was_airborne(),
         };
         Commands {
             base,
@@ -480,6 +545,69 @@ impl Teleop {
             force: Vector3::zeros(),
         }
     }
+}
+
+impl Teleop {
+    /// Hover if the drone was airborne at its last successful read, for a cycle without one.
+    fn hover_if_was_airborne(&self) -> DroneCommand {
+        if self.drone_airborne {
+            DroneCommand::Hover
+        } else {
+            DroneCommand::Idle
+        }
+    }
+}
+
+/// Whether every measured and commanded joint lies within the limits widened by
+/// [`ARM_LIMIT_MARGIN`].
+fn arm_in_range(limits: &JointLimits<7>, arm: &ArmState<7>) -> bool {
+    arm.measured
+        .iter()
+        .chain(&arm.commanded)
+        .enumerate()
+        .all(|(i, q)| {
+            let i = i % 7;
+            let (lo, hi) = limits.bounds(i);
+            *q >= lo - ARM_LIMIT_MARGIN && *q <= hi + ARM_LIMIT_MARGIN
+        })
+}
+
+/// The first reading, in link order, with a finite value beyond what its device can measure
+/// (`docs/controller.md` §6, reading plausibility); non-finite values are the supervisor's
+/// [`FaultCause::NonFinite`].
+pub fn implausible(devices: &DeviceLimits, inputs: &TeleopInputs) -> Option<FaultCause> {
+    use crate::supervisor::Link;
+    let beyond = |v: f64, max: f64| v.is_finite() && v.abs() > max;
+    if let Ok(h) = &inputs.haptic {
+        let p = h.pose.translation.vector;
+        let reach = devices.haptic.workspace_half_extents * HAPTIC_REACH_FACTOR;
+        if p.iter().zip(reach.iter()).any(|(v, r)| beyond(*v, *r)) {
+            return Some(FaultCause::OutOfRange { link: Link::Haptic });
+        }
+    }
+    if let Ok(b) = &inputs.base
+        && (beyond(
+            b.twist.linear_speed(),
+            devices.base.max_linear_speed * BASE_SPEED_FACTOR,
+        ) || beyond(
+            b.twist.wz,
+            devices.base.max_angular_speed * BASE_SPEED_FACTOR,
+        ))
+    {
+        return Some(FaultCause::OutOfRange { link: Link::Base });
+    }
+    if let Ok(a) = &inputs.arm
+        && a.measured.iter().chain(&a.commanded).all(|q| q.is_finite())
+        && !arm_in_range(&devices.arm, a)
+    {
+        return Some(FaultCause::OutOfRange { link: Link::Arm });
+    }
+    if let Ok(d) = &inputs.drone
+        && (beyond(d.velocity.norm(), DRONE_MAX_SPEED) || beyond(d.yaw_rate, DRONE_MAX_YAW_RATE))
+    {
+        return Some(FaultCause::OutOfRange { link: Link::Drone });
+    }
+    None
 }
 
 fn hover_if_airborne(drone: &DroneState) -> DroneCommand {
