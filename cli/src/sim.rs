@@ -56,7 +56,15 @@ pub struct SimArgs {
     /// tolerates a loaded machine).
     #[arg(long, default_value_t = 1, value_name = "MS", requires = "wire")]
     fri_cycle_ms: u32,
+    /// Instead of a trial, run N seeded fault schedules on the lockstep rig (schedule `i`
+    /// drawn from `--seed` and `i`) and print the first violation with its schedule; the exit
+    /// code is non-zero on a violation (`docs/reliability.md`).
+    #[arg(long, value_name = "N", conflicts_with_all = ["wire", "realtime", "record"])]
+    faults: Option<u64>,
 }
+
+#[path = "faults.rs"]
+mod faults;
 
 /// Runs `tandem sim`.
 pub fn run(args: &SimArgs) -> anyhow::Result<()> {
@@ -64,6 +72,10 @@ pub fn run(args: &SimArgs) -> anyhow::Result<()> {
         Some(path) => RigConfig::load(path)?,
         None => RigConfig::embedded_default()?,
     };
+    if let Some(count) = args.faults {
+        let seed = args.seed.unwrap_or(config.rig.seed);
+        return faults::run(config.study_rig(), count, seed, args.json);
+    }
     if let Some(duration) = args.duration {
         config.study.duration = duration;
         config
