@@ -79,8 +79,6 @@ pub struct Seen {
     pub violation: Option<Violation>,
     /// The last arm command that reached the arm, and when.
     pub arm_last: Option<(MonoTime, [f64; 7])>,
-    /// When an arm command last differed from the one before it.
-    pub arm_changed_at: Option<MonoTime>,
     /// The last drone command that reached the drone was a non-zero velocity.
     pub drone_moving: bool,
     period: f64,
@@ -266,13 +264,7 @@ impl<T: JointArm<7>> JointArm<7> for Checked<T> {
         }
         let result = self.inner.command_positions(positions);
         if result.is_ok() {
-            let moved = last.is_none_or(|(_, q)| q != positions);
-            self.log.with(|s| {
-                s.arm_last = Some((now, positions));
-                if moved {
-                    s.arm_changed_at = Some(now);
-                }
-            });
+            self.log.with(|s| s.arm_last = Some((now, positions)));
         }
         result
     }

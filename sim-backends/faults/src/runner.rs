@@ -577,8 +577,8 @@ fn run_on(
                 return Err(at(
                     Check::NoRecovery,
                     format!(
-                        "the rig left engagement again ({mode}): {:?}",
-                        rig.runtime.teleop().mode()
+                        "the rig left engagement again ({mode}; fault {:?})",
+                        outputs.and_then(|o| o.diagnostics.fault)
                     ),
                 ));
             }
