@@ -11,7 +11,7 @@ use tandem_hal::{
     WheelState, Wheels, types::wrap_angle,
 };
 
-use crate::config::InvalidConfig;
+use crate::config::{InvalidConfig, in_range};
 use crate::error::SimError;
 use crate::noise::Noise;
 use crate::world::{Model, SimLink, SimWorld, seconds_between};
@@ -57,6 +57,10 @@ pub struct SimBaseConfig {
     pub odometry_position_noise: f64,
     /// Odometry heading error growth, rad per sqrt(m) of wheel travel (default 0: exact).
     pub odometry_heading_noise: f64,
+    /// The longest a twist holds without a new `set_twist`, s (default 0.1); after it the base
+    /// ramps to zero at its acceleration limits and holds there, as a drive's command
+    /// watchdog does when its master goes away.
+    pub command_timeout: f64,
 }
 
 impl Default for SimBaseConfig {
@@ -76,6 +80,7 @@ impl Default for SimBaseConfig {
             initial_pose: [0.0; 3],
             odometry_position_noise: 0.0,
             odometry_heading_noise: 0.0,
+            command_timeout: 0.1,
         }
     }
 }
@@ -180,6 +185,7 @@ impl SimBaseConfig {
             "rad/sqrt(m)",
             "simulated odometry",
         )?;
+        in_range("command_timeout", self.command_timeout, 1e-3, 60.0)?;
         self.layout().map(|_| ())
     }
 
@@ -232,6 +238,9 @@ struct BaseModel {
     noise: Noise,
     link: SimLink,
     last: MonoTime,
+    command_timeout: f64,
+    /// When the last twist was accepted.
+    commanded_at: MonoTime,
     true_pose: Pose2,
     twist: Twist2,
     command: Twist2,
@@ -311,6 +320,7 @@ impl BaseModel {
             }
         }
         self.command = twist;
+        self.commanded_at = self.last;
         if !self.link.frozen {
             self.published.commanded = twist;
         }
@@ -332,7 +342,9 @@ impl Model for BaseModel {
         }
         if dt > 0.0 {
             let stopping = self.quick_stop || self.fault.is_some();
-            let target = if self.enabled && !stopping {
+            // A twist nobody repeats is not obeyed for ever: the master may be gone.
+            let fresh = seconds_between(self.commanded_at, now) <= self.command_timeout;
+            let target = if self.enabled && !stopping && fresh {
                 self.command
             } else {
                 Twist2::ZERO
@@ -429,6 +441,8 @@ impl SimWorld {
             noise: self.next_noise(),
             link: SimLink::default(),
             last: now,
+            command_timeout: config.command_timeout,
+            commanded_at: now,
             true_pose: Pose2::new(x, y, theta),
             twist: Twist2::ZERO,
             command: Twist2::ZERO,
