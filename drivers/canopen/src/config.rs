@@ -65,6 +65,10 @@ pub struct CanOpenBaseConfig {
     /// Deceleration of the wheel rims in a quick stop, m/s^2 (default 2.0), written to each
     /// drive's 0x6085 in increments/s^2.
     pub quick_stop_deceleration: f64,
+    /// How long a twist stands without a new `set_twist`, s (default 0.1), 0 < t <= 1: past
+    /// it the base ramps to zero at its decelerations and holds until the next one.
+    #[serde(default = "tandem_drivetrain::default_command_timeout")]
+    pub command_timeout: f64,
 }
 
 impl Default for CanOpenBaseConfig {
@@ -89,6 +93,7 @@ impl Default for CanOpenBaseConfig {
             max_linear_acceleration: 1.0,
             max_angular_acceleration: 2.0,
             quick_stop_deceleration: 2.0,
+            command_timeout: tandem_drivetrain::default_command_timeout(),
         }
     }
 }

@@ -3,6 +3,8 @@
 //! and each drive's quick-stop deceleration (`docs/protocols/cia402.md` §2, §1.6). The CANopen and the
 //! EtherCAT configurations share these keys and their checks.
 
+use core::time::Duration;
+
 pub use tandem_hal::BaseLimits;
 use tandem_hal::base::MAX_WHEELS;
 use tandem_hal::config::{InvalidConfig, positive};
@@ -33,12 +35,28 @@ pub struct DriveTrainSpec<'a> {
     pub limits: BaseLimits,
     /// Deceleration of the wheel rims in a quick stop, m/s^2.
     pub quick_stop_deceleration: f64,
+    /// How long the base keeps a twist without a new `set_twist`, s: 0 < t <=
+    /// [`MAX_COMMAND_TIMEOUT`]. Past it the base ramps to zero and holds.
+    pub command_timeout: f64,
+}
+
+/// The `command_timeout` of a rig file that leaves it out: a 1 kHz controller misses a
+/// hundred cycles before its base stops on its own.
+pub const DEFAULT_COMMAND_TIMEOUT: Duration = Duration::from_millis(100);
+/// The longest `command_timeout` accepted, s: beyond it a base at full speed would travel
+/// most of a metre on the word of a controller that is gone.
+pub const MAX_COMMAND_TIMEOUT: f64 = 1.0;
+
+/// The serde default of `command_timeout` for the bus configurations, s.
+pub fn default_command_timeout() -> f64 {
+    DEFAULT_COMMAND_TIMEOUT.as_secs_f64()
 }
 
 /// The [`DriveTrainSpec`] of a configuration struct that names its drive-train keys the
 /// standard way (`wheel_distance`, `wheel_radius`, `wheels`, `invert`,
 /// `encoder_counts_per_rev`, `gear_ratio`, `max_linear_speed`, `max_angular_speed`,
-/// `max_linear_acceleration`, `max_angular_acceleration`, `quick_stop_deceleration`), with
+/// `max_linear_acceleration`, `max_angular_acceleration`, `quick_stop_deceleration`,
+/// `command_timeout`), with
 /// `$count` drives listed under the key `$key`. The CANopen and the EtherCAT configurations
 /// both do, so that their rig-file tables stay flat and alike.
 #[macro_export]
@@ -60,6 +78,7 @@ macro_rules! drive_train_spec {
                 max_angular_acceleration: $config.max_angular_acceleration,
             },
             quick_stop_deceleration: $config.quick_stop_deceleration,
+            command_timeout: $config.command_timeout,
         }
     };
 }
@@ -102,6 +121,25 @@ impl DriveTrainSpec<'_> {
             ));
         }
         WheelLayout::new(self.wheels).map_err(|e| InvalidConfig::new("wheels", e))
+    }
+
+    /// The checked `command_timeout`.
+    ///
+    /// # Errors
+    /// [`InvalidConfig`] at `command_timeout` unless 0 < t <= [`MAX_COMMAND_TIMEOUT`] s.
+    pub fn command_timeout(&self) -> Result<Duration, InvalidConfig> {
+        positive("command_timeout", self.command_timeout)?;
+        if self.command_timeout > MAX_COMMAND_TIMEOUT {
+            return Err(InvalidConfig::new(
+                "command_timeout",
+                format!(
+                    "must be at most {MAX_COMMAND_TIMEOUT} s, got {}",
+                    self.command_timeout
+                ),
+            ));
+        }
+        Duration::try_from_secs_f64(self.command_timeout)
+            .map_err(|e| InvalidConfig::new("command_timeout", format!("not a duration: {e}")))
     }
 
     /// Checks every key and builds the drive train.
@@ -147,6 +185,7 @@ impl DriveTrainSpec<'_> {
         positive("max_linear_acceleration", l.max_linear_acceleration)?;
         positive("max_angular_acceleration", l.max_angular_acceleration)?;
         positive("quick_stop_deceleration", self.quick_stop_deceleration)?;
+        self.command_timeout()?;
         let quick_stop_counts = layout
             .wheels()
             .iter()
@@ -195,6 +234,7 @@ mod tests {
                 max_angular_acceleration: 2.0,
             },
             quick_stop_deceleration: 2.0,
+            command_timeout: 0.1,
         }
     }
 
@@ -220,5 +260,14 @@ mod tests {
         let mut one = spec(&[]);
         one.wheels = &wheels;
         assert!(one.build().unwrap_err().to_string().contains("wheels"));
+        for bad in [0.0, -0.1, 1.5, f64::NAN] {
+            let mut timeout = spec(&[]);
+            timeout.command_timeout = bad;
+            let err = timeout.build().unwrap_err();
+            assert!(err.to_string().contains("command_timeout"), "{bad}: {err}");
+        }
+        let mut longest = spec(&[]);
+        longest.command_timeout = MAX_COMMAND_TIMEOUT;
+        assert_eq!(longest.command_timeout().unwrap(), Duration::from_secs(1));
     }
 }

@@ -14,6 +14,11 @@
 //!   zero speed, and the faulted one is left in fault until [`enable`](DriveTrainCore::enable),
 //!   whose fault reset is one rising edge of bit 7 per attempt; a fault that survives
 //!   [`MAX_FAULT_RESETS`] resets is reported by the next `enable`.
+//! - Command freshness: a base whose controller stops calling
+//!   [`set_twist`](DriveTrainCore::set_twist) for the command timeout (a stalled or dead
+//!   controller thread, whose own watchdogs stall with it) ramps to zero at its decelerations
+//!   and holds there, [`command_stale`](DriveTrainCore::command_stale), until the next
+//!   `set_twist`. The drives stay enabled: a fresh command resumes at once.
 //! - §1.6: [`disable`](DriveTrainCore::disable) is a controlled stop: the setpoint ramps to
 //!   zero at the base's decelerations, then every drive is quick-stopped at 0x6085 (it holds
 //!   the wheel at rest), then disabled.
@@ -27,7 +32,7 @@ use tandem_hal::{
     Twist2, WheelState, Wheels,
 };
 
-use crate::drivetrain::DriveTrain;
+use crate::drivetrain::{DEFAULT_COMMAND_TIMEOUT, DriveTrain};
 use crate::motion::advance_odometry;
 
 /// Fault resets [`DriveTrainCore::enable`] waits for before it reports a fault that does not
@@ -238,11 +243,18 @@ pub struct DriveTrainCore {
     measured: Twist2,
     odometry: Pose2,
     last_cycle: Option<MonoTime>,
+    command_timeout: Duration,
+    /// A command (`set_twist`, `enable`) came since the last cycle, which stamps it.
+    command_pending: bool,
+    /// The cycle that took the newest command.
+    command_at: Option<MonoTime>,
+    command_stale: bool,
 }
 
 impl DriveTrainCore {
     /// The logic for `train`, cycled every `period` (the ramp never steps more than four
-    /// periods at once), with no drive seen yet and the base disabled.
+    /// periods at once), with no drive seen yet, the base disabled and the command timeout
+    /// [`DEFAULT_COMMAND_TIMEOUT`].
     pub fn new(train: DriveTrain, period: Duration) -> Self {
         let drives = (0..train.layout.len())
             .map(|i| Drive::new(train.signs.get(i).copied().unwrap_or(1.0)))
@@ -259,7 +271,24 @@ impl DriveTrainCore {
             measured: Twist2::ZERO,
             odometry: Pose2::IDENTITY,
             last_cycle: None,
+            command_timeout: DEFAULT_COMMAND_TIMEOUT,
+            command_pending: false,
+            command_at: None,
+            command_stale: false,
         }
+    }
+
+    /// The same logic with another command timeout: how long a twist stands without a new
+    /// [`set_twist`](Self::set_twist) (a configuration's checked `command_timeout`,
+    /// [`DriveTrainSpec::command_timeout`](crate::DriveTrainSpec::command_timeout)).
+    pub fn with_command_timeout(mut self, timeout: Duration) -> Self {
+        self.command_timeout = timeout;
+        self
+    }
+
+    /// How long a twist stands without a new [`set_twist`](Self::set_twist).
+    pub fn command_timeout(&self) -> Duration {
+        self.command_timeout
     }
 
     /// One cycle at `now`: takes `inputs` (one per drive, in wheel order; a missing entry
@@ -318,12 +347,30 @@ impl DriveTrainCore {
             self.odometry = advance_odometry(self.odometry, moved);
         }
         self.advance_disable(now);
+        self.check_freshness(now);
         if self.phase == Phase::Enabled && !self.held && !self.quick_stop && !self.enabled() {
             // A drive dropped out of operation: no motion until it is back.
             self.command = Twist2::ZERO;
         }
         self.plan(dt, outputs);
         new_faults
+    }
+
+    /// Stamps the newest command with this cycle's time; drops an enabled base's command once
+    /// it is older than the timeout, so that the ramp takes the setpoint to zero.
+    fn check_freshness(&mut self, now: MonoTime) {
+        if self.command_pending {
+            self.command_pending = false;
+            self.command_at = Some(now);
+        }
+        let at = *self.command_at.get_or_insert(now);
+        if self.phase == Phase::Enabled
+            && !self.command_stale
+            && now.saturating_duration_since(at) > self.command_timeout
+        {
+            self.command_stale = true;
+            self.command = Twist2::ZERO;
+        }
     }
 
     fn measure(&mut self) {
@@ -490,18 +537,24 @@ impl DriveTrainCore {
     /// yet in operation).
     pub fn set_twist(&mut self, twist: Twist2) -> Result<(), Refused> {
         self.train.limits.check(&twist)?;
-        if twist == Twist2::ZERO {
-            self.command = Twist2::ZERO;
-            return Ok(());
-        }
-        if let Some(reason) = self.not_ready_reason() {
+        if twist != Twist2::ZERO
+            && let Some(reason) = self.not_ready_reason()
+        {
             return Err(Refused::NotReady {
                 command: "set_twist",
                 reason,
             });
         }
         self.command = twist;
+        self.fresh_command();
         Ok(())
+    }
+
+    /// A command arrived: the timeout starts again at the next cycle, and a stale base takes
+    /// commands again.
+    fn fresh_command(&mut self) {
+        self.command_pending = true;
+        self.command_stale = false;
     }
 
     /// Why a non-zero twist would be refused now, if it would.
@@ -550,6 +603,7 @@ impl DriveTrainCore {
         self.held = false;
         self.quick_stop = false;
         self.command = Twist2::ZERO;
+        self.fresh_command();
         stuck.map_or(Ok(()), Err)
     }
 
@@ -660,6 +714,14 @@ impl DriveTrainCore {
             Phase::Ramping(_) | Phase::Stopping(_) => BaseGoal::Disabling,
             Phase::QuickStop => BaseGoal::QuickStop,
         }
+    }
+
+    /// Whether the command went stale: the base is enabled but no
+    /// [`set_twist`](Self::set_twist) (nor `enable`) came for longer than the command timeout,
+    /// so it ramped to zero and holds there until the next `set_twist`. The drives stay
+    /// enabled, and [`state`](Self::state) reports the commanded twist as zero.
+    pub fn command_stale(&self) -> bool {
+        self.command_stale
     }
 
     /// Whether a fault or a lost drive holds the base until `enable`.

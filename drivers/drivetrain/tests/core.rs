@@ -9,9 +9,13 @@
 
 mod common;
 
+use core::time::Duration;
+
 use common::{PERIOD, Rig, train};
 use tandem_cia402::{DriveState, DriveStateMachine};
-use tandem_drivetrain::{BaseGoal, DriveCommand, DriveInput, MAX_FAULT_RESETS, Refused};
+use tandem_drivetrain::{
+    BaseGoal, DriveCommand, DriveInput, DriveTrainCore, MAX_FAULT_RESETS, Refused,
+};
 use tandem_hal::{Error as _, ErrorKind, Twist2};
 
 #[test]
@@ -308,4 +312,80 @@ fn stale_inputs_still_carry_a_quick_stop() {
         assert_eq!(c.controlword, 0x0002);
         assert_eq!(c.target_velocity, 0);
     }
+}
+
+#[test]
+fn a_twist_not_renewed_within_the_timeout_ramps_to_zero_and_holds_until_the_next() {
+    let mut rig = Rig::new().enabled();
+    let twist = Twist2::new(0.3, 0.0, 0.0);
+    rig.core.set_twist(twist).unwrap();
+    rig.run(500);
+    assert_eq!(rig.core.setpoint(), twist);
+    assert!(!rig.core.command_stale());
+    // The controller stalls: the twist stands for the timeout, then goes.
+    rig.streaming = false;
+    rig.run(100);
+    assert!(!rig.core.command_stale());
+    assert_eq!(rig.core.setpoint(), twist);
+    let mut last = rig.core.setpoint().vx;
+    let mut went_stale_at = None;
+    for cycle in 0..1000 {
+        rig.cycle();
+        let vx = rig.core.setpoint().vx;
+        // Down at the deceleration limit, not a step.
+        assert!(
+            last - vx <= 1.0 * PERIOD.as_secs_f64() + 1e-12,
+            "{last} -> {vx}"
+        );
+        last = vx;
+        if rig.core.command_stale() && went_stale_at.is_none() {
+            went_stale_at = Some(cycle);
+        }
+    }
+    assert!(went_stale_at.is_some_and(|c| c <= 2), "{went_stale_at:?}");
+    assert_eq!(rig.core.setpoint(), Twist2::ZERO);
+    assert!(rig.core.state().twist.linear_speed() < 1e-6);
+    let state = rig.core.state();
+    assert_eq!(state.commanded, Twist2::ZERO);
+    // The drives hold at zero, still in operation: a fresh twist resumes.
+    assert!(state.drive.enabled && rig.core.enabled());
+    for d in &rig.drives {
+        assert_eq!(d.state(), DriveState::OperationEnabled);
+    }
+    rig.core.set_twist(twist).unwrap();
+    assert!(!rig.core.command_stale());
+    rig.streaming = true;
+    rig.run(500);
+    assert_eq!(rig.core.setpoint(), twist);
+    assert!(!rig.core.command_stale());
+}
+
+#[test]
+fn zero_twists_keep_the_command_fresh_and_enable_restarts_the_timeout() {
+    let mut rig = Rig::new().enabled();
+    rig.streaming = false;
+    for _ in 0..300 {
+        rig.core.set_twist(Twist2::ZERO).unwrap();
+        rig.cycle();
+    }
+    assert!(!rig.core.command_stale());
+    rig.run(150);
+    assert!(rig.core.command_stale());
+    rig.core.enable().unwrap();
+    assert!(!rig.core.command_stale());
+    rig.run(50);
+    assert!(!rig.core.command_stale());
+}
+
+#[test]
+fn the_timeout_is_the_configured_one() {
+    let mut rig = Rig::new();
+    rig.core = DriveTrainCore::new(train(), PERIOD).with_command_timeout(Duration::from_millis(20));
+    let mut rig = rig.enabled();
+    rig.core.set_twist(Twist2::new(0.1, 0.0, 0.0)).unwrap();
+    rig.streaming = false;
+    rig.run(15);
+    assert!(!rig.core.command_stale());
+    rig.run(10);
+    assert!(rig.core.command_stale());
 }

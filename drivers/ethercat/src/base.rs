@@ -171,6 +171,12 @@ impl<C: Clock> EthercatBase<C> {
         self.core.lock().statusword(wheel)
     }
 
+    /// Whether the command went stale: no `set_twist` within `command_timeout` while
+    /// enabled, so the base ramped to zero and holds until the next `set_twist`.
+    pub fn command_stale(&self) -> bool {
+        self.core.lock().command_stale()
+    }
+
     /// The configured cycle period.
     pub fn cycle_period(&self) -> Duration {
         self.cycle_period

@@ -154,6 +154,10 @@ pub struct EthercatBaseConfig {
     /// Deceleration of the wheel rims in a quick stop, m/s^2 (default 2.0), written to each
     /// drive's 0x6085 in increments/s^2.
     pub quick_stop_deceleration: f64,
+    /// How long a twist stands without a new `set_twist`, s (default 0.1), 0 < t <= 1: past
+    /// it the base ramps to zero at its decelerations and holds until the next one.
+    #[serde(default = "tandem_drivetrain::default_command_timeout")]
+    pub command_timeout: f64,
 }
 
 impl Default for EthercatBaseConfig {
@@ -180,6 +184,7 @@ impl Default for EthercatBaseConfig {
             max_linear_acceleration: 1.0,
             max_angular_acceleration: 2.0,
             quick_stop_deceleration: 2.0,
+            command_timeout: tandem_drivetrain::default_command_timeout(),
         }
     }
 }
@@ -202,6 +207,7 @@ pub(crate) struct Settings {
     pub limits: BaseLimits,
     /// 0x6085 per wheel, increments/s^2.
     pub quick_stop_counts: Vec<u32>,
+    pub command_timeout: Duration,
 }
 
 fn seconds(key: &str, value: f64) -> Result<Duration, InvalidConfig> {
@@ -279,6 +285,7 @@ impl EthercatBaseConfig {
             dc_start_delay,
             limits: train.limits,
             quick_stop_counts: train.quick_stop_counts,
+            command_timeout: self.drive_train_spec().command_timeout()?,
         })
     }
 }

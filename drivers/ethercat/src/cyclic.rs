@@ -10,6 +10,8 @@
 //!   value means a SubDevice is gone or out of OP: the base quick-stops at once (the next
 //!   frame carries the quick-stop controlword to every drive still there) and refuses motion
 //!   until `enable`.
+//! - The command timeout (`command_timeout`) is the core's; [`CycleStats::stale_commands`]
+//!   counts the times it ran out.
 //! - The CSV mapping carries no 0x603F: the cycle reports which drives newly faulted, and
 //!   the driver reads their code by SDO ([`Session::set_fault_code`]).
 
@@ -40,6 +42,9 @@ pub struct CycleStats {
     pub automatic_quick_stops: u64,
     /// Drive faults seen (rising edges of the fault bit).
     pub drive_faults: u64,
+    /// Times the command went stale: no `set_twist` within `command_timeout` while enabled,
+    /// so the base ramped to zero on its own.
+    pub stale_commands: u64,
 }
 
 /// The cyclic logic of the base (see the module documentation).
@@ -92,7 +97,8 @@ impl Session {
             quick_stop_counts: s.quick_stop_counts,
         };
         Session {
-            core: DriveTrainCore::new(train, s.cycle_period),
+            core: DriveTrainCore::new(train, s.cycle_period)
+                .with_command_timeout(s.command_timeout),
             outputs: [DriveCommand::default(); MAX_WHEELS],
             working_counter: None,
             stats: CycleStats::default(),
@@ -146,12 +152,16 @@ impl Session {
             }
         }
         let n = self.core.drive_count().min(MAX_WHEELS);
+        let was_stale = self.core.command_stale();
         let new_faults = self.core.cycle(
             now,
             samples.get(..n).unwrap_or(&[]),
             self.outputs.get_mut(..n).unwrap_or(&mut []),
         );
         self.stats.drive_faults += u64::from(new_faults.count_ones());
+        if self.core.command_stale() && !was_stale {
+            self.stats.stale_commands += 1;
+        }
         new_faults
     }
 
@@ -230,6 +240,12 @@ impl Session {
         let mut status = self.core.drive_status();
         status.enabled &= self.working_counter.is_none();
         status
+    }
+
+    /// Whether the command went stale (no `set_twist` within `command_timeout` while
+    /// enabled): the base ramped to zero and holds until the next `set_twist`.
+    pub fn command_stale(&self) -> bool {
+        self.core.command_stale()
     }
 
     /// The omni-base core (the drives as it sees them, the goal, the setpoint).

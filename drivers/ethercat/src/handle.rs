@@ -80,6 +80,12 @@ impl EthercatBaseHandle {
         self.core().stats()
     }
 
+    /// Whether the command went stale: no `set_twist` within `command_timeout` while
+    /// enabled, so the base ramped to zero and holds until the next `set_twist`.
+    pub fn command_stale(&self) -> bool {
+        self.core().command_stale()
+    }
+
     /// Cycles the thread skipped because it woke a whole period late (VM or scheduler stalls).
     pub fn overruns(&self) -> u64 {
         self.worker.shared().overruns.load(Ordering::Relaxed)

@@ -26,6 +26,13 @@ struct Rig {
 }
 
 impl Rig {
+    /// What a live controller sends between two bus cycles: its twist again.
+    fn stream(&mut self) {
+        let _ = self.core.set_twist(self.core.core().state().commanded);
+    }
+}
+
+impl Rig {
     fn new() -> Self {
         let core = Session::from_config(&EthercatBaseConfig::default()).unwrap();
         Rig {
@@ -58,6 +65,7 @@ impl Rig {
                 velocity_actual: self.velocity[i],
             });
         }
+        self.stream();
         let wkc = u16::try_from(3 * self.present).unwrap();
         self.core.exchange(self.now, Some(wkc), &inputs)
     }

@@ -38,6 +38,9 @@ struct Rig {
     clock: ManualClock,
     chain: Arc<Mutex<EmulatedChain>>,
     base: EthercatBase<ManualClock>,
+    /// Whether a controller streams the commanded twist before every cycle, as the
+    /// controller thread does; `false` is a controller that stalled.
+    streaming: bool,
 }
 
 fn connect(chain: EmulatedChain, config: &EthercatBaseConfig) -> Result<Rig, EthercatError> {
@@ -51,7 +54,12 @@ fn connect(chain: EmulatedChain, config: &EthercatBaseConfig) -> Result<Rig, Eth
         })
     };
     let base = EthercatBase::connect(transport, clock.clone(), config)?;
-    Ok(Rig { clock, chain, base })
+    Ok(Rig {
+        clock,
+        chain,
+        base,
+        streaming: true,
+    })
 }
 
 impl Rig {
@@ -61,6 +69,12 @@ impl Rig {
 
     fn step(&mut self) -> Result<(), EthercatError> {
         self.clock.advance(PERIOD);
+        if self.streaming
+            && let Ok(state) = self.base.state()
+        {
+            // Refusals are the test's to see on its own `set_twist`.
+            let _ = self.base.set_twist(state.commanded);
+        }
         self.base.cycle()
     }
 
@@ -133,6 +147,50 @@ fn ten_thousand_csv_cycles_with_the_wheels_following_the_commands() {
     let state = rig.base.state().unwrap();
     assert!(state.odometry.x > 0.2, "{:?}", state.odometry);
     assert_eq!(state.wheels.len(), 3);
+}
+
+#[test]
+fn a_stalled_controller_lets_the_twist_go_stale_and_the_wheels_ramp_to_rest() {
+    let mut rig = Rig::new().enabled();
+    let twist = Twist2::new(0.2, 0.0, 0.3);
+    rig.base.set_twist(twist).unwrap();
+    rig.run(1000);
+    assert_twist_reached(&rig.base.state().unwrap(), twist);
+    rig.streaming = false;
+    let mut cycles = 0;
+    while !rig.base.command_stale() {
+        assert!(
+            cycles < 200,
+            "still fresh after {cycles} cycles without a command"
+        );
+        rig.step().unwrap();
+        cycles += 1;
+    }
+    // The default 0.1 s at 1 ms cycles.
+    assert!((100..=102).contains(&cycles), "{cycles}");
+    // The ramp at 1 m/s^2 and 2 rad/s^2 takes 0.2 s; the drives are at rest soon after.
+    rig.run(400);
+    let state = rig.base.state().unwrap();
+    assert_eq!(state.commanded, Twist2::ZERO);
+    assert_twist_reached(&state, Twist2::ZERO);
+    assert!(state.drive.enabled, "{:?}", state.drive);
+    assert!(rig.base.command_stale());
+    assert_eq!(rig.base.stats().stale_commands, 1);
+    {
+        let chain = rig.chain.lock();
+        for i in 0..3 {
+            let d = chain.drive(i).unwrap();
+            assert_eq!(d.target_velocity(), 0, "drive {i}");
+            assert!(d.velocity().abs() < 1.0, "drive {i}: {}", d.velocity());
+            assert_eq!(d.state(), DriveState::OperationEnabled, "drive {i}");
+        }
+    }
+    // A fresh command resumes.
+    rig.base.set_twist(twist).unwrap();
+    rig.streaming = true;
+    rig.run(1000);
+    assert!(!rig.base.command_stale());
+    assert_twist_reached(&rig.base.state().unwrap(), twist);
 }
 
 #[test]

@@ -82,8 +82,9 @@ fn over_veth_the_driver_reaches_op_runs_ten_thousand_cycles_and_stops_on_a_lost_
         step(&mut base).unwrap();
     }
     let twist = Twist2::new(0.15, -0.05, 0.2);
-    base.set_twist(twist).unwrap();
     for _ in 0..10_000 {
+        // Streamed every cycle like the controller does: a twist not renewed goes stale.
+        base.set_twist(twist).unwrap();
         step(&mut base).unwrap();
     }
     assert_twist_reached(&base.state().unwrap(), twist);

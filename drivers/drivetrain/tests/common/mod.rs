@@ -36,6 +36,7 @@ pub fn train() -> DriveTrain {
             max_angular_acceleration: 2.0,
         },
         quick_stop_deceleration: 2.0,
+        command_timeout: 0.1,
     }
     .build()
     .unwrap()
@@ -53,6 +54,9 @@ pub struct Rig {
     pub offline: [bool; 3],
     /// Drives whose fault comes back after every reset, with the code.
     pub persistent_fault: [Option<u16>; 3],
+    /// Whether a controller streams the base's commanded twist every cycle, as the
+    /// controller thread does; `false` is a controller that stalled.
+    pub streaming: bool,
 }
 
 impl Rig {
@@ -68,6 +72,7 @@ impl Rig {
             now: MonoTime::ZERO,
             offline: [false; 3],
             persistent_fault: [None; 3],
+            streaming: true,
         }
     }
 
@@ -103,6 +108,10 @@ impl Rig {
             });
         }
         self.now = self.now.saturating_add(PERIOD);
+        if self.streaming {
+            // What a live controller sends between two bus cycles; a refusal is its to see.
+            let _ = self.core.set_twist(self.core.state().commanded);
+        }
         let sent = self.commands;
         let new = self.core.cycle(self.now, &inputs, &mut self.commands);
         // An offline drive is sent nothing: it keeps what it had.
