@@ -103,6 +103,15 @@ impl EmulatedChain {
         }
     }
 
+    /// Moves every drive to `now` without a frame: the wheels, and the SM watchdog that a
+    /// master gone silent lets expire (`docs/protocols/ethercat.md` §3.8). A server calls it when
+    /// no frame came for a while.
+    pub fn advance(&mut self, now: MonoTime) {
+        for d in &mut self.drives {
+            d.advance(now);
+        }
+    }
+
     /// One Ethernet frame in place at `now`: `true` = reply (frame modified, source MAC's
     /// first byte |= 0x02); `false` = not for us or malformed (counted in [`ChainStats`]; the
     /// frame is then untouched).

@@ -6,7 +6,8 @@
 //! - **SII** ([`CsvDriveConfig::eeprom`]): identity, the standard CoE mailbox (SM0 out
 //!   0x1000/128, SM1 in 0x1080/128), General with the name as order string and CoE details
 //!   SDO + PDO assign + PDO config (0x0D), FMMUs [outputs, inputs, SM status], SM0..SM3
-//!   (controls 0x26, 0x22, 0x64, 0x20). Names are cut to 64 bytes, ethercrab's limit.
+//!   (controls 0x26, 0x22, 0x64, 0x20; SM2 0x24 without [`CsvDriveConfig::sm_watchdog_trigger`]).
+//!   Names are cut to 64 bytes, ethercrab's limit.
 //! - **Object dictionary**: 0x1000, 0x1001, 0x1008 (the name), 0x1018:1-4, 0x1C00 = [4; 1, 2,
 //!   3, 4], 0x1C12 / 0x1C13 (assign, up to 4 entries, only 0x1600 / 0x1A00), 0x1600 / 0x1A00
 //!   (up to 8 entries, defaults [`CsvRxPdo::MAPPING`] / [`CsvTxPdo::MAPPING`]), 0x603F,
@@ -25,6 +26,11 @@
 //!   every datagram in SAFE-OP and OP. **Leaving OP** (an AL request down, or an error) acts
 //!   like the CiA 402 abort-connection option "disable voltage": the state machine gets
 //!   controlword 0 (to switch on disabled) and the stored controlword and target become 0.
+//! - **SM watchdog** (`docs/protocols/ethercat.md` §3.8): once outputs have reached SM2 in OP,
+//!   an expired process-data watchdog of the [`Esc`] (no output write for divider x time,
+//!   100 ms at the power-on registers) drops the drive to SAFE-OP with the error bit and AL
+//!   status code 0x001B, and leaves OP as above: the target is zeroed and the wheel brakes.
+//!   The master acknowledges the error (AL control bit 4) to go back up.
 //! - **Wheel**: follows 0x60FF (clamped to 0x6080) at `max_acceleration` in operation enabled
 //!   with mode 9; brakes at 0x6085 in every other state (quick stop active included); it keeps
 //!   integrating while the drive is disconnected from the chain.
@@ -39,7 +45,9 @@ use tandem_cia402::{
 };
 use tandem_hal::MonoTime;
 
-use super::esc::{AlChecks, Esc, EscConfig, SUPPORT_DC64_SYNC};
+use super::esc::{
+    AL_CODE_SM_WATCHDOG, AlChecks, Esc, EscConfig, SM_CONTROL_WATCHDOG, SUPPORT_DC64_SYNC,
+};
 use super::frame::{Command, PduMut};
 use super::mailbox::{MailboxStats, ObjectDictionary, SdoAbort, SdoServer};
 use super::sii::{
@@ -94,6 +102,9 @@ pub struct CsvDriveConfig {
     /// drives that run their cyclic synchronous modes on the SYNC0 interrupt do; default
     /// false. Needs `dc`.
     pub sync0_required: bool,
+    /// Whether the SII's SM2 control byte enables the watchdog trigger (bit 6: 0x64, the
+    /// default true) or leaves it to the master (0x24).
+    pub sm_watchdog_trigger: bool,
 }
 
 impl Default for CsvDriveConfig {
@@ -109,6 +120,7 @@ impl Default for CsvDriveConfig {
             max_speed: 10_000_000,
             dc: true,
             sync0_required: false,
+            sm_watchdog_trigger: true,
         }
     }
 }
@@ -135,8 +147,20 @@ impl CsvDriveConfig {
         .name(self.sii_name())
         .coe_details(COE_SDO | COE_PDO_ASSIGN | COE_PDO_CONFIG)
         .fmmus(&[FMMU_OUTPUTS, FMMU_INPUTS, FMMU_SM_STATUS])
-        .sync_managers(&SiiSyncManager::STANDARD)
+        .sync_managers(&self.sync_managers())
         .build()
+    }
+
+    /// The SII's sync managers: [`SiiSyncManager::STANDARD`], SM2 without the watchdog
+    /// trigger unless [`sm_watchdog_trigger`](Self::sm_watchdog_trigger).
+    fn sync_managers(&self) -> [SiiSyncManager; 4] {
+        let mut sms = SiiSyncManager::STANDARD;
+        if !self.sm_watchdog_trigger
+            && let Some(sm2) = sms.get_mut(2)
+        {
+            sm2.control &= !SM_CONTROL_WATCHDOG;
+        }
+        sms
     }
 }
 
@@ -151,6 +175,8 @@ pub struct DriveStats {
     pub output_cycles: u64,
     /// Output writes ignored outside OP.
     pub outputs_ignored: u64,
+    /// Times the SM watchdog took the drive out of OP (AL status code 0x001B).
+    pub watchdog_trips: u64,
 }
 
 /// A PDO assignment (0x1C12 / 0x1C13).
@@ -575,6 +601,8 @@ pub struct CsvDrive {
     /// The largest step of 0x60FF in the frame being processed, increments/s.
     frame_target_step: u32,
     last_al_state: u8,
+    /// Outputs reached SM2 since the drive entered OP: from then on the SM watchdog counts.
+    outputs_in_op: bool,
     stats: DriveStats,
 }
 
@@ -632,6 +660,7 @@ impl CsvDrive {
             target_changes: 0,
             frame_target_step: 0,
             last_al_state: 1,
+            outputs_in_op: false,
             stats: DriveStats::default(),
         };
         d.update_al_checks();
@@ -768,6 +797,7 @@ impl CsvDrive {
         if self.last_time.is_none_or(|last| now > last) {
             self.last_time = Some(now);
         }
+        self.check_watchdog();
         if self.esc.al_state() != 8 && self.od.sm.state() == DriveState::FaultReactionActive {
             self.od.sm.apply(0);
         }
@@ -860,16 +890,32 @@ impl CsvDrive {
         }
     }
 
-    fn after_pdu(&mut self) {
+    /// An expired SM watchdog in OP, once outputs flowed: SAFE-OP with 0x001B (module docs).
+    fn check_watchdog(&mut self) {
+        if self.esc.al_state() == 8 && self.outputs_in_op && self.esc.pd_watchdog_expired() {
+            self.esc.pdi_al_error(4, AL_CODE_SM_WATCHDOG);
+            self.stats.watchdog_trips += 1;
+            self.follow_al_state();
+        }
+    }
+
+    /// Takes the ESC's AL state: leaving OP is abort-connection "disable voltage" (module
+    /// docs).
+    fn follow_al_state(&mut self) {
         let al = self.esc.al_state();
         if self.last_al_state == 8 && al != 8 {
-            // Leaving OP: abort-connection "disable voltage" (module docs).
             self.od.controlword = 0;
             self.od.target_velocity = 0;
+            self.outputs_in_op = false;
             self.drive_cycle();
         }
         self.last_al_state = al;
         self.od.al_state = al;
+    }
+
+    fn after_pdu(&mut self) {
+        self.follow_al_state();
+        let al = self.esc.al_state();
         if let Some(n) = self.esc.mailbox_receive(0, &mut self.mbx_request) {
             let request = self.mbx_request.get(..n).unwrap_or_default();
             self.mbx_response.fill(0);
@@ -887,6 +933,7 @@ impl CsvDrive {
         let written = self.esc.take_sm_written();
         if written & (1 << 2) != 0 {
             if al == 8 {
+                self.outputs_in_op = true;
                 self.read_outputs();
                 self.drive_cycle();
                 self.stats.output_cycles += 1;

@@ -16,6 +16,11 @@
 //!   error indicator plus the state the device stays in) and the code in 0x0134; ethercrab then
 //!   times out waiting for the state. Only a request carrying the error ack (bit 4) is taken
 //!   while the error bit is set.
+//! - The process-data watchdog (`docs/protocols/ethercat.md` §3.8) runs on the local time of
+//!   [`Esc::set_time`]: it expires when no master write reached a sync manager with the
+//!   watchdog trigger enabled (control bit 6) for divider x time; 0x0440 bit 0 and the counter
+//!   0x0442 report it. What a device does then is its application's business
+//!   ([`crate::CsvDrive`] drops to SAFE-OP with AL status code 0x001B).
 //! - The system-time loop is not modelled: a write of 0x0910 (FRMW from the reference) only
 //!   stores the difference in 0x092C; local time is the `now` given by the caller.
 
@@ -31,6 +36,24 @@ pub const REG_STATION: u16 = 0x0010;
 pub const REG_ALIAS: u16 = 0x0012;
 /// DL status register.
 pub const REG_DL_STATUS: u16 = 0x0110;
+/// Watchdog divider (u16): the watchdog increment is (divider + 2) x 40 ns.
+pub const REG_WD_DIVIDER: u16 = 0x0400;
+/// Process-data watchdog time (u16), in watchdog increments; 0 disables it.
+pub const REG_WD_TIME_PD: u16 = 0x0420;
+/// Process-data watchdog status (u16, device-owned): bit 0 set while the watchdog is running
+/// or disabled, clear once it expired.
+pub const REG_WD_STATUS_PD: u16 = 0x0440;
+/// Process-data watchdog counter (u8): expirations, saturating at 255; a master write clears it.
+pub const REG_WD_COUNTER_PD: u16 = 0x0442;
+/// The ESC's power-on watchdog divider: 2498, a 100 us increment.
+pub const WD_DIVIDER_DEFAULT: u16 = 0x09C2;
+/// The ESC's power-on process-data watchdog time: 1000 increments, 100 ms with the default
+/// divider.
+pub const WD_TIME_PD_DEFAULT: u16 = 0x03E8;
+/// The tick the watchdog divider counts, ns (the ESC's 25 MHz clock).
+pub const WD_TICK_NS: u64 = 40;
+/// SM control bit 6: a master write to this SM's area triggers the process-data watchdog.
+pub const SM_CONTROL_WATCHDOG: u8 = 0x40;
 /// AL control register (written by the master).
 pub const REG_AL_CONTROL: u16 = 0x0120;
 /// AL status register.
@@ -79,6 +102,9 @@ pub const AL_CODE_INVALID_MAILBOX: u16 = 0x0016;
 pub const AL_CODE_INVALID_OUTPUTS: u16 = 0x001D;
 /// AL status code: invalid input configuration (SM3 / input FMMU, `docs/protocols/ethercat.md` §3.6).
 pub const AL_CODE_INVALID_INPUTS: u16 = 0x001E;
+/// AL status code: sync manager watchdog (ETG.1000.6 table 11): the process-data watchdog
+/// expired in OP.
+pub const AL_CODE_SM_WATCHDOG: u16 = 0x001B;
 /// AL status code: invalid DC SYNC configuration (ETG.1000.6 table 11).
 pub const AL_CODE_INVALID_DC_SYNC: u16 = 0x0030;
 /// Support flag: DC supported (bit 2).
@@ -214,6 +240,8 @@ pub struct Esc {
     sm_written: u16,
     /// AL requests refused since construction.
     al_refusals: u64,
+    /// Local time of the last process-data watchdog trigger (or restart), ns.
+    wd_triggered_ns: u64,
 }
 
 impl Esc {
@@ -227,6 +255,7 @@ impl Esc {
             al_checks: None,
             sm_written: 0,
             al_refusals: 0,
+            wd_triggered_ns: 0,
         };
         // Type 0x11, 16 FMMUs, 16 SMs, 60 kB RAM (informational, `docs/protocols/ethercat.md` §3.3).
         esc.set_u8(0x0000, 0x11);
@@ -239,6 +268,9 @@ impl Esc {
         let alias = esc.eeprom_word(4);
         esc.set_u16(REG_ALIAS, if alias == 0xFFFF { 0 } else { alias });
         esc.set_u16(REG_AL_STATUS, 1);
+        esc.set_u16(REG_WD_DIVIDER, WD_DIVIDER_DEFAULT);
+        esc.set_u16(REG_WD_TIME_PD, WD_TIME_PD_DEFAULT);
+        esc.set_u16(REG_WD_STATUS_PD, 1);
         esc
     }
 
@@ -316,9 +348,59 @@ impl Esc {
         activation & 0x03 == 0x03 && self.u32_at(REG_DC_SYNC0_CYCLE) != 0
     }
 
-    /// Sets the local time, ns on the caller's clock: DC registers read and latch it.
+    /// Sets the local time, ns on the caller's clock: DC registers read and latch it, and the
+    /// process-data watchdog runs on it.
     pub fn set_time(&mut self, local_ns: u64) {
         self.local_ns = local_ns;
+        self.update_watchdog();
+    }
+
+    /// The process-data watchdog's period, ns: (divider + 2) x 40 ns x time; `None` while it
+    /// is disabled (time 0) or no enabled sync manager triggers it (control bit 6).
+    pub fn pd_watchdog_ns(&self) -> Option<u64> {
+        let time = u64::from(self.u16_at(REG_WD_TIME_PD));
+        let triggered = (0..SM_COUNT).any(|n| {
+            let sm = self.sm(n);
+            sm.enabled && sm.len > 0 && sm.control & SM_CONTROL_WATCHDOG != 0
+        });
+        let increment = (u64::from(self.u16_at(REG_WD_DIVIDER)) + 2) * WD_TICK_NS;
+        (time > 0 && triggered).then_some(increment * time)
+    }
+
+    /// Whether the process-data watchdog expired (0x0440 bit 0 clear).
+    pub fn pd_watchdog_expired(&self) -> bool {
+        self.u16_at(REG_WD_STATUS_PD) & 1 == 0
+    }
+
+    /// Expirations of the process-data watchdog (0x0442).
+    pub fn pd_watchdog_count(&self) -> u8 {
+        self.byte(usize::from(REG_WD_COUNTER_PD))
+    }
+
+    /// Device side: the AL state `state` with the error bit and `code` in 0x0134, as an
+    /// application that leaves a state on its own reports it (ETG.1000.6).
+    pub fn pdi_al_error(&mut self, state: u16, code: u16) {
+        self.set_u16(REG_AL_STATUS, (state & 0x000F) | AL_ERROR);
+        self.set_u16(REG_AL_STATUS_CODE, code);
+    }
+
+    /// Restarts the process-data watchdog from the local time.
+    fn trigger_watchdog(&mut self) {
+        self.wd_triggered_ns = self.local_ns;
+        self.update_watchdog();
+    }
+
+    /// 0x0440 and 0x0442 at the local time.
+    fn update_watchdog(&mut self) {
+        let expired = self
+            .pd_watchdog_ns()
+            .is_some_and(|period| self.local_ns.saturating_sub(self.wd_triggered_ns) > period);
+        let was_expired = self.pd_watchdog_expired();
+        if expired && !was_expired {
+            let count = self.pd_watchdog_count().saturating_add(1);
+            self.set_u8(REG_WD_COUNTER_PD, count);
+        }
+        self.set_u16(REG_WD_STATUS_PD, u16::from(!expired));
     }
 
     /// The local time, ns, last given to [`set_time`](Esc::set_time).
@@ -478,7 +560,11 @@ impl Esc {
     fn master_writable(&self, a: usize) -> bool {
         let register_owned = matches!(
             a,
-            0x0000..=0x000F | 0x0110..=0x0111 | 0x0130..=0x0135 | 0x0900..=0x091F
+            0x0000..=0x000F
+                | 0x0110..=0x0111
+                | 0x0130..=0x0135
+                | 0x0440..=0x0441
+                | 0x0900..=0x091F
         );
         // SM status (byte 5) and PDI control (byte 7) of every SM block.
         let sm_owned = (0x0800..0x0880).contains(&a) && matches!((a - 0x0800) % 8, 5 | 7);
@@ -615,11 +701,23 @@ impl Esc {
             self.dc_latch();
         }
         // A (re)configured sync manager starts with an empty buffer.
+        let mut watchdog_changed = false;
         for n in 0..SM_COUNT {
             let base = usize::from(REG_SM0 + 8 * n);
             if addr < base + 8 && base < addr + len {
                 self.set_sm_status(n, 0);
+                watchdog_changed = true;
             }
+        }
+        if touches(REG_WD_COUNTER_PD) {
+            self.set_u8(REG_WD_COUNTER_PD, 0);
+        }
+        // A new watchdog configuration starts it afresh.
+        watchdog_changed |= [REG_WD_DIVIDER, REG_WD_TIME_PD]
+            .iter()
+            .any(|&reg| touches(reg) || touches(reg + 1));
+        if watchdog_changed {
+            self.trigger_watchdog();
         }
     }
 
@@ -641,6 +739,9 @@ impl Esc {
                 continue;
             }
             self.sm_written |= 1 << n;
+            if sm.control & SM_CONTROL_WATCHDOG != 0 {
+                self.trigger_watchdog();
+            }
             if sm.is_mailbox() && addr <= last && last < addr + len {
                 self.set_sm_status(n, sm.status | SM_STATUS_FULL);
             }

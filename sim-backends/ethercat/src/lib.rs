@@ -30,6 +30,6 @@ pub use esc::{AlChecks, Esc, EscConfig, FmmuRegs, SyncManagerRegs, chain};
 pub use frame::{Command, EcatFrame, FrameBuilder, FrameError, PduMut, physical};
 pub use inprocess::InProcessLink;
 pub use mailbox::{MailboxStats, ObjectDictionary, SdoAbort, SdoServer};
-pub use raw::{RawEthernet, RawLinkError, RawServeStats, serve_raw};
+pub use raw::{RawEthernet, RawLinkError, RawServeStats, serve_raw, serve_raw_idle};
 pub use sii::{SiiBuilder, SiiCategory, SiiMailbox, SiiSyncManager};
 pub use tandem_io::{CHANGE_LOG_LEN, ChangeLog};

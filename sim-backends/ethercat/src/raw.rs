@@ -293,13 +293,28 @@ pub struct RawServeStats {
 pub fn serve_raw(
     link: &mut RawEthernet,
     stop: &AtomicBool,
+    process: impl FnMut(&mut [u8]) -> bool,
+) -> Result<RawServeStats, RawLinkError> {
+    serve_raw_idle(link, stop, process, || {})
+}
+
+/// [`serve_raw`], calling `idle` after every receive timeout: where a chain moves on without
+/// frames ([`EmulatedChain::advance`](crate::EmulatedChain::advance), so that the SM watchdog
+/// of a master gone silent expires).
+pub fn serve_raw_idle(
+    link: &mut RawEthernet,
+    stop: &AtomicBool,
     mut process: impl FnMut(&mut [u8]) -> bool,
+    mut idle: impl FnMut(),
 ) -> Result<RawServeStats, RawLinkError> {
     let mut stats = RawServeStats::default();
     let mut buf = vec![0u8; MAX_FRAME_LEN];
     while !stop.load(Ordering::Acquire) {
         let len = match link.recv_one(&mut buf) {
-            Ok(Received::Timeout) => continue,
+            Ok(Received::Timeout) => {
+                idle();
+                continue;
+            }
             Ok(Received::Other) => {
                 stats.frames_seen += 1;
                 stats.ignored_non_ethercat += 1;

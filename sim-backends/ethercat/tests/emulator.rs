@@ -820,3 +820,102 @@ proptest! {
         prop_assert_eq!(chain.stats().frames, 1);
     }
 }
+
+#[test]
+fn a_master_that_stops_sending_lets_the_sm_watchdog_drop_the_drives_to_safe_op() {
+    let rig = rig(3);
+    let group = to_op(&rig);
+    enable_all(&rig, &group, 3);
+    for _ in 0..50 {
+        cycle(&rig, &group, |_, tx| enable_step(tx.statusword, 200_000));
+    }
+    {
+        let chain = rig.chain.lock();
+        for i in 0..3 {
+            let d = chain.drive(i).unwrap();
+            assert_eq!(d.state(), DriveState::OperationEnabled);
+            assert!(d.velocity() > 100_000.0, "drive {i}: {}", d.velocity());
+            // The power-on watchdog: 2498 + 2 ticks of 40 ns, 1000 times: 100 ms.
+            assert_eq!(d.esc().pd_watchdog_ns(), Some(100_000_000));
+            assert!(!d.esc().pd_watchdog_expired());
+        }
+    }
+    // The master goes silent: no frame at all, the drives' time runs on.
+    let silent = rig.clock.now();
+    let mut tripped_after = None;
+    for ms in 1..=1000u64 {
+        rig.clock.advance(Duration::from_millis(1));
+        let mut chain = rig.chain.lock();
+        chain.advance(rig.clock.now());
+        if (0..3).all(|i| chain.drive(i).unwrap().al_state() == 4) {
+            tripped_after = Some(ms);
+            break;
+        }
+    }
+    let tripped_after = tripped_after.expect("the watchdog never expired");
+    assert!((100..=101).contains(&tripped_after), "{tripped_after} ms");
+    assert!(rig.clock.now() > silent);
+    // Braking at 0x6085 (4e6 increments/s^2) from 200 000 increments/s: 50 ms.
+    for _ in 0..100 {
+        rig.clock.advance(Duration::from_millis(1));
+        rig.chain.lock().advance(rig.clock.now());
+    }
+    {
+        let chain = rig.chain.lock();
+        for i in 0..3 {
+            let d = chain.drive(i).unwrap();
+            let esc = d.esc();
+            assert_eq!(
+                esc.al_status(),
+                0x0014,
+                "drive {i}: SAFE-OP with the error bit"
+            );
+            assert_eq!(esc.al_status_code(), 0x001B, "drive {i}");
+            assert!(esc.pd_watchdog_expired());
+            assert_eq!(esc.u16_at(0x0440) & 1, 0);
+            assert_eq!(esc.pd_watchdog_count(), 1);
+            assert_eq!(d.target_velocity(), 0);
+            assert_eq!(d.velocity(), 0.0, "drive {i}");
+            assert_eq!(d.state(), DriveState::SwitchOnDisabled);
+            assert_eq!(d.stats().watchdog_trips, 1);
+        }
+    }
+    // What the master sees when it comes back: SAFE-OP, the error bit and the code.
+    let sd = group.subdevice(rig.md, 1).unwrap();
+    let status: u16 = block_on(sd.register_read(0x0130u16)).unwrap();
+    assert_eq!(status, 0x0014);
+    let code: AlStatusCode = block_on(sd.register_read(0x0134u16)).unwrap();
+    assert_eq!(code, AlStatusCode::SyncManagerWatchdog);
+}
+
+#[test]
+fn process_data_keeps_the_sm_watchdog_from_expiring_and_its_registers_set_its_period() {
+    let rig = rig(1);
+    let md = rig.md;
+    let group = block_on(md.init_single_group::<8, 64>(rig.now())).expect("init");
+    for sd in group.iter(md) {
+        block_on(write_csv_mapping(&sd)).expect("mapping");
+        // 20 ms: 200 increments of 100 us.
+        block_on(sd.register_write(0x0420u16, 200u16)).unwrap();
+    }
+    let group = block_on(group.into_op(md)).expect("into_op");
+    enable_all(&rig, &group, 1);
+    // 10 ms cycles keep a 20 ms watchdog fed for as long as they run.
+    for _ in 0..100 {
+        cycle(&rig, &group, |_, tx| enable_step(tx.statusword, 1000));
+    }
+    {
+        let chain = rig.chain.lock();
+        let d = chain.drive(0).unwrap();
+        assert_eq!(d.esc().pd_watchdog_ns(), Some(20_000_000));
+        assert_eq!(d.al_state(), 8);
+        assert_eq!(d.stats().watchdog_trips, 0);
+    }
+    // One gap of 30 ms: the next frame finds it expired before its outputs land.
+    rig.clock.advance(Duration::from_millis(30));
+    cycle(&rig, &group, |_, tx| enable_step(tx.statusword, 1000));
+    let chain = rig.chain.lock();
+    let d = chain.drive(0).unwrap();
+    assert_eq!(d.al_state(), 4);
+    assert_eq!(d.esc().al_status_code(), 0x001B);
+}
