@@ -4,8 +4,8 @@
 use core::time::Duration;
 use std::sync::Arc;
 
-use ethercrab::MainDevice;
 use ethercrab::subdevice_group::Op;
+use ethercrab::{MainDevice, RegisterAddress};
 use futures_lite::future::block_on;
 use parking_lot::Mutex;
 use tandem_cia402::CsvTxPdo;
@@ -152,6 +152,12 @@ impl<C: Clock> EthercatBase<C> {
                 Running::Sync0(group) => write_outputs(group, md, &core),
             }
         }
+        if self.core.lock().take_op_recovery() {
+            match &self.group {
+                Running::FreeRun(group) => recover_op(group, md),
+                Running::Sync0(group) => recover_op(group, md),
+            }
+        }
         if let Some(failure) = failure {
             return Err(failure);
         }
@@ -200,6 +206,28 @@ fn write_outputs<DC>(group: &Group<Op, DC>, md: &MainDevice<'static>, core: &Ses
         }
     }
 }
+
+/// Sends every SubDevice that is not in OP back there, acknowledging its error
+/// (`docs/protocols/ethercat.md` §3.8): a drive whose SM watchdog expired waits in SAFE-OP
+/// with the error bit until the master writes OP with the acknowledge bit (0x0018). A
+/// SubDevice that does not answer is left to the working counter.
+fn recover_op<DC>(group: &Group<Op, DC>, md: &MainDevice<'static>) {
+    for sd in group.iter(md) {
+        let Ok(status) = block_on(sd.register_read::<u16>(RegisterAddress::AlStatus)) else {
+            continue;
+        };
+        if status & AL_STATE_MASK != AL_OP {
+            let _ = block_on(sd.register_write(RegisterAddress::AlControl, AL_OP | AL_ERROR_ACK));
+        }
+    }
+}
+
+/// The state bits of AL status and AL control.
+const AL_STATE_MASK: u16 = 0x000F;
+/// AL state OP.
+const AL_OP: u16 = 0x0008;
+/// AL control bit 4: acknowledge the error indicator.
+const AL_ERROR_ACK: u16 = 0x0010;
 
 /// 0x603F of the newly faulted `wheels` (a bit per wheel), by SDO.
 fn read_fault_codes<DC>(

@@ -1,13 +1,14 @@
-//! Bring-up: discovery, the identity check, the CSV mapping by SDO in PRE-OP, DC SYNC0 and
-//! OP with process data running (`docs/protocols/ethercat.md` §3.2).
+//! Bring-up: discovery, the identity check, the CSV mapping by SDO in PRE-OP, each drive's SM
+//! watchdog, DC SYNC0 and OP with process data running (`docs/protocols/ethercat.md` §3.2,
+//! §3.8).
 
-use ethercrab::subdevice_group::{DcConfiguration, HasDc, Op, SafeOp};
+use ethercrab::subdevice_group::{DcConfiguration, HasDc, Op, PreOpPdi, SafeOp};
 use ethercrab::{AlStatusCode, DcSupport, DcSync, MainDevice, RegisterAddress, SubDeviceState};
 use tandem_cia402::objects as obj;
 use tandem_cia402::{CsvRxPdo, CsvTxPdo, ModeOfOperation};
 use tandem_hal::Clock;
 
-use crate::config::{Settings, SyncMode};
+use crate::config::{Settings, SyncMode, WATCHDOG_DIVIDER};
 use crate::error::{EthercatError, bus};
 use crate::transport::{Group, MAX_PDI, MAX_SUBDEVICES, WAIT_LOOP_DELAY};
 
@@ -43,6 +44,12 @@ pub struct SubDeviceInfo {
     /// Whether it can generate SYNC0 (enhanced DC sync in 0x0008), which `sync = "dc-sync0"`
     /// needs.
     pub dc_sync0: bool,
+    /// Its sync-manager (process-data) watchdog as its registers hold it, ns: (0x0400 + 2) x
+    /// 40 ns x 0x0420; `None` when 0x0420 is 0 (off) or the registers did not answer.
+    pub sm_watchdog_ns: Option<u64>,
+    /// Whether its output sync manager triggers that watchdog (control bit 6); `None` while no
+    /// output sync manager is configured (after a scan, which stops in PRE-OP).
+    pub sm_watchdog_trigger: Option<bool>,
 }
 
 impl SubDeviceInfo {
@@ -63,8 +70,144 @@ impl SubDeviceInfo {
             state,
             dc: sd.dc_support().any(),
             dc_sync0: matches!(sd.dc_support(), DcSupport::Bits32 | DcSupport::Bits64),
+            sm_watchdog_ns: None,
+            sm_watchdog_trigger: None,
         }
     }
+
+    /// Fills the watchdog fields from the SubDevice's registers.
+    pub(crate) async fn read_watchdog<S>(&mut self, sd: &ethercrab::SubDeviceRef<'_, S>)
+    where
+        S: core::ops::Deref<Target = ethercrab::SubDevice>,
+    {
+        let divider = sd
+            .register_read::<u16>(RegisterAddress::WatchdogDivider)
+            .await;
+        let time = sd
+            .register_read::<u16>(RegisterAddress::SyncManagerWatchdog)
+            .await;
+        self.sm_watchdog_ns = match (divider, time) {
+            (Ok(divider), Ok(time)) if time > 0 => Some(watchdog_ns(divider, time)),
+            _ => None,
+        };
+        self.sm_watchdog_trigger = output_sm(sd)
+            .await
+            .ok()
+            .flatten()
+            .map(|sm| sm.control & SM_CONTROL_WATCHDOG != 0);
+    }
+}
+
+/// The ESC's watchdog period for `divider` (0x0400) and `time` (0x0420), ns: `time`
+/// increments of (`divider` + 2) ticks of 40 ns (`docs/protocols/ethercat.md` §3.8).
+pub fn watchdog_ns(divider: u16, time: u16) -> u64 {
+    (u64::from(divider) + 2) * 40 * u64::from(time)
+}
+
+/// SM control bit 6: writes to the sync manager's area trigger the process-data watchdog.
+const SM_CONTROL_WATCHDOG: u8 = 0x40;
+/// The registers of sync manager n start at 0x0800 + 8 n.
+const SM_REGISTERS: u16 = 0x0800;
+/// Sync managers searched for the output one (a CoE drive has four).
+const SM_SEARCHED: u16 = 8;
+
+/// One sync manager as the bring-up needs it.
+#[derive(Clone, Copy, Debug)]
+struct SmControl {
+    /// The address of its registers.
+    base: u16,
+    /// Control byte (+4).
+    control: u8,
+    /// Activation byte (+6).
+    enable: u8,
+}
+
+/// The output sync manager: enabled, buffered (control bits 0..1 = 0), written by the master
+/// (bits 2..3 = 1), with a length; `None` when there is none.
+async fn output_sm<S>(
+    sd: &ethercrab::SubDeviceRef<'_, S>,
+) -> Result<Option<SmControl>, ethercrab::error::Error>
+where
+    S: core::ops::Deref<Target = ethercrab::SubDevice>,
+{
+    for n in 0..SM_SEARCHED {
+        let base = SM_REGISTERS + 8 * n;
+        let len = sd.register_read::<u16>(base + 2).await?;
+        let control = sd.register_read::<u8>(base + 4).await?;
+        let enable = sd.register_read::<u8>(base + 6).await?;
+        if enable & 1 != 0 && len > 0 && control & 0x0F == 0x04 {
+            return Ok(Some(SmControl {
+                base,
+                control,
+                enable,
+            }));
+        }
+    }
+    Ok(None)
+}
+
+/// The SM watchdog of one drive in PRE-OP with its process data mapped
+/// (`docs/protocols/ethercat.md` §3.8): the divider for a 100 us increment, the watchdog
+/// time, and the trigger bit of the output sync manager (set while the SM is disabled, as an
+/// ESC takes a new control byte only then), each read back.
+async fn configure_watchdog<S>(
+    sd: &ethercrab::SubDeviceRef<'_, S>,
+    wheel: usize,
+    increments: u16,
+) -> Result<(), EthercatError>
+where
+    S: core::ops::Deref<Target = ethercrab::SubDevice>,
+{
+    let refused = |reason: String| EthercatError::Watchdog {
+        wheel,
+        address: sd.configured_address(),
+        name: sd.name().to_string(),
+        reason,
+    };
+    sd.register_write(RegisterAddress::WatchdogDivider, WATCHDOG_DIVIDER)
+        .await
+        .map_err(bus("writing the watchdog divider 0x0400"))?;
+    sd.register_write(RegisterAddress::SyncManagerWatchdog, increments)
+        .await
+        .map_err(bus("writing the SM watchdog time 0x0420"))?;
+    let sm = output_sm(sd)
+        .await
+        .map_err(bus("reading the sync managers"))?
+        .ok_or_else(|| refused("it has no output sync manager".to_string()))?;
+    if sm.control & SM_CONTROL_WATCHDOG == 0 {
+        let step = || bus("setting the output SM's watchdog trigger");
+        sd.register_write(sm.base + 6, sm.enable & !1)
+            .await
+            .map_err(step())?;
+        sd.register_write(sm.base + 4, sm.control | SM_CONTROL_WATCHDOG)
+            .await
+            .map_err(step())?;
+        sd.register_write(sm.base + 6, sm.enable)
+            .await
+            .map_err(step())?;
+    }
+    let step = || bus("reading the watchdog back");
+    let divider = sd
+        .register_read::<u16>(RegisterAddress::WatchdogDivider)
+        .await
+        .map_err(step())?;
+    let time = sd
+        .register_read::<u16>(RegisterAddress::SyncManagerWatchdog)
+        .await
+        .map_err(step())?;
+    let control = sd.register_read::<u8>(sm.base + 4).await.map_err(step())?;
+    if divider != WATCHDOG_DIVIDER || time != increments {
+        return Err(refused(format!(
+            "0x0400/0x0420 read {divider}/{time} after {WATCHDOG_DIVIDER}/{increments} was written"
+        )));
+    }
+    if control & SM_CONTROL_WATCHDOG == 0 {
+        return Err(refused(format!(
+            "the output SM at {:#06x} kept control {control:#04x} without the trigger bit",
+            sm.base
+        )));
+    }
+    Ok(())
 }
 
 pub(crate) fn state_name(state: ethercrab::SubDeviceState) -> String {
@@ -128,7 +271,9 @@ pub(crate) async fn bring_up<C: Clock>(
         let group = group
             .into_pre_op_pdi(md)
             .await
-            .map_err(bus("mapping the process data"))?
+            .map_err(bus("mapping the process data"))?;
+        watchdogs(&group, md, s, &mut drives).await?;
+        let group = group
             .configure_dc_sync(md, dc)
             .await
             .map_err(bus("configuring DC SYNC0"))?
@@ -137,6 +282,11 @@ pub(crate) async fn bring_up<C: Clock>(
             .map_err(bus("PRE-OP to SAFE-OP"))?;
         Running::Sync0(into_op(group, md, s).await?)
     } else {
+        let group = group
+            .into_pre_op_pdi(md)
+            .await
+            .map_err(bus("mapping the process data"))?;
+        watchdogs(&group, md, s, &mut drives).await?;
         let group = group
             .into_safe_op(md)
             .await
@@ -147,6 +297,20 @@ pub(crate) async fn bring_up<C: Clock>(
         d.state = "OP".to_string();
     }
     Ok((running, drives))
+}
+
+/// Every drive's SM watchdog, configured and read back into `drives`.
+async fn watchdogs<DC>(
+    group: &Group<PreOpPdi, DC>,
+    md: &MainDevice<'static>,
+    s: &Settings,
+    drives: &mut [SubDeviceInfo],
+) -> Result<(), EthercatError> {
+    for ((wheel, sd), info) in group.iter(md).enumerate().zip(drives.iter_mut()) {
+        configure_watchdog(&sd, wheel, s.sm_watchdog_increments).await?;
+        info.read_watchdog(&sd).await;
+    }
+    Ok(())
 }
 
 /// Whether to run DC SYNC0, for the configured mode and the drives found.

@@ -158,7 +158,23 @@ pub struct EthercatBaseConfig {
     /// it the base ramps to zero at its decelerations and holds until the next one.
     #[serde(default = "tandem_drivetrain::default_command_timeout")]
     pub command_timeout: f64,
+    /// Each drive's sync-manager (process-data) watchdog, s (default 0.1): a drive that gets
+    /// no outputs for this long leaves OP for SAFE-OP with AL status code 0x001B and stops
+    /// its wheel. More than two `cycle_period`s, at most 6.5535 s; set to a whole number of
+    /// 100 us watchdog increments (`docs/protocols/ethercat.md` §3.8).
+    #[serde(default = "default_sm_watchdog")]
+    pub sm_watchdog: f64,
 }
+
+fn default_sm_watchdog() -> f64 {
+    0.1
+}
+
+/// The watchdog divider the bring-up writes to 0x0400: 2498, so that one watchdog increment
+/// is (2498 + 2) x 40 ns = 100 us (`docs/protocols/ethercat.md` §3.8).
+pub const WATCHDOG_DIVIDER: u16 = 2498;
+/// One watchdog increment at [`WATCHDOG_DIVIDER`], s.
+pub const WATCHDOG_INCREMENT: f64 = 100e-6;
 
 impl Default for EthercatBaseConfig {
     fn default() -> Self {
@@ -185,6 +201,7 @@ impl Default for EthercatBaseConfig {
             max_angular_acceleration: 2.0,
             quick_stop_deceleration: 2.0,
             command_timeout: tandem_drivetrain::default_command_timeout(),
+            sm_watchdog: default_sm_watchdog(),
         }
     }
 }
@@ -208,6 +225,8 @@ pub(crate) struct Settings {
     /// 0x6085 per wheel, increments/s^2.
     pub quick_stop_counts: Vec<u32>,
     pub command_timeout: Duration,
+    /// 0x0420 per drive: the SM watchdog in increments of [`WATCHDOG_INCREMENT`].
+    pub sm_watchdog_increments: u16,
 }
 
 fn seconds(key: &str, value: f64) -> Result<Duration, InvalidConfig> {
@@ -286,6 +305,30 @@ impl EthercatBaseConfig {
             limits: train.limits,
             quick_stop_counts: train.quick_stop_counts,
             command_timeout: self.drive_train_spec().command_timeout()?,
+            sm_watchdog_increments: self.sm_watchdog_increments(cycle_period)?,
         })
+    }
+
+    /// `sm_watchdog` as 0x0420 increments, checked against the cycle period.
+    fn sm_watchdog_increments(&self, cycle_period: Duration) -> Result<u16, InvalidConfig> {
+        let value = self.sm_watchdog;
+        positive("sm_watchdog", value)?;
+        let increments = (value / WATCHDOG_INCREMENT).round();
+        if !(1.0..=f64::from(u16::MAX)).contains(&increments) {
+            return Err(InvalidConfig::new(
+                "sm_watchdog",
+                format!("must be 0.0001..=6.5535 s (0x0420 counts 100 us), got {value}"),
+            ));
+        }
+        if value <= 2.0 * cycle_period.as_secs_f64() {
+            return Err(InvalidConfig::new(
+                "sm_watchdog",
+                format!(
+                    "must exceed two cycle periods ({} s), or every late frame trips it, got {value}",
+                    2.0 * cycle_period.as_secs_f64()
+                ),
+            ));
+        }
+        Ok(increments as u16)
     }
 }

@@ -54,6 +54,8 @@ pub struct Session {
     outputs: [DriveCommand; MAX_WHEELS],
     working_counter: Option<(u16, u16)>,
     stats: CycleStats,
+    /// `enable` asked the bus to bring back to OP any drive that left it (an SM watchdog trip).
+    recover_op: bool,
 }
 
 impl From<Refused> for EthercatError {
@@ -102,6 +104,7 @@ impl Session {
             outputs: [DriveCommand::default(); MAX_WHEELS],
             working_counter: None,
             stats: CycleStats::default(),
+            recover_op: false,
         }
     }
 
@@ -202,11 +205,19 @@ impl Session {
     /// (the request stands); [`EthercatError::FaultNotReset`] when a drive stayed in fault
     /// through the resets since the previous `enable`.
     pub fn enable(&mut self) -> Result<(), EthercatError> {
+        self.recover_op = true;
         let result = self.core.enable();
         if let Some((got, expected)) = self.working_counter {
             return Err(EthercatError::WorkingCounter { got, expected });
         }
         Ok(result?)
+    }
+
+    /// Whether `enable` asked for the drives out of OP (an SM watchdog trip leaves a drive in
+    /// SAFE-OP with the error bit) to be acknowledged and sent back to OP; cleared by the call.
+    /// The bus does it in its next cycle.
+    pub fn take_op_recovery(&mut self) -> bool {
+        core::mem::take(&mut self.recover_op)
     }
 
     /// Disables the drives after a controlled stop (the setpoint ramps to zero, a quick stop

@@ -113,6 +113,21 @@ pub enum EthercatError {
         /// ETG.1000.6's name for the code.
         meaning: String,
     },
+    /// The SM watchdog could not be set up on a drive: it has no output sync manager, or
+    /// the watchdog registers did not keep what was written.
+    #[error(
+        "EtherCAT: drive {wheel} (address {address:#06x}, `{name}`): the SM watchdog is not set up: {reason}"
+    )]
+    Watchdog {
+        /// The wheel.
+        wheel: usize,
+        /// Configured station address.
+        address: u16,
+        /// Its SII name.
+        name: String,
+        /// What is missing.
+        reason: String,
+    },
     /// No SubDevice at the position asked for.
     #[error("EtherCAT: no SubDevice at position {position}: the chain has {found}")]
     NoSuchSubDevice {
@@ -188,7 +203,8 @@ impl tandem_hal::Error for EthercatError {
             | EthercatError::Mapping { .. }
             | EthercatError::ModeNotAccepted { .. }
             | EthercatError::NoSync0 { .. }
-            | EthercatError::OpRefused { .. } => ErrorKind::Protocol,
+            | EthercatError::OpRefused { .. }
+            | EthercatError::Watchdog { .. } => ErrorKind::Protocol,
             EthercatError::WorkingCounter { .. } => ErrorKind::Disconnected,
             EthercatError::Command(source) => tandem_hal::Error::kind(source),
             EthercatError::FaultNotReset { .. } => ErrorKind::Fault,

@@ -11,8 +11,8 @@ use crate::error::{EthercatError, bus};
 use crate::transport::{Group, MAX_PDI, MAX_SUBDEVICES, Transport, start_master};
 
 /// Discovers the chain on `transport` and lists every SubDevice (`docs/protocols/ethercat.md` §3.2
-/// steps 1-8: they end in PRE-OP). Uses the timeouts of `config`; its drive list is not
-/// checked.
+/// steps 1-8: they end in PRE-OP), with the SM watchdog its registers hold (§3.8). Uses the
+/// timeouts of `config`; its drive list is not checked.
 ///
 /// # Errors
 /// [`EthercatError::Interface`] when the transport does not open, [`EthercatError::Bus`]
@@ -29,7 +29,9 @@ pub fn scan<C: Clock>(
                 .status()
                 .await
                 .map_or_else(|e| format!("unknown ({e})"), |(st, _)| state_name(st));
-            found.push(SubDeviceInfo::of(index, &sd, state));
+            let mut info = SubDeviceInfo::of(index, &sd, state);
+            info.read_watchdog(&sd).await;
+            found.push(info);
         }
         Ok(found)
     })

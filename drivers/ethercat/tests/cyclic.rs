@@ -261,3 +261,46 @@ fn the_sync_keys_parse_and_are_checked() {
         assert!(names(bad).unwrap_err().contains("dc_start_delay"), "{bad}");
     }
 }
+
+#[test]
+fn the_fail_safe_keys_default_and_are_checked() {
+    let config: EthercatBaseConfig = toml::from_str("interface = \"ecm0\"").unwrap();
+    assert_eq!(config.command_timeout, 0.1);
+    assert_eq!(config.sm_watchdog, 0.1);
+    config.validate().unwrap();
+    for text in [
+        "command_timeout = 0.0",
+        "command_timeout = 1.5",
+        "sm_watchdog = 0.0",
+        "sm_watchdog = 7.0",
+        // Two 1 ms cycles or less: every late frame would trip it.
+        "sm_watchdog = 0.002",
+    ] {
+        let config: EthercatBaseConfig = toml::from_str(text).unwrap();
+        let err = config.validate().unwrap_err().to_string();
+        let key = text.split(' ').next().unwrap();
+        assert!(err.contains(key), "{text}: {err}");
+    }
+    let config: EthercatBaseConfig = toml::from_str("sm_watchdog = 6.5535").unwrap();
+    config.validate().unwrap();
+}
+
+#[test]
+fn a_stalled_controller_is_counted_once_per_stale_command() {
+    let mut rig = Rig::new().enabled();
+    rig.core.set_twist(Twist2::new(0.1, 0.0, 0.0)).unwrap();
+    rig.run(50);
+    assert!(!rig.core.command_stale());
+    // Exchanges with no set_twist between them: the controller stalled.
+    let mut cycles = 0;
+    while !rig.core.command_stale() {
+        assert!(cycles < 200);
+        rig.now = rig.now.saturating_add(PERIOD);
+        let inputs = [None; 3];
+        rig.core.exchange(rig.now, Some(9), &inputs);
+        cycles += 1;
+    }
+    assert!((100..=102).contains(&cycles), "{cycles}");
+    assert_eq!(rig.core.stats().stale_commands, 1);
+    assert_eq!(rig.core.core().state().commanded, Twist2::ZERO);
+}

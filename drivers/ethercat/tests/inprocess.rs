@@ -21,7 +21,8 @@ use tandem_ethercat_emulator::esc::{REG_DC_START_TIME, REG_DC_SYNC0_CYCLE};
 use tandem_ethercat_emulator::{CsvDriveConfig, EmulatedChain, InProcessLink};
 use tandem_hal::contract::{self, BaseOptions};
 use tandem_hal::{
-    BaseLimits, BaseState, Error as _, ErrorKind, ErrorType, ManualClock, OmniBase, Twist2,
+    BaseLimits, BaseState, Clock as _, Error as _, ErrorKind, ErrorType, ManualClock, OmniBase,
+    Twist2,
 };
 
 mod common;
@@ -194,6 +195,74 @@ fn a_stalled_controller_lets_the_twist_go_stale_and_the_wheels_ramp_to_rest() {
 }
 
 #[test]
+fn the_bring_up_sets_each_drives_sm_watchdog_and_a_silent_master_trips_it() {
+    // A drive whose SII leaves the watchdog trigger to the master.
+    let chain = drives(|d| d.sm_watchdog_trigger = false);
+    let mut config = config();
+    config.sm_watchdog = 0.05;
+    let rig = connect(chain, &config).unwrap();
+    for (i, d) in rig.base.drives().iter().enumerate() {
+        assert_eq!(d.sm_watchdog_ns, Some(50_000_000), "drive {i}");
+        assert_eq!(d.sm_watchdog_trigger, Some(true), "drive {i}");
+    }
+    {
+        let chain = rig.chain.lock();
+        for i in 0..3 {
+            let esc = chain.drive(i).unwrap().esc();
+            assert_eq!(esc.u16_at(0x0400), 2498);
+            assert_eq!(esc.u16_at(0x0420), 500);
+            assert_ne!(
+                esc.sm(2).control & 0x40,
+                0,
+                "drive {i}: SM2 triggers the watchdog"
+            );
+            assert_eq!(esc.pd_watchdog_ns(), Some(50_000_000));
+        }
+    }
+    let mut rig = rig.enabled();
+    let twist = Twist2::new(0.2, 0.0, 0.0);
+    rig.base.set_twist(twist).unwrap();
+    rig.run(1000);
+    assert_wheels_follow(&rig.chain.lock());
+    // The master stops sending (a dead process, a pulled cable): the drives' time runs on.
+    let mut silent_ms = 0;
+    while rig.chain.lock().drive(0).unwrap().al_state() == 8 {
+        assert!(
+            silent_ms < 1000,
+            "still in OP after {silent_ms} ms of silence"
+        );
+        rig.clock.advance(PERIOD);
+        rig.chain.lock().advance(rig.clock.now());
+        silent_ms += 1;
+    }
+    assert!((50..=51).contains(&silent_ms), "{silent_ms} ms");
+    for _ in 0..500 {
+        rig.clock.advance(PERIOD);
+        rig.chain.lock().advance(rig.clock.now());
+    }
+    {
+        let chain = rig.chain.lock();
+        for i in 0..3 {
+            let d = chain.drive(i).unwrap();
+            assert_eq!(d.esc().al_status(), 0x0014, "drive {i}: SAFE-OP, error bit");
+            assert_eq!(d.esc().al_status_code(), 0x001B, "drive {i}");
+            assert_eq!(d.target_velocity(), 0, "drive {i}");
+            assert_eq!(d.velocity(), 0.0, "drive {i}");
+        }
+    }
+    // The master back: its drives are out of operation; enable acknowledges and recovers.
+    rig.run(5);
+    assert!(!rig.base.state().unwrap().drive.enabled);
+    rig.base.enable().unwrap();
+    rig.run(20);
+    assert!(rig.base.state().unwrap().drive.enabled);
+    assert_eq!(rig.chain.lock().drive(1).unwrap().al_state(), 8);
+    rig.base.set_twist(twist).unwrap();
+    rig.run(1000);
+    assert_twist_reached(&rig.base.state().unwrap(), twist);
+}
+
+#[test]
 fn a_subdevice_removed_mid_run_gives_a_working_counter_fault_and_a_quick_stop_within_one_cycle() {
     let mut rig = Rig::new().enabled();
     rig.base.set_twist(Twist2::new(0.2, 0.0, 0.0)).unwrap();
@@ -225,7 +294,14 @@ fn a_subdevice_removed_mid_run_gives_a_working_counter_fault_and_a_quick_stop_wi
         let _ = rig.step();
     }
     assert!(rig.chain.lock().drive(0).unwrap().velocity().abs() < 1.0);
-    // Plugged back in, enable brings the base back.
+    // Cut off from the master for 0.5 s, the last drive's SM watchdog took it to SAFE-OP.
+    {
+        let chain = rig.chain.lock();
+        let cut = chain.drive(2).unwrap();
+        assert_eq!(cut.esc().al_status(), 0x0014);
+        assert_eq!(cut.esc().al_status_code(), 0x001B);
+    }
+    // Plugged back in, enable acknowledges that and brings the base back.
     rig.chain.lock().reconnect();
     rig.run(2);
     rig.base.enable().unwrap();
