@@ -3,6 +3,7 @@
 // The emulator runs on the wall clock here; the libraries never read it.
 #![allow(clippy::disallowed_methods)]
 
+use std::cell::RefCell;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -12,10 +13,15 @@ use tandem_cli::sdo_value::{ObjectAddress, SdoCommand, hex, show_read};
 use tandem_ethercat::{
     EthercatBaseConfig, SubDeviceInfo, Transport, scan, sdo_download, sdo_upload,
 };
-use tandem_ethercat_emulator::{CsvDriveConfig, EmulatedChain, RawEthernet, serve_raw};
+use tandem_ethercat_emulator::{CsvDriveConfig, EmulatedChain, RawEthernet, serve_raw_idle};
 use tandem_hal::{Clock, MonotonicClock};
 
+use crate::args::run_seconds;
 use crate::drone::interrupt_flag;
+use crate::out::{errln, outln};
+
+/// The longest `--timeout-ms`: a minute, ms.
+const MAX_TIMEOUT_MS: u64 = 60_000;
 
 /// How long the emulator blocks in one receive, so that it sees Ctrl-C promptly.
 const RECEIVE_TIMEOUT: Duration = Duration::from_millis(50);
@@ -23,15 +29,17 @@ const RECEIVE_TIMEOUT: Duration = Duration::from_millis(50);
 /// `tandem ecat` subcommands.
 #[derive(Debug, clap::Subcommand)]
 pub enum EcatCommand {
-    /// Discover the line: each SubDevice's position, address, identity, name and state (the
-    /// scan leaves them in PRE-OP). Needs root or CAP_NET_RAW.
+    /// Discover the line: each SubDevice's position, address, identity, name, state (the
+    /// scan leaves them in PRE-OP) and the SM watchdog its registers hold. Needs root or
+    /// CAP_NET_RAW.
     Scan {
         /// The network interface of the EtherCAT line.
         #[arg(long, value_name = "IFACE")]
         iface: String,
-        /// How long each frame may take to come back, ms (ethercrab's default 30; more for a
-        /// slow or emulated line).
-        #[arg(long, default_value_t = 30, value_name = "MS")]
+        /// How long each frame may take to come back, ms, 1..=60000 (ethercrab's default 30;
+        /// more for a slow or emulated line).
+        #[arg(long, default_value_t = 30, value_name = "MS",
+              value_parser = clap::value_parser!(u64).range(1..=MAX_TIMEOUT_MS))]
         timeout_ms: u64,
         /// Static DC drift-compensation frames during discovery.
         #[arg(long, default_value_t = 100, value_name = "N")]
@@ -69,8 +77,8 @@ pub enum EcatCommand {
         #[arg(long)]
         sync0_required: bool,
         /// Stop after this many seconds.
-        #[arg(long = "for", value_name = "SECONDS")]
-        run_for: Option<f64>,
+        #[arg(long = "for", value_name = "SECONDS", value_parser = run_seconds)]
+        run_for: Option<Duration>,
     },
 }
 
@@ -85,8 +93,9 @@ pub struct SdoTarget {
     position: usize,
     /// The object: `INDEX[:SUB]`, decimal or 0x-hexadecimal (`0x1018:2`; SUB defaults to 0).
     object: ObjectAddress,
-    /// How long each frame may take to come back, ms.
-    #[arg(long, default_value_t = 30, value_name = "MS")]
+    /// How long each frame may take to come back, ms, 1..=60000.
+    #[arg(long, default_value_t = 30, value_name = "MS",
+          value_parser = clap::value_parser!(u64).range(1..=MAX_TIMEOUT_MS))]
     timeout_ms: u64,
 }
 
@@ -95,7 +104,7 @@ impl SdoTarget {
         let mut config = EthercatBaseConfig::default();
         config.interface.clone_from(&self.iface);
         config.dc_sync_iterations = 0;
-        config.pdu_timeout = Duration::from_millis(self.timeout_ms.max(1)).as_secs_f64();
+        config.pdu_timeout = Duration::from_millis(self.timeout_ms).as_secs_f64();
         config
     }
 }
@@ -126,7 +135,7 @@ fn sdo(command: SdoCommand<SdoTarget>) -> anyhow::Result<()> {
             let owner = ("position", target.position as u64);
             let shown =
                 show_read(owner, object, value_type, &bytes, json).map_err(anyhow::Error::msg)?;
-            println!("{shown}");
+            outln!("{shown}")?;
             Ok(())
         }
         SdoCommand::Write {
@@ -153,7 +162,7 @@ fn sdo(command: SdoCommand<SdoTarget>) -> anyhow::Result<()> {
                     target.position, target.iface
                 )
             })?;
-            eprintln!("{object} <- {} ({})", value.trim(), hex(&bytes));
+            errln!("{object} <- {} ({})", value.trim(), hex(&bytes));
             Ok(())
         }
     }
@@ -189,7 +198,7 @@ pub fn run(command: EcatCommand) -> anyhow::Result<()> {
             let mut config = EthercatBaseConfig::default();
             config.interface.clone_from(&iface);
             config.dc_sync_iterations = dc_iterations;
-            config.pdu_timeout = Duration::from_millis(timeout_ms.max(1)).as_secs_f64();
+            config.pdu_timeout = Duration::from_millis(timeout_ms).as_secs_f64();
             let clock = MonotonicClock::new();
             let found = scan(Transport::Interface(iface.clone()), &clock, &config)
                 .with_context(|| format!("scanning {iface}"))?;
@@ -220,15 +229,15 @@ pub fn run(command: EcatCommand) -> anyhow::Result<()> {
 
 fn print_subdevices(found: &[SubDeviceInfo], json: bool) -> anyhow::Result<()> {
     if json {
-        println!("{}", serde_json::to_string_pretty(found)?);
+        outln!("{}", serde_json::to_string_pretty(found)?)?;
         return Ok(());
     }
     if found.is_empty() {
-        println!("no SubDevice answered");
+        outln!("no SubDevice answered")?;
     }
     for d in found {
-        println!(
-            "{:2}  address {:#06x}  alias {:#06x}  vendor {:#010x}  product {:#010x}  revision {:#010x}  serial {:#010x}  {:7}  {}{}",
+        outln!(
+            "{:2}  address {:#06x}  alias {:#06x}  vendor {:#010x}  product {:#010x}  revision {:#010x}  serial {:#010x}  {:7}  {}{}  {}",
             d.index,
             d.address,
             d.alias,
@@ -242,13 +251,28 @@ fn print_subdevices(found: &[SubDeviceInfo], json: bool) -> anyhow::Result<()> {
                 (_, true) => "  [DC, SYNC0]",
                 (true, false) => "  [DC reference only]",
                 (false, false) => "",
-            }
-        );
+            },
+            watchdog(d)
+        )?;
     }
     Ok(())
 }
 
-fn emulate(iface: &str, emulated: &EmulatedDrives, run_for: Option<f64>) -> anyhow::Result<()> {
+/// The SM watchdog as a scan line shows it: `SM watchdog 100.0 ms`, with whether the output
+/// sync manager triggers it once the master has configured one.
+fn watchdog(d: &SubDeviceInfo) -> String {
+    let trigger = match d.sm_watchdog_trigger {
+        Some(true) => ", triggered by the outputs",
+        Some(false) => ", not triggered by the outputs",
+        None => "",
+    };
+    match d.sm_watchdog_ns {
+        Some(ns) => format!("SM watchdog {:.1} ms{trigger}", ns as f64 / 1e6),
+        None => format!("SM watchdog off{trigger}"),
+    }
+}
+
+fn emulate(iface: &str, emulated: &EmulatedDrives, limit: Option<Duration>) -> anyhow::Result<()> {
     let &EmulatedDrives {
         count: drives,
         vendor_id,
@@ -259,11 +283,6 @@ fn emulate(iface: &str, emulated: &EmulatedDrives, run_for: Option<f64>) -> anyh
     if drives == 0 || drives > 64 {
         bail!("--drives: {drives} is outside 1 to 64");
     }
-    let limit = match run_for {
-        Some(s) if s.is_finite() && s >= 0.0 => Some(Duration::from_secs_f64(s)),
-        Some(s) => bail!("--for: `{s}` is not a number of seconds"),
-        None => None,
-    };
     let configs = (1..=drives)
         .map(|serial| CsvDriveConfig {
             vendor_id,
@@ -274,10 +293,10 @@ fn emulate(iface: &str, emulated: &EmulatedDrives, run_for: Option<f64>) -> anyh
             ..CsvDriveConfig::default()
         })
         .collect();
-    let mut chain = EmulatedChain::new(configs);
+    let chain = RefCell::new(EmulatedChain::new(configs));
     let mut link = RawEthernet::open(iface, RECEIVE_TIMEOUT)
         .with_context(|| format!("opening {iface} for the emulated drives"))?;
-    eprintln!(
+    errln!(
         "{drives} emulated CiA 402 CSV drives on {iface} (vendor {vendor_id:#x}, product {product_code:#x}, {}); \
          tandem ecat scan --iface <the other end>",
         match (dc, sync0_required) {
@@ -300,8 +319,15 @@ fn emulate(iface: &str, emulated: &EmulatedDrives, run_for: Option<f64>) -> anyh
         })
     };
     let clock = MonotonicClock::new();
-    let stats = serve_raw(&mut link, &stop, |frame| chain.process(frame, clock.now()))?;
+    // Between frames the drives' time runs on too: a master gone silent trips their SM
+    // watchdog within one receive timeout of its expiry.
+    let stats = serve_raw_idle(
+        &mut link,
+        &stop,
+        |frame| chain.borrow_mut().process(frame, clock.now()),
+        || chain.borrow_mut().advance(clock.now()),
+    )?;
     let _ = watchdog.join();
-    eprintln!("{stats:?}; chain {:?}", chain.stats());
+    errln!("{stats:?}; chain {:?}", chain.borrow().stats());
     Ok(())
 }

@@ -154,7 +154,47 @@ fn scan_lists_the_drives_emulated_across_a_veth_pair() {
         assert_eq!(d["dc"], true);
         assert_eq!(d["dc_sync0"], true);
         assert!(!d["name"].as_str().unwrap().is_empty());
+        // The power-on watchdog registers; no output SM yet in PRE-OP.
+        assert_eq!(d["sm_watchdog_ns"], 100_000_000);
+        assert_eq!(d["sm_watchdog_trigger"], serde_json::Value::Null);
     }
+}
+
+#[test]
+fn scan_shows_each_subdevices_sm_watchdog() {
+    let Some(out) = with_emulator("ecat-wd", &["--drives", "2"], |master| {
+        tandem_ok(&["ecat", "scan", "--iface", master, "--timeout-ms", "2000"])
+    }) else {
+        return;
+    };
+    let lines: Vec<&str> = out.lines().collect();
+    assert_eq!(lines.len(), 2, "{out}");
+    for line in lines {
+        assert!(line.contains("SM watchdog 100.0 ms"), "{line}");
+    }
+}
+
+#[test]
+fn scan_of_a_line_with_nothing_on_it_says_so() {
+    let _one_at_a_time = serial();
+    let Some(ns) = veth_or_loud("ecat-empty") else {
+        return;
+    };
+    let out = tandem()
+        .args([
+            "ecat",
+            "scan",
+            "--iface",
+            ns.master_iface(),
+            "--timeout-ms",
+            "200",
+        ])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert_eq!(stdout.trim(), "no SubDevice answered", "{stderr}");
 }
 
 #[test]
@@ -183,6 +223,15 @@ fn the_errors_name_what_is_wrong() {
         .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--drives"));
+    for args in [
+        ["ecat", "emulate", "--iface", "lo", "--for", "0"],
+        ["ecat", "scan", "--iface", "lo", "--timeout-ms", "0"],
+    ] {
+        let out = tandem().args(args).output().unwrap();
+        assert!(!out.status.success());
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains(args[4]), "{args:?}: {stderr}");
+    }
     let out = tandem()
         .args(["ecat", "emulate", "--iface", "lo", "--vendor-id", "0xZZ"])
         .output()

@@ -14,15 +14,17 @@ use crate::transport::{Group, MAX_PDI, MAX_SUBDEVICES, Transport, start_master};
 /// steps 1-8: they end in PRE-OP), with the SM watchdog its registers hold (§3.8). Uses the
 /// timeouts of `config`; its drive list is not checked.
 ///
+/// A line with nothing on it answers no frame at all: that is an empty list, not an error.
+///
 /// # Errors
 /// [`EthercatError::Interface`] when the transport does not open, [`EthercatError::Bus`]
-/// when discovery fails.
+/// when discovery fails otherwise.
 pub fn scan<C: Clock>(
     transport: Transport,
     clock: &C,
     config: &EthercatBaseConfig,
 ) -> Result<Vec<SubDeviceInfo>, EthercatError> {
-    with_discovered(transport, clock, config, async |md, group| {
+    let found = with_discovered(transport, clock, config, async |md, group| {
         let mut found = Vec::with_capacity(group.len());
         for (index, sd) in group.iter(md).enumerate() {
             let state = sd
@@ -34,8 +36,18 @@ pub fn scan<C: Clock>(
             found.push(info);
         }
         Ok(found)
-    })
+    });
+    match found {
+        Err(EthercatError::Bus {
+            step: DISCOVERING,
+            source: ethercrab::error::Error::Timeout(_),
+        }) => Ok(Vec::new()),
+        other => other,
+    }
 }
+
+/// The step name of discovery in [`EthercatError::Bus`].
+const DISCOVERING: &str = "discovering the chain";
 
 /// Discovers the chain on `transport` (to PRE-OP) with the timeouts of `config`, whatever
 /// drives it lists, and runs `work` on the group: what the bring-up tools share.
@@ -57,7 +69,7 @@ fn with_discovered<C: Clock, T>(
         let group = md
             .init_single_group::<MAX_SUBDEVICES, MAX_PDI>(now)
             .await
-            .map_err(bus("discovering the chain"))?;
+            .map_err(bus(DISCOVERING))?;
         work(md, &group).await
     })
 }
