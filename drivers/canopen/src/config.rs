@@ -83,6 +83,10 @@ pub struct CanOpenBaseConfig {
     /// 1..=65535 and more than `sync_period` (default 0.1).
     #[serde(default = "default_rpdo_timeout")]
     pub rpdo_timeout: f64,
+    /// How long a twist stands without a new `set_twist`, s (default 0.1), 0 < t <= 1: past
+    /// it the base ramps to zero at its decelerations and holds until the next one.
+    #[serde(default = "tandem_drivetrain::default_command_timeout")]
+    pub command_timeout: f64,
 }
 
 fn default_master_node() -> u8 {
@@ -127,6 +131,7 @@ impl Default for CanOpenBaseConfig {
             master_heartbeat_period: default_master_heartbeat_period(),
             consumer_heartbeat_time: default_consumer_heartbeat_time(),
             rpdo_timeout: default_rpdo_timeout(),
+            command_timeout: tandem_drivetrain::default_command_timeout(),
         }
     }
 }
@@ -150,6 +155,8 @@ pub(crate) struct Settings {
     pub master_heartbeat: Duration,
     pub consumer_heartbeat_ms: u16,
     pub rpdo_timeout_ms: u16,
+    /// Past it without a new twist the base ramps to rest (`DriveTrainCore`).
+    pub command_timeout: Duration,
 }
 
 /// `value` s as whole milliseconds 1..=65535 (the u16 ms of 0x1016, 0x1017 and 0x1400 sub 5).
@@ -380,6 +387,7 @@ impl CanOpenBaseConfig {
             master_heartbeat: Duration::from_millis(u64::from(master_heartbeat_ms)),
             consumer_heartbeat_ms,
             rpdo_timeout_ms,
+            command_timeout: self.drive_train_spec().command_timeout()?,
         })
     }
 }

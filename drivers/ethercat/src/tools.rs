@@ -11,29 +11,43 @@ use crate::error::{EthercatError, bus};
 use crate::transport::{Group, MAX_PDI, MAX_SUBDEVICES, Transport, start_master};
 
 /// Discovers the chain on `transport` and lists every SubDevice (`docs/protocols/ethercat.md` §3.2
-/// steps 1-8: they end in PRE-OP). Uses the timeouts of `config`; its drive list is not
-/// checked.
+/// steps 1-8: they end in PRE-OP), with the SM watchdog its registers hold (§3.8). Uses the
+/// timeouts of `config`; its drive list is not checked.
+///
+/// A line with nothing on it answers no frame at all: that is an empty list, not an error.
 ///
 /// # Errors
 /// [`EthercatError::Interface`] when the transport does not open, [`EthercatError::Bus`]
-/// when discovery fails.
+/// when discovery fails otherwise.
 pub fn scan<C: Clock>(
     transport: Transport,
     clock: &C,
     config: &EthercatBaseConfig,
 ) -> Result<Vec<SubDeviceInfo>, EthercatError> {
-    with_discovered(transport, clock, config, async |md, group| {
+    let found = with_discovered(transport, clock, config, async |md, group| {
         let mut found = Vec::with_capacity(group.len());
         for (index, sd) in group.iter(md).enumerate() {
             let state = sd
                 .status()
                 .await
                 .map_or_else(|e| format!("unknown ({e})"), |(st, _)| state_name(st));
-            found.push(SubDeviceInfo::of(index, &sd, state));
+            let mut info = SubDeviceInfo::of(index, &sd, state);
+            info.read_watchdog(&sd).await;
+            found.push(info);
         }
         Ok(found)
-    })
+    });
+    match found {
+        Err(EthercatError::Bus {
+            step: DISCOVERING,
+            source: ethercrab::error::Error::Timeout(_),
+        }) => Ok(Vec::new()),
+        other => other,
+    }
 }
+
+/// The step name of discovery in [`EthercatError::Bus`].
+const DISCOVERING: &str = "discovering the chain";
 
 /// Discovers the chain on `transport` (to PRE-OP) with the timeouts of `config`, whatever
 /// drives it lists, and runs `work` on the group: what the bring-up tools share.
@@ -55,7 +69,7 @@ fn with_discovered<C: Clock, T>(
         let group = md
             .init_single_group::<MAX_SUBDEVICES, MAX_PDI>(now)
             .await
-            .map_err(bus("discovering the chain"))?;
+            .map_err(bus(DISCOVERING))?;
         work(md, &group).await
     })
 }

@@ -21,7 +21,8 @@ use tandem_ethercat_emulator::esc::{REG_DC_START_TIME, REG_DC_SYNC0_CYCLE};
 use tandem_ethercat_emulator::{CsvDriveConfig, EmulatedChain, InProcessLink};
 use tandem_hal::contract::{self, BaseOptions};
 use tandem_hal::{
-    BaseLimits, BaseState, Error as _, ErrorKind, ErrorType, ManualClock, OmniBase, Twist2,
+    BaseLimits, BaseState, Clock as _, Error as _, ErrorKind, ErrorType, ManualClock, OmniBase,
+    Twist2,
 };
 
 mod common;
@@ -38,6 +39,9 @@ struct Rig {
     clock: ManualClock,
     chain: Arc<Mutex<EmulatedChain>>,
     base: EthercatBase<ManualClock>,
+    /// Whether a controller streams the commanded twist before every cycle, as the
+    /// controller thread does; `false` is a controller that stalled.
+    streaming: bool,
 }
 
 fn connect(chain: EmulatedChain, config: &EthercatBaseConfig) -> Result<Rig, EthercatError> {
@@ -51,7 +55,12 @@ fn connect(chain: EmulatedChain, config: &EthercatBaseConfig) -> Result<Rig, Eth
         })
     };
     let base = EthercatBase::connect(transport, clock.clone(), config)?;
-    Ok(Rig { clock, chain, base })
+    Ok(Rig {
+        clock,
+        chain,
+        base,
+        streaming: true,
+    })
 }
 
 impl Rig {
@@ -61,6 +70,12 @@ impl Rig {
 
     fn step(&mut self) -> Result<(), EthercatError> {
         self.clock.advance(PERIOD);
+        if self.streaming
+            && let Ok(state) = self.base.state()
+        {
+            // Refusals are the test's to see on its own `set_twist`.
+            let _ = self.base.set_twist(state.commanded);
+        }
         self.base.cycle()
     }
 
@@ -136,6 +151,118 @@ fn ten_thousand_csv_cycles_with_the_wheels_following_the_commands() {
 }
 
 #[test]
+fn a_stalled_controller_lets_the_twist_go_stale_and_the_wheels_ramp_to_rest() {
+    let mut rig = Rig::new().enabled();
+    let twist = Twist2::new(0.2, 0.0, 0.3);
+    rig.base.set_twist(twist).unwrap();
+    rig.run(1000);
+    assert_twist_reached(&rig.base.state().unwrap(), twist);
+    rig.streaming = false;
+    let mut cycles = 0;
+    while !rig.base.command_stale() {
+        assert!(
+            cycles < 200,
+            "still fresh after {cycles} cycles without a command"
+        );
+        rig.step().unwrap();
+        cycles += 1;
+    }
+    // The default 0.1 s at 1 ms cycles.
+    assert!((100..=102).contains(&cycles), "{cycles}");
+    // The ramp at 1 m/s^2 and 2 rad/s^2 takes 0.2 s; the drives are at rest soon after.
+    rig.run(400);
+    let state = rig.base.state().unwrap();
+    assert_eq!(state.commanded, Twist2::ZERO);
+    assert_twist_reached(&state, Twist2::ZERO);
+    assert!(state.drive.enabled, "{:?}", state.drive);
+    assert!(rig.base.command_stale());
+    assert_eq!(rig.base.stats().stale_commands, 1);
+    {
+        let chain = rig.chain.lock();
+        for i in 0..3 {
+            let d = chain.drive(i).unwrap();
+            assert_eq!(d.target_velocity(), 0, "drive {i}");
+            assert!(d.velocity().abs() < 1.0, "drive {i}: {}", d.velocity());
+            assert_eq!(d.state(), DriveState::OperationEnabled, "drive {i}");
+        }
+    }
+    // A fresh command resumes.
+    rig.base.set_twist(twist).unwrap();
+    rig.streaming = true;
+    rig.run(1000);
+    assert!(!rig.base.command_stale());
+    assert_twist_reached(&rig.base.state().unwrap(), twist);
+}
+
+#[test]
+fn the_bring_up_sets_each_drives_sm_watchdog_and_a_silent_master_trips_it() {
+    // A drive whose SII leaves the watchdog trigger to the master.
+    let chain = drives(|d| d.sm_watchdog_trigger = false);
+    let mut config = config();
+    config.sm_watchdog = 0.05;
+    let rig = connect(chain, &config).unwrap();
+    for (i, d) in rig.base.drives().iter().enumerate() {
+        assert_eq!(d.sm_watchdog_ns, Some(50_000_000), "drive {i}");
+        assert_eq!(d.sm_watchdog_trigger, Some(true), "drive {i}");
+    }
+    {
+        let chain = rig.chain.lock();
+        for i in 0..3 {
+            let esc = chain.drive(i).unwrap().esc();
+            assert_eq!(esc.u16_at(0x0400), 2498);
+            assert_eq!(esc.u16_at(0x0420), 500);
+            assert_ne!(
+                esc.sm(2).control & 0x40,
+                0,
+                "drive {i}: SM2 triggers the watchdog"
+            );
+            assert_eq!(esc.pd_watchdog_ns(), Some(50_000_000));
+        }
+    }
+    let mut rig = rig.enabled();
+    let twist = Twist2::new(0.2, 0.0, 0.0);
+    rig.base.set_twist(twist).unwrap();
+    rig.run(1000);
+    assert_wheels_follow(&rig.chain.lock());
+    // The master stops sending (a dead process, a pulled cable): the drives' time runs on.
+    let mut silent_ms = 0;
+    while rig.chain.lock().drive(0).unwrap().al_state() == 8 {
+        assert!(
+            silent_ms < 1000,
+            "still in OP after {silent_ms} ms of silence"
+        );
+        rig.clock.advance(PERIOD);
+        rig.chain.lock().advance(rig.clock.now());
+        silent_ms += 1;
+    }
+    assert!((50..=51).contains(&silent_ms), "{silent_ms} ms");
+    for _ in 0..500 {
+        rig.clock.advance(PERIOD);
+        rig.chain.lock().advance(rig.clock.now());
+    }
+    {
+        let chain = rig.chain.lock();
+        for i in 0..3 {
+            let d = chain.drive(i).unwrap();
+            assert_eq!(d.esc().al_status(), 0x0014, "drive {i}: SAFE-OP, error bit");
+            assert_eq!(d.esc().al_status_code(), 0x001B, "drive {i}");
+            assert_eq!(d.target_velocity(), 0, "drive {i}");
+            assert_eq!(d.velocity(), 0.0, "drive {i}");
+        }
+    }
+    // The master back: its drives are out of operation; enable acknowledges and recovers.
+    rig.run(5);
+    assert!(!rig.base.state().unwrap().drive.enabled);
+    rig.base.enable().unwrap();
+    rig.run(20);
+    assert!(rig.base.state().unwrap().drive.enabled);
+    assert_eq!(rig.chain.lock().drive(1).unwrap().al_state(), 8);
+    rig.base.set_twist(twist).unwrap();
+    rig.run(1000);
+    assert_twist_reached(&rig.base.state().unwrap(), twist);
+}
+
+#[test]
 fn a_subdevice_removed_mid_run_gives_a_working_counter_fault_and_a_quick_stop_within_one_cycle() {
     let mut rig = Rig::new().enabled();
     rig.base.set_twist(Twist2::new(0.2, 0.0, 0.0)).unwrap();
@@ -167,7 +294,14 @@ fn a_subdevice_removed_mid_run_gives_a_working_counter_fault_and_a_quick_stop_wi
         let _ = rig.step();
     }
     assert!(rig.chain.lock().drive(0).unwrap().velocity().abs() < 1.0);
-    // Plugged back in, enable brings the base back.
+    // Cut off from the master for 0.5 s, the last drive's SM watchdog took it to SAFE-OP.
+    {
+        let chain = rig.chain.lock();
+        let cut = chain.drive(2).unwrap();
+        assert_eq!(cut.esc().al_status(), 0x0014);
+        assert_eq!(cut.esc().al_status_code(), 0x001B);
+    }
+    // Plugged back in, enable acknowledges that and brings the base back.
     rig.chain.lock().reconnect();
     rig.run(2);
     rig.base.enable().unwrap();

@@ -279,7 +279,7 @@ impl Session {
         Ok(Session {
             sync: SyncProducer::new(s.sync_period),
             heartbeat: HeartbeatProducer::new(s.master_node, s.master_heartbeat),
-            core: DriveTrainCore::new(train, s.sync_period),
+            core: DriveTrainCore::new(train, s.sync_period).with_command_timeout(s.command_timeout),
             s,
             drives,
             last_poll: None,
