@@ -67,6 +67,14 @@ trait Bus: Sized {
     }
 }
 
+/// Sends the commanded twist again, as a controller streams it every cycle: a twist left alone
+/// for `command_timeout` goes stale and the base ramps to rest.
+fn renew_twist(base: &mut impl OmniBase) {
+    if let Ok(state) = base.state() {
+        let _ = base.set_twist(state.commanded);
+    }
+}
+
 /// The `OmniBase` calls the suite makes, without the bus's error type.
 trait OmniBaseDyn {
     fn state_dyn(&mut self) -> BaseState;
@@ -122,6 +130,7 @@ impl Bus for Ethercat {
     }
 
     fn step(&mut self) {
+        renew_twist(&mut self.base);
         self.clock.advance(STEP);
         self.base.cycle().unwrap();
     }
@@ -186,6 +195,7 @@ impl Bus for CanOpen {
     }
 
     fn step(&mut self) {
+        renew_twist(&mut self.base);
         self.clock.advance(STEP);
         self.base.pump().unwrap();
         let now = self.clock.now();

@@ -58,8 +58,12 @@ impl Rig {
         }
     }
 
-    /// One millisecond: the base polls, then every drive steps.
+    /// One millisecond: the twist is renewed (a controller streams it; a twist left alone goes
+    /// stale after `command_timeout`), the base polls, then every drive steps.
     fn step(&mut self) {
+        if let Ok(state) = self.base.state() {
+            let _ = self.base.set_twist(state.commanded);
+        }
         self.clock.advance(STEP);
         self.base.pump().unwrap();
         let now = self.clock.now();

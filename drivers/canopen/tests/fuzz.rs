@@ -163,7 +163,8 @@ proptest! {
             if i == 300 {
                 base.enable().unwrap();
             }
-            if i == 600 {
+            // Streamed, as a controller does: a twist left alone goes stale.
+            if i >= 600 {
                 base.set_twist(Twist2::new(0.2, 0.0, 0.0)).unwrap();
             }
             enabled |= base.state().unwrap().drive.enabled;

@@ -60,7 +60,12 @@ impl Rig {
         }
     }
 
+    /// One millisecond: the twist renewed (a controller streams it; one left alone goes stale
+    /// after `command_timeout`), the base polls, then every drive steps.
     fn step(&mut self) {
+        if let Ok(state) = self.base.state() {
+            let _ = self.base.set_twist(state.commanded);
+        }
         self.clock.advance(STEP);
         self.base.pump().unwrap();
         let now = self.clock.now();
@@ -347,6 +352,8 @@ fn the_spawned_base_polls_itself() {
     let twist = Twist2::new(0.2, 0.0, 0.1);
     handle.set_twist(twist).unwrap();
     until("at speed", &mut || {
+        // Streamed, as a controller does: a twist left alone goes stale.
+        let _ = handle.set_twist(twist);
         handle.state().is_ok_and(|s| {
             (s.twist.vx - twist.vx).abs() < 1e-3 && (s.twist.wz - twist.wz).abs() < 1e-3
         })

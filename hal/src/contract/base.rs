@@ -145,7 +145,10 @@ where
     ok(check, "set_twist(probe)", base.set_twist(probe))?;
     let mut last_stamp = start.stamp;
     let mut over_limit = None;
+    // The twist is streamed, as a controller does: a base may let a twist that is not renewed
+    // go stale and ramp to rest.
     let waited = advance_until(harness, options.step, options.settle_timeout, || {
+        ok(check, "set_twist(probe)", base.set_twist(probe))?;
         let s = ok(check, "state()", base.state())?;
         if s.twist.linear_speed() > limits.max_linear_speed * (1.0 + options.tolerance)
             || s.twist.wz.abs() > limits.max_angular_speed * (1.0 + options.tolerance)
@@ -173,6 +176,7 @@ where
     })?;
     // Drive a little longer so odometry shows the motion.
     for _ in 0..100 {
+        ok(check, "set_twist(probe)", base.set_twist(probe))?;
         harness.advance(options.step);
     }
     let moving = ok(check, "state()", base.state())?;

@@ -90,11 +90,12 @@ fn the_example_rig_runs_the_real_drivers_against_its_emulators() {
         rig.report()
     );
     base.set_twist(Twist2::new(0.2, 0.0, 0.0)).unwrap();
+    // Streamed, as a controller does: a twist left alone goes stale.
     assert!(
-        rig.wait_until(PATIENCE, || rig
-            .world_view()
-            .base_pose
-            .is_some_and(|p| p.x > 0.02)),
+        rig.wait_until(PATIENCE, || base
+            .set_twist(Twist2::new(0.2, 0.0, 0.0))
+            .is_ok()
+            && rig.world_view().base_pose.is_some_and(|p| p.x > 0.02)),
         "{}",
         rig.report()
     );
@@ -246,11 +247,12 @@ fn the_canopen_base_is_reached_over_udp_and_moves_its_emulated_wheels() {
         rig.report()
     );
     base.set_twist(Twist2::new(0.0, 0.0, 0.5)).unwrap();
+    // Streamed, as a controller does: a twist left alone goes stale.
     assert!(
-        rig.wait_until(PATIENCE, || rig
-            .world_view()
-            .base_pose
-            .is_some_and(|p| p.theta > 0.05)),
+        rig.wait_until(PATIENCE, || base
+            .set_twist(Twist2::new(0.0, 0.0, 0.5))
+            .is_ok()
+            && rig.world_view().base_pose.is_some_and(|p| p.theta > 0.05)),
         "{}",
         rig.report()
     );
@@ -360,11 +362,12 @@ fn the_ethercat_drives_are_served_on_a_raw_interface() {
         rig.report()
     );
     base.set_twist(Twist2::new(0.0, 0.2, 0.0)).unwrap();
+    // Streamed, as a controller does: a twist left alone goes stale.
     assert!(
-        rig.wait_until(PATIENCE, || rig
-            .world_view()
-            .base_pose
-            .is_some_and(|p| p.y > 0.02)),
+        rig.wait_until(PATIENCE, || base
+            .set_twist(Twist2::new(0.0, 0.2, 0.0))
+            .is_ok()
+            && rig.world_view().base_pose.is_some_and(|p| p.y > 0.02)),
         "{}",
         rig.report()
     );

@@ -31,12 +31,10 @@ fn sim_haptic_passes_the_contract() {
     assert_eq!(haptic.force(), nalgebra::Vector3::zeros());
 }
 
-/// The contract commands one twist and waits seconds for the base to reach it, so the command
-/// watchdog (tested in `behaviour.rs`) must not stop the base meanwhile.
+/// The default base, with its command watchdog (tested in `behaviour.rs`): the contract streams
+/// its twists.
 fn contract_config() -> SimBaseConfig {
-    let mut config = SimBaseConfig::default();
-    config.command_timeout = 10.0;
-    config
+    SimBaseConfig::default()
 }
 
 #[test]
