@@ -4,8 +4,6 @@
 //! and rate flag goes through these parsers (as a clap `value_parser`) and a value outside its
 //! range is refused before the command starts, naming the range.
 
-#![allow(dead_code)]
-
 use std::time::Duration;
 
 /// The longest run any command accepts: one week, s.

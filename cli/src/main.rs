@@ -14,6 +14,7 @@ mod base;
 mod canopen;
 mod drone;
 mod ecat;
+mod faults;
 mod fri;
 mod haptic;
 mod out;

@@ -4,8 +4,6 @@
 //! disk. Every line the commands print goes through [`outln!`] and [`out!`] instead, which return
 //! an [`OutputError`]; `main` reports it and exits with [`EXIT_OUTPUT_ERROR`].
 
-#![allow(dead_code)]
-
 use std::fmt;
 use std::io::{self, Write};
 

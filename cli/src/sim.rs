@@ -70,9 +70,6 @@ pub struct SimArgs {
     faults: Option<u64>,
 }
 
-#[path = "faults.rs"]
-mod faults;
-
 /// Runs `tandem sim`.
 pub fn run(args: &SimArgs) -> anyhow::Result<()> {
     let mut config = match &args.config {
@@ -81,7 +78,7 @@ pub fn run(args: &SimArgs) -> anyhow::Result<()> {
     };
     if let Some(count) = args.faults {
         let seed = args.seed.unwrap_or(config.rig.seed);
-        return faults::run(config.study_rig(), count, seed, args.json);
+        return crate::faults::run(config.study_rig(), count, seed, args.json);
     }
     if let Some(duration) = args.duration {
         config.study.duration = duration.as_secs_f64();
