@@ -22,9 +22,11 @@ use crate::types::Twist2;
 #[serde(deny_unknown_fields)]
 pub struct Wheel {
     /// Contact position `(x, y)` in the base frame, m.
+    #[serde(deserialize_with = "crate::config::exact_array")]
     pub position: [f64; 2],
     /// Drive direction `(x, y)` in the base frame: the direction the contact point moves when
     /// the wheel turns positively (normalised by [`WheelLayout::new`]).
+    #[serde(deserialize_with = "crate::config::exact_array")]
     pub drive_direction: [f64; 2],
     /// Wheel radius, m.
     pub radius: f64,

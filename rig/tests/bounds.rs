@@ -226,6 +226,29 @@ fn arrays_of_the_wrong_length_are_refused_naming_both_lengths() {
 }
 
 #[test]
+fn an_explicit_wheel_with_an_extra_coordinate_is_refused() {
+    let wheel = |position: &str| {
+        format!("{{ position = {position}, drive_direction = [0.0, 1.0], radius = 0.1 }}")
+    };
+    let text = format!(
+        "[base.sim]\nwheels = [{}, {}, {}]\n",
+        wheel("[0.3, 0.0, 0.5]"),
+        wheel("[-0.15, 0.26]"),
+        wheel("[-0.15, -0.26]")
+    );
+    let e = RigConfig::parse(&text, Path::new("rig.toml")).expect_err(&text);
+    let message = e.to_string();
+    assert!(
+        message.contains("base.sim.wheels") && message.contains("position"),
+        "{message}"
+    );
+    assert!(
+        message.contains("invalid length 3, expected an array of length 2"),
+        "{message}"
+    );
+}
+
+#[test]
 fn a_remote_port_of_zero_is_refused_and_a_local_one_allowed() {
     for key in ["at_port", "navdata_port", "video_port", "control_port"] {
         refused_at(

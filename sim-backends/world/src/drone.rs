@@ -76,6 +76,10 @@ pub struct SimDroneConfig {
     pub position_drift: f64,
     /// Random-walk drift of the estimated yaw while airborne, rad/sqrt(s) (default 0).
     pub yaw_drift: f64,
+    /// How long a velocity command stands without a new `set_velocity` or `hover`, s
+    /// (default 0.3, the AR.Drone driver's own hover timeout): past it the drone hovers, as a
+    /// drone whose link or controller went quiet must.
+    pub command_timeout: f64,
 }
 
 impl Default for SimDroneConfig {
@@ -103,6 +107,7 @@ impl Default for SimDroneConfig {
             yaw_noise: 0.0,
             position_drift: 0.0,
             yaw_drift: 0.0,
+            command_timeout: 0.3,
         }
     }
 }
@@ -240,7 +245,8 @@ impl SimDroneConfig {
         non_negative("position_noise", self.position_noise)?;
         non_negative("yaw_noise", self.yaw_noise)?;
         non_negative("position_drift", self.position_drift)?;
-        non_negative("yaw_drift", self.yaw_drift)
+        non_negative("yaw_drift", self.yaw_drift)?;
+        in_range("command_timeout", self.command_timeout, 1e-3, 60.0)
     }
 
     /// The command limits the simulated drone enforces.
@@ -308,6 +314,8 @@ struct DroneModel {
     /// True yaw rate, rad/s.
     yaw_rate: f64,
     command: DroneVelocity,
+    /// When `command` was last renewed.
+    commanded_at: MonoTime,
     battery: f64,
     clear_requested: bool,
     /// Dead-reckoned position in `odom`, m.
@@ -353,7 +361,14 @@ impl DroneModel {
         let tau = cfg.velocity_time_constant;
         match self.flight {
             FlightState::Hovering | FlightState::Flying => {
-                let cmd = self.command;
+                // A command nobody renews is not obeyed for ever: hover.
+                let cmd = if seconds_between(self.commanded_at, self.last)
+                    <= self.config.command_timeout
+                {
+                    self.command
+                } else {
+                    DroneVelocity::ZERO
+                };
                 self.velocity.x = first_order(self.velocity.x, cmd.vx, dt, tau);
                 self.velocity.y = first_order(self.velocity.y, cmd.vy, dt, tau);
                 self.velocity.z =
@@ -546,6 +561,7 @@ impl SimWorld {
             velocity: Vector3::zeros(),
             yaw_rate: 0.0,
             command: DroneVelocity::ZERO,
+            commanded_at: now,
             battery: config.battery_initial,
             clear_requested: false,
             estimate: Vector3::zeros(),
@@ -636,6 +652,7 @@ impl FlyingCamera for SimDrone {
         let mut m = self.model.lock();
         m.check_link()?;
         m.command = DroneVelocity::ZERO;
+        m.commanded_at = m.last;
         Ok(())
     }
 
@@ -665,6 +682,7 @@ impl FlyingCamera for SimDrone {
             .map_err(SimError::command(DEVICE))?;
         if m.flight.is_airborne() {
             m.command = velocity;
+            m.commanded_at = m.last;
         }
         Ok(())
     }

@@ -550,3 +550,45 @@ fn command_timeouts_are_validated_and_default_when_absent() {
         .unwrap_err();
     assert_eq!(err.key, "command_timeout");
 }
+
+#[test]
+fn drone_without_fresh_commands_hovers() {
+    let mut world = SimWorld::new(0);
+    let config = SimDroneConfig::default();
+    let mut drone = world.add_drone(&config).unwrap();
+    drone.takeoff().unwrap();
+    world.run_for(Duration::from_secs(5), MS);
+    assert!(drone.state().unwrap().flight.is_airborne());
+    let v = DroneVelocity {
+        vx: 0.5,
+        vy: 0.0,
+        vz: 0.0,
+        yaw_rate: 0.2,
+    };
+    for _ in 0..2000 {
+        drone.set_velocity(v).unwrap();
+        world.step(MS);
+    }
+    let flying = drone.state().unwrap();
+    assert!(flying.velocity.x > 0.45, "{:?}", flying.velocity);
+    // Unrenewed: obeyed for `command_timeout`, then the drone brakes to a hover.
+    world.run_for(Duration::from_secs_f64(config.command_timeout) - MS, MS);
+    assert!(drone.state().unwrap().velocity.x > 0.4);
+    world.run_for(Duration::from_secs(3), MS);
+    let hovering = drone.state().unwrap();
+    assert!(hovering.velocity.norm() < 1e-2, "{:?}", hovering.velocity);
+    assert!(hovering.yaw_rate.abs() < 1e-2, "{}", hovering.yaw_rate);
+    assert!(hovering.flight.is_airborne());
+    // A fresh command is obeyed again.
+    for _ in 0..2000 {
+        drone.set_velocity(v).unwrap();
+        world.step(MS);
+    }
+    assert!(drone.state().unwrap().velocity.x > 0.45);
+
+    let parsed: SimDroneConfig = toml::from_str("max_horizontal_speed = 2.0").unwrap();
+    assert_eq!(parsed.command_timeout, 0.3);
+    let mut bad = SimDroneConfig::default();
+    bad.command_timeout = 0.0;
+    assert_eq!(world.add_drone(&bad).unwrap_err().key, "command_timeout");
+}
