@@ -389,12 +389,13 @@ fn a_lost_link_while_hovering_is_an_error_that_still_lands_the_drone() {
     let mut flying = emulator.spawn(&["takeoff", "--for", "3600"]);
     let mut stderr = BufReader::new(flying.stderr.take().unwrap());
     read_until(&mut stderr, "hovering");
-    // Another host's wake-up takes the navdata stream (the drone answers the newest one): the
-    // flying command's link goes stale. It sends no AT command, so it cannot land the drone.
-    let thief = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
-    let navdata = format!("127.0.0.1:{}", emulator.ports[1]);
-    thief.send_to(&1i32.to_le_bytes(), &navdata).unwrap();
-    let log = read_until(&mut stderr, "landed");
+    // The drone goes silent (its process stopped): the flying command's link goes stale, for
+    // as long as it takes, whatever the machine's load. The drone answers again once the safe
+    // stop has begun, and takes the landing sent meanwhile.
+    signal(&emulator.child, nix::sys::signal::Signal::SIGSTOP);
+    let mut log = read_until(&mut stderr, "landing");
+    signal(&emulator.child, nix::sys::signal::Signal::SIGCONT);
+    log.push_str(&read_until(&mut stderr, "landed"));
     let mut rest = String::new();
     std::io::Read::read_to_string(&mut stderr, &mut rest).unwrap();
     let status = flying.wait().unwrap();
