@@ -69,10 +69,7 @@ impl TrackingConfig {
     /// The first [`InvalidConfig`], naming its key relative to this section (for example
     /// `yaw_gain` or `drone_origin.rpy`).
     pub fn validate(&self) -> Result<(), InvalidConfig> {
-        use tandem_hal::config::{
-            bounds as b, non_negative_at_most as nn, positive_at_most as pos,
-        };
-        const DRONE: &str = "a camera drone";
+        use tandem_hal::config::{bounds as b, non_negative_at_most as nn};
         nn(
             "position_gain",
             self.position_gain,
@@ -87,27 +84,11 @@ impl TrackingConfig {
             "1/s",
             "the drone's tracking",
         )?;
-        pos(
-            "max_horizontal_speed",
-            self.max_horizontal_speed,
-            b::DRONE_SPEED,
-            "m/s",
-            DRONE,
-        )?;
-        pos(
-            "max_vertical_speed",
-            self.max_vertical_speed,
-            b::DRONE_SPEED,
-            "m/s",
-            DRONE,
-        )?;
-        pos(
-            "max_yaw_rate",
-            self.max_yaw_rate,
-            b::DRONE_YAW_RATE,
-            "rad/s",
-            DRONE,
-        )?;
+        tandem_hal::config::camera_limits(&CameraLimits {
+            max_horizontal_speed: self.max_horizontal_speed,
+            max_vertical_speed: self.max_vertical_speed,
+            max_yaw_rate: self.max_yaw_rate,
+        })?;
         self.drone_origin
             .validate()
             .map_err(|e| e.within("drone_origin"))

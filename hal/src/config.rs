@@ -211,6 +211,86 @@ pub fn positive_at_most(
     at_most(key, value, max, unit, what)
 }
 
+/// The speed and acceleration limits of an omni base, and its quick-stop deceleration (m/s^2),
+/// each finite, > 0 and within the [`bounds`] of a mobile base; the keys are the rig file's
+/// (`max_linear_speed`, `max_angular_speed`, `max_linear_acceleration`,
+/// `max_angular_acceleration`, `quick_stop_deceleration`), shared by every base section.
+///
+/// # Errors
+/// The first [`InvalidConfig`], naming its key.
+pub fn base_limits(
+    limits: &crate::BaseLimits,
+    quick_stop_deceleration: f64,
+) -> Result<(), InvalidConfig> {
+    const BASE: &str = "an omni base";
+    positive_at_most(
+        "max_linear_speed",
+        limits.max_linear_speed,
+        bounds::BASE_SPEED,
+        "m/s",
+        BASE,
+    )?;
+    positive_at_most(
+        "max_angular_speed",
+        limits.max_angular_speed,
+        bounds::BASE_ANGULAR_SPEED,
+        "rad/s",
+        BASE,
+    )?;
+    positive_at_most(
+        "max_linear_acceleration",
+        limits.max_linear_acceleration,
+        bounds::BASE_ACCELERATION,
+        "m/s^2",
+        BASE,
+    )?;
+    positive_at_most(
+        "max_angular_acceleration",
+        limits.max_angular_acceleration,
+        bounds::BASE_ANGULAR_ACCELERATION,
+        "rad/s^2",
+        BASE,
+    )?;
+    positive_at_most(
+        "quick_stop_deceleration",
+        quick_stop_deceleration,
+        bounds::BASE_ACCELERATION,
+        "m/s^2",
+        BASE,
+    )
+}
+
+/// A camera drone's velocity limits, each finite, > 0 and within the [`bounds`] of a drone;
+/// the keys (`max_horizontal_speed`, `max_vertical_speed`, `max_yaw_rate`) are the rig file's,
+/// shared by the tracking and the simulated drone.
+///
+/// # Errors
+/// The first [`InvalidConfig`], naming its key.
+pub fn camera_limits(limits: &crate::CameraLimits) -> Result<(), InvalidConfig> {
+    const DRONE: &str = "a camera drone";
+    positive_at_most(
+        "max_horizontal_speed",
+        limits.max_horizontal_speed,
+        bounds::DRONE_SPEED,
+        "m/s",
+        DRONE,
+    )?;
+    positive_at_most(
+        "max_vertical_speed",
+        limits.max_vertical_speed,
+        bounds::DRONE_SPEED,
+        "m/s",
+        DRONE,
+    )?;
+    positive_at_most(
+        "max_yaw_rate",
+        limits.max_yaw_rate,
+        bounds::DRONE_YAW_RATE,
+        "rad/s",
+        DRONE,
+    )
+}
+
 /// `value` must be finite, >= 0 and at most `max` ([`non_negative`], then [`at_most`]).
 pub fn non_negative_at_most(
     key: &str,

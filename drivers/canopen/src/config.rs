@@ -195,77 +195,9 @@ impl CanOpenBaseConfig {
         if let Some(peer) = self.udp_peer {
             tandem_hal::config::port_nonzero("udp_peer", peer.port())?;
         }
-        use tandem_hal::config::{
-            bounds as b, non_negative_at_most as nn, positive_at_most as pos,
-        };
-        const BASE: &str = "an omni base";
-        if self.wheels.is_empty() {
-            pos(
-                "wheel_distance",
-                self.wheel_distance,
-                b::WHEEL_DISTANCE,
-                "m",
-                BASE,
-            )?;
-            pos(
-                "wheel_radius",
-                self.wheel_radius,
-                b::WHEEL_RADIUS,
-                "m",
-                BASE,
-            )?;
-        } else {
-            tandem_hal::config::wheels("wheels", &self.wheels)?;
-        }
-        pos(
-            "encoder_counts_per_rev",
-            self.encoder_counts_per_rev,
-            b::ENCODER_COUNTS,
-            "counts/rev",
-            "an encoder",
-        )?;
-        pos(
-            "gear_ratio",
-            self.gear_ratio,
-            b::GEAR_RATIO,
-            "",
-            "a gearbox",
-        )?;
-        pos(
-            "max_linear_speed",
-            self.max_linear_speed,
-            b::BASE_SPEED,
-            "m/s",
-            BASE,
-        )?;
-        pos(
-            "max_angular_speed",
-            self.max_angular_speed,
-            b::BASE_ANGULAR_SPEED,
-            "rad/s",
-            BASE,
-        )?;
-        pos(
-            "max_linear_acceleration",
-            self.max_linear_acceleration,
-            b::BASE_ACCELERATION,
-            "m/s^2",
-            BASE,
-        )?;
-        pos(
-            "max_angular_acceleration",
-            self.max_angular_acceleration,
-            b::BASE_ANGULAR_ACCELERATION,
-            "rad/s^2",
-            BASE,
-        )?;
-        pos(
-            "quick_stop_deceleration",
-            self.quick_stop_deceleration,
-            b::BASE_ACCELERATION,
-            "m/s^2",
-            BASE,
-        )?;
+        use tandem_hal::config::{bounds as b, non_negative_at_most as nn};
+        // The drive train (layout, encoder, gear, limits) first, as a rig file lists it.
+        self.drive_train_spec().check_bounds()?;
         for (key, value) in [
             ("sync_period", self.sync_period),
             ("heartbeat_timeout", self.heartbeat_timeout),

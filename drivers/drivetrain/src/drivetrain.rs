@@ -142,6 +142,50 @@ impl DriveTrainSpec<'_> {
             .map_err(|e| InvalidConfig::new("command_timeout", format!("not a duration: {e}")))
     }
 
+    /// Every number of the drive train against the physics of a mobile base
+    /// ([`tandem_hal::config::bounds`]): the wheel geometry (or each explicit wheel), the
+    /// encoder, the gear, the limits.
+    ///
+    /// # Errors
+    /// The first [`InvalidConfig`], naming its key.
+    pub fn check_bounds(&self) -> Result<(), InvalidConfig> {
+        use tandem_hal::config::{bounds as b, positive_at_most as pos};
+        const BASE: &str = "an omni base";
+        if self.wheels.is_empty() {
+            pos(
+                "wheel_distance",
+                self.wheel_distance,
+                b::WHEEL_DISTANCE,
+                "m",
+                BASE,
+            )?;
+            pos(
+                "wheel_radius",
+                self.wheel_radius,
+                b::WHEEL_RADIUS,
+                "m",
+                BASE,
+            )?;
+        } else {
+            tandem_hal::config::wheels("wheels", self.wheels)?;
+        }
+        pos(
+            "encoder_counts_per_rev",
+            self.encoder_counts_per_rev,
+            b::ENCODER_COUNTS,
+            "counts/rev",
+            "an encoder",
+        )?;
+        pos(
+            "gear_ratio",
+            self.gear_ratio,
+            b::GEAR_RATIO,
+            "",
+            "a gearbox",
+        )?;
+        tandem_hal::config::base_limits(&self.limits, self.quick_stop_deceleration)
+    }
+
     /// Checks every key and builds the drive train.
     ///
     /// # Errors
@@ -156,6 +200,7 @@ impl DriveTrainSpec<'_> {
                 ),
             ));
         }
+        self.check_bounds()?;
         let layout = self.layout()?;
         if !self.invert.is_empty() && self.invert.len() != self.drives {
             return Err(InvalidConfig::new(
@@ -176,15 +221,8 @@ impl DriveTrainSpec<'_> {
                 }
             })
             .collect();
-        positive("encoder_counts_per_rev", self.encoder_counts_per_rev)?;
-        positive("gear_ratio", self.gear_ratio)?;
         let scaling = Scaling::from_gear(self.encoder_counts_per_rev, self.gear_ratio);
         let l = self.limits;
-        positive("max_linear_speed", l.max_linear_speed)?;
-        positive("max_angular_speed", l.max_angular_speed)?;
-        positive("max_linear_acceleration", l.max_linear_acceleration)?;
-        positive("max_angular_acceleration", l.max_angular_acceleration)?;
-        positive("quick_stop_deceleration", self.quick_stop_deceleration)?;
         self.command_timeout()?;
         let quick_stop_counts = layout
             .wheels()

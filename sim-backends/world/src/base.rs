@@ -95,41 +95,7 @@ impl SimBaseConfig {
             bounds as b, each_within, non_negative_at_most as nn, positive_at_most as pos,
         };
         const BASE: &str = "an omni base";
-        pos(
-            "max_linear_speed",
-            self.max_linear_speed,
-            b::BASE_SPEED,
-            "m/s",
-            BASE,
-        )?;
-        pos(
-            "max_angular_speed",
-            self.max_angular_speed,
-            b::BASE_ANGULAR_SPEED,
-            "rad/s",
-            BASE,
-        )?;
-        pos(
-            "max_linear_acceleration",
-            self.max_linear_acceleration,
-            b::BASE_ACCELERATION,
-            "m/s^2",
-            BASE,
-        )?;
-        pos(
-            "max_angular_acceleration",
-            self.max_angular_acceleration,
-            b::BASE_ANGULAR_ACCELERATION,
-            "rad/s^2",
-            BASE,
-        )?;
-        pos(
-            "quick_stop_deceleration",
-            self.quick_stop_deceleration,
-            b::BASE_ACCELERATION,
-            "m/s^2",
-            BASE,
-        )?;
+        tandem_hal::config::base_limits(&self.limits(), self.quick_stop_deceleration)?;
         pos(
             "quick_stop_angular_deceleration",
             self.quick_stop_angular_deceleration,

@@ -123,27 +123,7 @@ impl SimDroneConfig {
         };
         const DRONE: &str = "a camera drone";
         const MODEL: &str = "a simulated drone's response";
-        pos(
-            "max_horizontal_speed",
-            self.max_horizontal_speed,
-            b::DRONE_SPEED,
-            "m/s",
-            DRONE,
-        )?;
-        pos(
-            "max_vertical_speed",
-            self.max_vertical_speed,
-            b::DRONE_SPEED,
-            "m/s",
-            DRONE,
-        )?;
-        pos(
-            "max_yaw_rate",
-            self.max_yaw_rate,
-            b::DRONE_YAW_RATE,
-            "rad/s",
-            DRONE,
-        )?;
+        tandem_hal::config::camera_limits(&self.limits())?;
         pos(
             "velocity_time_constant",
             self.velocity_time_constant,
