@@ -6,34 +6,32 @@
     clippy::indexing_slicing
 )]
 
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
+mod common;
+
+use std::process::Stdio;
 use std::time::Duration;
 
-use nix::sys::signal::{Signal, kill};
-use nix::unistd::Pid;
+use common::{Running, tandem};
+use nix::sys::signal::Signal;
 use tandem_haptics::haply::messages::Vec3;
 use tandem_haptics_emulator::haply::{HaplyEmulatorConfig, HaplyServiceEmulator};
 
 /// A guard against a hung test, never a synchronisation.
 const IDLE: Duration = Duration::from_secs(20);
 
-fn tandem() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_tandem"))
-}
-
 /// Starts `tandem haptic emulate KIND` and returns it with the line it printed once ready.
-fn emulator(kind: &str) -> (Child, String) {
-    let mut child = tandem()
-        .args(["haptic", "emulate", kind, "--for", "60"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stderr.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
+/// The emulator is killed when the returned guard drops.
+fn emulator(kind: &str) -> (Running, String) {
+    let mut child = Running::spawn(
+        tandem()
+            .args(["haptic", "emulate", kind, "--for", "60"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped()),
+    );
+    let line = child
+        .stderr()
+        .next_line()
+        .expect("the emulator's first line");
     (child, line)
 }
 
@@ -64,7 +62,7 @@ fn word_after<'a>(line: &'a str, marker: &str) -> &'a str {
 
 #[test]
 fn check_reads_the_emulated_falcon_over_its_pseudo_terminal() {
-    let (mut emu, line) = emulator("falcon");
+    let (emu, line) = emulator("falcon");
     let port = word_after(&line, "/dev/");
     let firmware = line[line.find("--firmware ").unwrap() + 11..]
         .trim_end_matches([')', '\n'])
@@ -75,8 +73,7 @@ fn check_reads_the_emulated_falcon_over_its_pseudo_terminal() {
         "--firmware",
         &firmware,
     ]);
-    let _ = emu.kill();
-    let _ = emu.wait();
+    drop(emu);
     assert!(!samples.is_empty());
     let p = &samples.last().unwrap()["position"];
     assert_eq!(p.as_array().unwrap().len(), 3);
@@ -84,11 +81,10 @@ fn check_reads_the_emulated_falcon_over_its_pseudo_terminal() {
 
 #[test]
 fn a_gentle_test_force_lifts_the_emulated_inverse3() {
-    let (mut emu, line) = emulator("haply");
+    let (emu, line) = emulator("haply");
     let url = word_after(&line, "ws://");
     let samples = check(&["--device", &format!("haply:{url}"), "--test-force", "0.5"]);
-    let _ = emu.kill();
-    let _ = emu.wait();
+    drop(emu);
     let first = samples.first().unwrap()["position"][2].as_f64().unwrap();
     let last = samples.last().unwrap()["position"][2].as_f64().unwrap();
     assert!(last > first, "+Z of mo: {first} -> {last}");
@@ -96,11 +92,10 @@ fn a_gentle_test_force_lifts_the_emulated_inverse3() {
 
 #[test]
 fn check_reads_the_omni_through_a_rosbridge_emulator() {
-    let (mut emu, line) = emulator("rosbridge");
+    let (emu, line) = emulator("rosbridge");
     let url = word_after(&line, "ws://");
     let samples = check(&["--device", &format!("rosbridge:{url}")]);
-    let _ = emu.kill();
-    let _ = emu.wait();
+    drop(emu);
     assert!(!samples.is_empty());
 }
 
@@ -147,16 +142,16 @@ fn the_errors_name_what_is_wrong() {
 
 /// Starts `check --test-force 0.5` against an in-process Inverse Service emulator and waits
 /// until the emulator is being commanded the force (so the signal handlers are installed).
-fn test_force_on(stdout: Stdio) -> (HaplyServiceEmulator, Child) {
+fn test_force_on(stdout: Stdio) -> (HaplyServiceEmulator, Running) {
     let emu = HaplyServiceEmulator::bind(HaplyEmulatorConfig::default()).unwrap();
-    let child = tandem()
-        .args(["haptic", "check", "--for", "60", "--rate", "50", "--json"])
-        .args(["--device", &format!("haply:{}", emu.url())])
-        .args(["--test-force", "0.5"])
-        .stdout(stdout)
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    let child = Running::spawn(
+        tandem()
+            .args(["haptic", "check", "--for", "60", "--rate", "50", "--json"])
+            .args(["--device", &format!("haply:{}", emu.url())])
+            .args(["--test-force", "0.5"])
+            .stdout(stdout)
+            .stderr(Stdio::null()),
+    );
     // mo +Z is the service's +Z.
     assert!(emu.wait_for_cursor("049D", IDLE, |c| c.commanded == Vec3::new(0.0, 0.0, 0.5)));
     (emu, child)
@@ -165,9 +160,8 @@ fn test_force_on(stdout: Stdio) -> (HaplyServiceEmulator, Child) {
 #[test]
 fn sigterm_mid_test_force_leaves_the_device_at_zero_force() {
     let (emu, mut child) = test_force_on(Stdio::null());
-    kill(Pid::from_raw(child.id() as i32), Signal::SIGTERM).unwrap();
-    let status = child.wait().unwrap();
-    assert!(status.success(), "{status:?}");
+    child.signal(Signal::SIGTERM);
+    assert_eq!(child.wait(), Some(0));
     assert!(emu.wait_until(IDLE, |s| !s.connected));
     assert_eq!(
         emu.cursor("049D").unwrap().commanded,
@@ -180,14 +174,14 @@ fn sigterm_mid_test_force_leaves_the_device_at_zero_force() {
 #[test]
 fn a_closed_output_mid_test_force_leaves_the_device_at_zero_force() {
     let (emu, mut child) = test_force_on(Stdio::piped());
-    let mut out = BufReader::new(child.stdout.take().unwrap());
+    // Read the first line on this thread, then close the pipe: `... | head -1`.
+    let mut out = std::io::BufReader::new(child.child.stdout.take().unwrap());
     let mut line = String::new();
-    out.read_line(&mut line).unwrap();
+    std::io::BufRead::read_line(&mut out, &mut line).unwrap();
     assert!(line.contains("position"), "{line}");
-    // The reader goes away (`tandem haptic check ... | head -1`): the next line fails.
+    // The reader goes away: the next line fails.
     drop(out);
-    let status = child.wait().unwrap();
-    assert_eq!(status.code(), Some(74), "{status:?}");
+    assert_eq!(child.wait(), Some(74));
     assert!(emu.wait_until(IDLE, |s| !s.connected));
     assert_eq!(
         emu.cursor("049D").unwrap().commanded,

@@ -7,9 +7,19 @@
     clippy::indexing_slicing
 )]
 
-use std::io::{BufRead, BufReader};
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
+
+use common::{Lines, Running};
+
+/// The JSON status objects of `tandem run --json-status` on `lines`, each waited for with the
+/// tests' patience.
+fn statuses(mut lines: Lines) -> impl Iterator<Item = serde_json::Value> {
+    std::iter::from_fn(move || lines.next_line())
+        .map(|l| serde_json::from_str::<serde_json::Value>(&l).unwrap())
+}
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -84,26 +94,21 @@ fn lockstep_refuses_a_rig_with_real_devices() {
 
 #[test]
 fn sigint_mid_run_stops_every_device_safely_and_exits_zero() {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_tandem"))
-        .args(["run", "--json-status", "--duration", "60"])
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let mut child = Running::spawn(
+        common::tandem()
+            .args(["run", "--json-status", "--duration", "60"])
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null()),
+    );
+    let mut lines = statuses(child.stdout());
     // The first status object means the loop runs.
-    let first: serde_json::Value = serde_json::from_str(&lines.next().unwrap().unwrap()).unwrap();
+    let first = lines.next().expect("a first status");
     assert_eq!(first["mode"], "disengaged", "{first}");
     assert!(first["links"]["haptic"]["age_ms"].is_number(), "{first}");
-    let pid = nix::unistd::Pid::from_raw(i32::try_from(child.id()).unwrap());
-    nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGINT).unwrap();
-    let last: serde_json::Value = lines
-        .map(|l| serde_json::from_str::<serde_json::Value>(&l.unwrap()).unwrap())
-        .find(|v| v["final"] == true)
-        .expect("a final report");
-    let status = child.wait().unwrap();
-    assert_eq!(status.code(), Some(0), "{last}");
+    child.signal(nix::sys::signal::Signal::SIGINT);
+    let last = lines.find(|v| v["final"] == true).expect("a final report");
+    assert_eq!(child.wait(), Some(0), "{last}");
     let steps = last["stop"].as_array().unwrap();
     let names: Vec<&str> = steps.iter().map(|s| s["step"].as_str().unwrap()).collect();
     assert_eq!(names, ["disengage", "base", "arm", "drone"], "{last}");
@@ -135,29 +140,24 @@ fn rig_file(name: &str, backends: &str) -> PathBuf {
 fn spawn_run(
     config: &Path,
     extra: &[&str],
-) -> (
-    std::process::Child,
-    impl Iterator<Item = serde_json::Value> + use<>,
-) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_tandem"))
-        .args([
-            "run",
-            "--json-status",
-            "--connect-timeout",
-            "30",
-            "--config",
-        ])
-        .arg(config)
-        .args(extra)
-        .args(["--fri-cycle-ms", "10"])
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .unwrap();
-    let lines = BufReader::new(child.stdout.take().unwrap())
-        .lines()
-        .map(|l| serde_json::from_str::<serde_json::Value>(&l.unwrap()).unwrap());
+) -> (Running, impl Iterator<Item = serde_json::Value> + use<>) {
+    let mut child = Running::spawn(
+        common::tandem()
+            .args([
+                "run",
+                "--json-status",
+                "--connect-timeout",
+                "30",
+                "--config",
+            ])
+            .arg(config)
+            .args(extra)
+            .args(["--fri-cycle-ms", "10"])
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit()),
+    );
+    let lines = statuses(child.stdout());
     (child, lines)
 }
 
@@ -169,7 +169,7 @@ fn a_mixed_rig_runs_the_real_fri_and_ardrone_drivers_on_their_emulators() {
     );
     let (mut child, lines) = spawn_run(&config, &["--emulate", "--duration", "5"]);
     let last = lines.last().expect("a final report");
-    assert_eq!(child.wait().unwrap().code(), Some(0), "{last}");
+    assert_eq!(child.wait(), Some(0), "{last}");
     assert_eq!(last["final"], true, "{last}");
     assert!(last["fault"].is_null(), "{last}");
     assert!(last["engagements"].as_u64().unwrap() >= 1, "{last}");
@@ -218,10 +218,9 @@ fn sigint_on_the_emulated_rig_quick_stops_the_drives_returns_the_krc_to_monitor_
             "{link}: {flying}"
         );
     }
-    let pid = nix::unistd::Pid::from_raw(i32::try_from(child.id()).unwrap());
-    nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGINT).unwrap();
+    child.signal(nix::sys::signal::Signal::SIGINT);
     let last = lines.last().expect("a final report");
-    assert_eq!(child.wait().unwrap().code(), Some(0), "{last}");
+    assert_eq!(child.wait(), Some(0), "{last}");
     assert!(last["fault"].is_null(), "{last}");
     let steps = last["stop"].as_array().unwrap();
     assert!(steps.iter().all(|s| s["ok"] == true), "{last}");
@@ -256,11 +255,7 @@ fn a_killed_emulator_faults_the_supervisor_and_the_rest_stops_safely() {
     );
     let statuses: Vec<serde_json::Value> = lines.collect();
     let last = statuses.last().expect("a final report");
-    assert_eq!(
-        child.wait().unwrap().code(),
-        Some(3),
-        "a fault exits 3: {last}"
-    );
+    assert_eq!(child.wait(), Some(3), "a fault exits 3: {last}");
     let fault = &last["fault"];
     let cause = fault["cause"].as_str().unwrap();
     assert!(cause.contains("arm"), "{fault}");
@@ -290,16 +285,14 @@ fn the_keys_on_a_terminal_latch_the_estop_reset_it_and_stop_safely() {
     // A pseudo-terminal as standard input: `tandem run` reads keys only from a terminal.
     let pty = nix::pty::openpty(None, None).unwrap();
     let mut keys = std::fs::File::from(pty.master);
-    let mut child = Command::new(env!("CARGO_BIN_EXE_tandem"))
-        .args(["run", "--json-status", "--duration", "60"])
-        .stdin(Stdio::from(pty.slave))
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut statuses = BufReader::new(child.stdout.take().unwrap())
-        .lines()
-        .map(|l| serde_json::from_str::<serde_json::Value>(&l.unwrap()).unwrap());
+    let mut child = Running::spawn(
+        common::tandem()
+            .args(["run", "--json-status", "--duration", "60"])
+            .stdin(Stdio::from(pty.slave))
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null()),
+    );
+    let mut statuses = statuses(child.stdout());
     let mut wait_for = |mode: &str| {
         statuses
             .by_ref()
@@ -319,7 +312,7 @@ fn the_keys_on_a_terminal_latch_the_estop_reset_it_and_stop_safely() {
     let last = statuses
         .find(|s| s["final"] == true)
         .expect("a final report");
-    assert_eq!(child.wait().unwrap().code(), Some(0), "{last}");
+    assert_eq!(child.wait(), Some(0), "{last}");
     assert_eq!(last["estops"], 1, "{last}");
     assert!(
         last["stop"]
