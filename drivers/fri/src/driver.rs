@@ -4,19 +4,22 @@ use core::net::SocketAddr;
 use core::time::Duration;
 use std::io::ErrorKind as IoErrorKind;
 use std::net::UdpSocket;
+use std::os::fd::AsFd as _;
 use std::sync::Arc;
 
 use parking_lot::Mutex;
 use tandem_hal::{ArmLink, ArmState, Clock, ErrorType, JointArm, JointLimits, MonotonicClock};
-use tandem_io::{StopSignal, Worker};
+use tandem_io::{DeadlineWait, StopSignal, Worker};
 
 use crate::codec::{CMD_SIZE, KrlData, MSR_SIZE};
 use crate::config::FriRemoteConfig;
 use crate::error::FriError;
 use crate::session::{RemoteStats, Session};
 
-/// How long the I/O thread blocks in one receive, so that it sees a stop promptly.
-const RECEIVE_TIMEOUT: Duration = Duration::from_millis(20);
+/// How long the I/O thread waits for a measurement at most, so that it sees a stop promptly
+/// (a `ppoll` on the socket and a timer, `tandem_io::DeadlineWait`: a socket read timeout is
+/// rounded up to the kernel's tick).
+const RECEIVE_WAIT: Duration = Duration::from_millis(20);
 
 /// The most datagrams one [`FriRemote::pump`] reads, so that a flood on the port cannot keep
 /// it from returning to its caller (as the emulators bound theirs).
@@ -153,11 +156,12 @@ fn answer_one(
 }
 
 impl<C: Clock + 'static> FriRemote<C> {
-    /// Moves the remote to its own I/O thread: a blocking receive that answers each
-    /// measurement at once (`docs/protocols/fri.md` §2.2), the session shared with the handle.
+    /// Moves the remote to its own I/O thread: a wait on the socket that answers each
+    /// measurement the moment it lands (`docs/protocols/fri.md` §2.2), the session shared
+    /// with the handle.
     ///
     /// # Errors
-    /// [`FriError::Io`] when the socket cannot be made blocking or the thread not started.
+    /// [`FriError::Io`] when the wait's timer cannot be created or the thread not started.
     pub fn spawn(self) -> Result<FriRemoteHandle<C>, FriError> {
         let FriRemote {
             session,
@@ -165,10 +169,7 @@ impl<C: Clock + 'static> FriRemote<C> {
             socket,
             ..
         } = self;
-        socket
-            .set_nonblocking(false)
-            .and_then(|()| socket.set_read_timeout(Some(RECEIVE_TIMEOUT)))
-            .map_err(FriError::io("make the FRI socket blocking"))?;
+        let mut wait = DeadlineWait::new().map_err(FriError::io("create the FRI wait's timer"))?;
         let local = socket
             .local_addr()
             .map_err(FriError::io("read the FRI socket's address"))?;
@@ -177,7 +178,7 @@ impl<C: Clock + 'static> FriRemote<C> {
             clock,
         });
         let worker = Worker::spawn("fri-remote", shared, move |shared, stop| {
-            io_loop(shared, stop, &socket);
+            io_loop(shared, stop, &socket, &mut wait);
         })
         .map_err(FriError::io("start the FRI I/O thread"))?;
         Ok(FriRemoteHandle { worker, local })
@@ -189,22 +190,41 @@ struct Shared<C> {
     clock: C,
 }
 
-fn io_loop<C: Clock>(shared: &Shared<C>, stop: &StopSignal, socket: &UdpSocket) {
+/// The I/O thread: the KRC clocks it, so there is no deadline of its own, only the longest
+/// wait before looking at `stop`; every datagram waiting is answered before waiting again.
+fn io_loop<C: Clock>(
+    shared: &Shared<C>,
+    stop: &StopSignal,
+    socket: &UdpSocket,
+    wait: &mut DeadlineWait,
+) {
     let mut buffer = [0u8; MSR_SIZE + 1];
     let mut answer = [0u8; CMD_SIZE];
     while !stop.is_stopped() {
-        // Timeouts and ICMP errors: look at `stop` and wait again.
-        if let Ok((len, from)) = socket.recv_from(&mut buffer) {
-            let now = shared.clock.now();
-            let mut session = shared.session.lock();
-            answer_one(
-                &mut session,
-                socket,
-                buffer.get(..len).unwrap_or(&[]),
-                from,
-                now,
-                &mut answer,
-            );
+        // A wait that fails (it cannot, short of a closed descriptor) ends the thread rather
+        // than spin: the KRC then misses answers and falls back, as when the handle drops.
+        if wait.for_at_most(&[socket.as_fd()], RECEIVE_WAIT).is_err() {
+            break;
+        }
+        for _ in 0..MAX_DATAGRAMS_PER_PUMP {
+            match socket.recv_from(&mut buffer) {
+                Ok((len, from)) => {
+                    let now = shared.clock.now();
+                    let mut session = shared.session.lock();
+                    answer_one(
+                        &mut session,
+                        socket,
+                        buffer.get(..len).unwrap_or(&[]),
+                        from,
+                        now,
+                        &mut answer,
+                    );
+                }
+                Err(e) if e.kind() == IoErrorKind::Interrupted => {}
+                // WouldBlock: all answered; ICMP errors are not the KRC's.
+                Err(e) if e.kind() == IoErrorKind::WouldBlock => break,
+                Err(_) => {}
+            }
         }
     }
 }
