@@ -17,7 +17,7 @@ use tandem_fri::handshake::{
 };
 use tandem_fri::{FriError, FriRemote, FriRemoteConfig, FriRemoteHandle};
 use tandem_hal::{Clock, JointArm, LinkMode, LinkQuality, MonotonicClock};
-use tandem_krc_emulator::{KrcEmulator, KrcEmulatorConfig};
+use tandem_krc_emulator::{KrcEmulator, KrcEmulatorConfig, KrcEventKind};
 
 use crate::args::{run_seconds, seconds_in};
 use crate::drone::interrupt_flag;
@@ -148,15 +148,22 @@ fn parse_call(line: &str, cycle: Duration) -> Result<KrlCall, String> {
 
 fn emulator_status(krc: &KrcEmulator) -> String {
     let s = krc.statistics();
+    let d = krc.stats().drops;
     format!(
-        "state {} quality {} answer rate {:.3} latency {:.2} ms jitter {:.2} ms miss rate {:.3} misses {}",
+        "state {} quality {} answer rate {:.3} latency {:.2} ms jitter {:.2} ms miss rate {:.3} misses {}; dropped: wrong size {} wrong id {} wrong packet size {} late {} foreign {} while off {}",
         krc.state().as_str(),
         krc.quality().as_str(),
         s.answer_rate,
         f64::from(s.latency) * 1e3,
         f64::from(s.jitter) * 1e3,
         s.miss_rate,
-        s.miss_counter
+        s.miss_counter,
+        d.wrong_size,
+        d.wrong_id,
+        d.wrong_packet_size,
+        d.late,
+        d.foreign,
+        d.while_off
     )
 }
 
@@ -251,19 +258,21 @@ fn emulate(args: &EmulateArgs) -> anyhow::Result<()> {
         }
         let events = krc.events();
         for event in events.iter().skip(last_events.min(events.len())) {
+            // The first drop of each cause goes to stderr too, as a KRC's message window
+            // shows it (`docs/protocols/fri.md` §2.7).
+            if matches!(event.kind, KrcEventKind::Dropped { .. }) {
+                errln!("{event}");
+            }
             outln!("{event}")?;
         }
         last_events = events.len();
         // Wake up for the remote's answers as they arrive, not only for the next send: the
         // KRC stamps an answer when it reads it.
-        let wait = krc
-            .next_deadline()
-            .saturating_duration_since(clock.now())
-            .min(Duration::from_millis(5));
-        if !wait.is_zero() {
-            krc.wait_for_datagram(wait)
-                .context("waiting for the remote")?;
-        }
+        // On an absolute deadline, so that a late wake does not stretch the FRI cycle; at
+        // most 5 ms ahead, to read standard input.
+        let deadline = krc.next_deadline().min(now + Duration::from_millis(5));
+        krc.wait_for_datagram(&clock, deadline)
+            .context("waiting for the remote")?;
     }
     errln!("{}", emulator_status(&krc));
     Ok(())

@@ -434,3 +434,75 @@ fn hold_without_a_krc_ends_saying_there_was_nothing_to_stop() {
         "{stderr}"
     );
 }
+
+#[test]
+fn the_emulator_counts_refused_datagrams_by_cause_and_says_each_once() {
+    let remote = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let stranger = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let mut child = tandem()
+        .args([
+            "fri",
+            "emulate",
+            "--port",
+            "0",
+            "--open",
+            "--remote",
+            &remote.local_addr().unwrap().to_string(),
+        ])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .map(Running)
+        .unwrap();
+    let (port, mut stderr) = port_in_first_line(child.0.stderr.take().unwrap(), "127.0.0.1:");
+    let krc: std::net::SocketAddr = format!("127.0.0.1:{port}").parse().unwrap();
+    let mut wrong_id = [0u8; CMD_SIZE];
+    wrong_id[4..6].copy_from_slice(&(CMD_SIZE as u16).to_le_bytes());
+    wrong_id[6..8].copy_from_slice(&0x2006u16.to_le_bytes());
+    remote.send_to(&[0u8; 10], krc).unwrap();
+    remote.send_to(&[0u8; 10], krc).unwrap();
+    remote.send_to(&wrong_id, krc).unwrap();
+    // Sent last: once its line is out, the others have been read.
+    stranger.send_to(&[0u8; CMD_SIZE], krc).unwrap();
+    let mut said = String::new();
+    loop {
+        let mut line = String::new();
+        assert!(stderr.read_line(&mut line).unwrap() > 0, "{said}");
+        said.push_str(&line);
+        if line.contains("unknown sender") {
+            break;
+        }
+    }
+    let mut stdin = child.0.stdin.take().unwrap();
+    writeln!(stdin, "status\nquit").unwrap();
+    drop(stdin);
+    let mut out = String::new();
+    child
+        .0
+        .stdout
+        .take()
+        .unwrap()
+        .read_to_string(&mut out)
+        .unwrap();
+    assert!(child.0.wait().unwrap().success());
+    assert_eq!(
+        said.matches("FRI: wrong datagram size").count(),
+        1,
+        "{said}"
+    );
+    assert!(
+        said.contains("FRI: wrong datagram size (10 bytes, expected 376), dropped"),
+        "{said}"
+    );
+    assert!(
+        said.contains("FRI: wrong datagram id (0x2006, expected 0x1005)"),
+        "{said}"
+    );
+    assert!(
+        out.contains(
+            "dropped: wrong size 2 wrong id 1 wrong packet size 0 late 0 foreign 1 while off 0"
+        ),
+        "{out}"
+    );
+}

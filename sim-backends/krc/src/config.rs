@@ -20,8 +20,12 @@ pub const MIN_CYCLE: f64 = 0.001;
 /// Longest FRI cycle, s.
 pub const MAX_CYCLE: f64 = 0.1;
 
-/// Largest statistics window, measurements.
-pub const MAX_WINDOW: u32 = 10_000;
+/// Shortest statistics window, s.
+pub const MIN_WINDOW: f64 = 0.01;
+
+/// Longest statistics window, s (the emulator holds one slot per measurement of it at the
+/// shortest cycle, allocated at `bind`).
+pub const MAX_WINDOW: f64 = 10.0;
 
 /// Cycles: the largest mean latency of the quality levels; a million cycles (17 minutes at
 /// 1 kHz) describes a link that is gone.
@@ -103,13 +107,16 @@ impl KrcEmulatorConfig {
 
 /// How the emulator rates the link (`intf.quality`, `docs/protocols/fri.md` §2.5).
 ///
-/// **This project's model, not KUKA's rule** (the real thresholds are not public). Over the
-/// last `window` measurements (`docs/protocols/fri.md` §1.5: "average rating over the last 100 packets") a
-/// measurement is *missed* when no command reflecting it arrived before the next measurement
-/// was due; the miss rate is missed / window, the latency the mean of (arrival of the answer -
-/// sending of the measurement) over the answered ones. While fewer than `window` measurements
-/// have been rated since `friOpen`, the ones not yet rated count as missed, so the quality
-/// climbs UNACCEPTABLE, BAD, OK, PERFECT as good answers fill the window, as a KCP shows.
+/// **This project's model, not KUKA's rule** (the real thresholds are not public). The
+/// statistics cover the measurements whose answer deadline fell in the last `window` seconds
+/// (KUKA's KRC averages over its last 100 datagrams, `docs/protocols/fri.md` §1.5; a span of
+/// time keeps the thresholds meaning the same at every cycle). A measurement is *missed* when
+/// no command reflecting it can have arrived before the next measurement was due; the miss
+/// rate is missed / rated, the latency the mean of (arrival of the answer - sending of the
+/// measurement) over the answered ones, an answer on time counted up to its deadline at most.
+/// Until `window` has passed since `friOpen`, the measurements the span still lacks count as
+/// missed, so the quality climbs UNACCEPTABLE, BAD, OK, PERFECT as good answers fill it, as a
+/// KCP shows.
 ///
 /// | level | condition |
 /// | --- | --- |
@@ -119,27 +126,29 @@ impl KrcEmulatorConfig {
 /// | UNACCEPTABLE | otherwise |
 ///
 /// An answer sent at once to a measurement and read at the next cycle has a latency of one
-/// cycle: on time, PERFECT.
+/// cycle: on time, PERFECT. Measurements the KRC itself skipped (its loop woke late) are not
+/// rated: the remote cannot have missed them.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 #[non_exhaustive]
 pub struct QualityModel {
-    /// Measurements the statistics average over, in [1, 10000] (default 100).
-    pub window: u32,
+    /// The span the statistics cover, s, in [0.01, 10] (default 1.0; at least one cycle is
+    /// used whatever it says).
+    pub window: f64,
     /// Largest mean latency of PERFECT, in cycles (default 1.0).
     pub perfect_max_latency: f64,
     /// Largest mean latency of OK, in cycles (default 2.0).
     pub ok_max_latency: f64,
-    /// Largest miss rate of OK, in [0, 1] (default 0.02).
+    /// Largest fraction of the window's measurements missed at OK, in [0, 1] (default 0.02).
     pub ok_max_miss_rate: f64,
-    /// Largest miss rate of BAD, in [0, 1] (default 0.10).
+    /// Largest fraction of the window's measurements missed at BAD, in [0, 1] (default 0.10).
     pub bad_max_miss_rate: f64,
 }
 
 impl Default for QualityModel {
     fn default() -> Self {
         QualityModel {
-            window: 100,
+            window: 1.0,
             perfect_max_latency: 1.0,
             ok_max_latency: 2.0,
             ok_max_miss_rate: 0.02,
@@ -154,12 +163,7 @@ impl QualityModel {
     /// # Errors
     /// The first [`InvalidConfig`], naming the key.
     pub fn validate(&self) -> Result<(), InvalidConfig> {
-        if !(1..=MAX_WINDOW).contains(&self.window) {
-            return Err(InvalidConfig::new(
-                "window",
-                format!("must lie in [1, {MAX_WINDOW}], got {}", self.window),
-            ));
-        }
+        in_range("window", self.window, MIN_WINDOW, MAX_WINDOW)?;
         for (key, latency) in [
             ("perfect_max_latency", self.perfect_max_latency),
             ("ok_max_latency", self.ok_max_latency),

@@ -194,6 +194,109 @@ impl fmt::Display for KrcMessage {
     }
 }
 
+/// Why the KRC refused a datagram (`docs/protocols/fri.md` §2.7): each is counted in
+/// [`DropStats`](super::DropStats) and logged the first time it happens.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum DropCause {
+    /// The datagram's length is not a command's.
+    WrongSize {
+        /// Its length, bytes (a longer one as read, cut to the receive buffer).
+        len: usize,
+        /// A command's, 376 bytes.
+        expected: usize,
+    },
+    /// The header's datagramId is not a command's.
+    WrongId {
+        /// The id received.
+        found: u16,
+        /// A command's, 0x1005.
+        expected: u16,
+    },
+    /// The header's packetSize disagrees with the datagram's length.
+    WrongPacketSize {
+        /// The header's packetSize, bytes.
+        field: u16,
+        /// The datagram's length, bytes.
+        len: usize,
+    },
+    /// In command mode, a command answered its measurement after the next was due.
+    Late {
+        /// The measurement it answered (its reflSeqCount).
+        seq: u16,
+        /// From that measurement's sending to the command's arrival.
+        latency: Duration,
+        /// The cycle: the latency an answer may have.
+        cycle: Duration,
+    },
+    /// From an address that is not the remote's.
+    Foreign {
+        /// The sender.
+        from: SocketAddr,
+        /// The remote's address (`friSetup`).
+        remote: SocketAddr,
+    },
+    /// From the remote while the interface is OFF.
+    WhileOff,
+}
+
+impl DropCause {
+    /// The KRC-like text, without the values (this project's wording: KUKA's own texts for
+    /// these are not public).
+    pub fn text(&self) -> &'static str {
+        match self {
+            DropCause::WrongSize { .. } => "FRI: wrong datagram size",
+            DropCause::WrongId { .. } => "FRI: wrong datagram id",
+            DropCause::WrongPacketSize { .. } => "FRI: wrong packet size in header",
+            DropCause::Late { .. } => "FRI: command too late",
+            DropCause::Foreign { .. } => "FRI: datagram from unknown sender",
+            DropCause::WhileOff => "FRI: datagram while interface closed",
+        }
+    }
+
+    /// The counter's name ([`DropStats`](super::DropStats)), for status lines.
+    pub fn name(&self) -> &'static str {
+        match self {
+            DropCause::WrongSize { .. } => "wrong_size",
+            DropCause::WrongId { .. } => "wrong_id",
+            DropCause::WrongPacketSize { .. } => "wrong_packet_size",
+            DropCause::Late { .. } => "late",
+            DropCause::Foreign { .. } => "foreign",
+            DropCause::WhileOff => "while_off",
+        }
+    }
+}
+
+impl fmt::Display for DropCause {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.text())?;
+        match *self {
+            DropCause::WrongSize { len, expected } => {
+                write!(f, " ({len} bytes, expected {expected})")
+            }
+            DropCause::WrongId { found, expected } => {
+                write!(f, " ({found:#06x}, expected {expected:#06x})")
+            }
+            DropCause::WrongPacketSize { field, len } => {
+                write!(f, " (packetSize {field}, datagram of {len} bytes)")
+            }
+            DropCause::Late {
+                seq,
+                latency,
+                cycle,
+            } => write!(
+                f,
+                " (answer to measurement {seq} after {:.3} ms, cycle {:.3} ms)",
+                latency.as_secs_f64() * 1e3,
+                cycle.as_secs_f64() * 1e3
+            ),
+            DropCause::Foreign { from, remote } => write!(f, " ({from}, expected {remote})"),
+            DropCause::WhileOff => Ok(()),
+        }?;
+        f.write_str(", dropped")
+    }
+}
+
 /// What happened.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[non_exhaustive]
@@ -230,6 +333,11 @@ pub enum KrcEventKind {
         message: KrcMessage,
         /// The FRI state when it happened (before any fallback).
         state: FriState,
+    },
+    /// The first datagram refused for `cause` (later ones are only counted).
+    Dropped {
+        /// Why, with the values of the first.
+        cause: DropCause,
     },
 }
 
@@ -274,6 +382,9 @@ impl fmt::Display for KrcEvent {
             }
             KrcEventKind::Error { message, state } => {
                 write!(f, "error in {}: {message}", state.as_str())
+            }
+            KrcEventKind::Dropped { cause } => {
+                write!(f, "{cause} (first; further ones counted)")
             }
         }
     }

@@ -10,22 +10,24 @@ use core::sync::atomic::{AtomicBool, Ordering};
 use core::time::Duration;
 use std::collections::VecDeque;
 use std::net::{SocketAddr, UdpSocket};
+use std::os::fd::AsFd as _;
+use tandem_io::DeadlineWait;
 use tandem_io::net::{ignorable, would_block};
 
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
 use tandem_fri::codec::{
-    CmdData, CmdFlags, FriControl, FriQuality, FriState, Header, IntfState, IntfStatistics,
-    KrlData, LBR_MNJ, MSR_SIZE, MsrData, RobotData, RobotState,
+    CMD_DATAGRAM_ID, CMD_SIZE, CmdData, CmdFlags, FriControl, FriDecodeError, FriQuality, FriState,
+    Header, IntfState, IntfStatistics, KrlData, LBR_MNJ, MSR_SIZE, MsrData, RobotData, RobotState,
 };
 use tandem_hal::{ArmLink, Clock, JointArm as _, JointLimits, LinkMode, LinkQuality, MonoTime};
 
 pub use config::{
-    KRC_DEFAULT_PORT, KrcEmulatorConfig, MAX_CYCLE, MAX_WINDOW, MIN_CYCLE, QualityModel,
+    KRC_DEFAULT_PORT, KrcEmulatorConfig, MAX_CYCLE, MAX_WINDOW, MIN_CYCLE, MIN_WINDOW, QualityModel,
 };
 use events::EventLog;
-pub use events::{EVENT_LOG_CAPACITY, KrcError, KrcEvent, KrcEventKind, KrcMessage};
-use quality::{Answer, Window};
+pub use events::{DropCause, EVENT_LOG_CAPACITY, KrcError, KrcEvent, KrcEventKind, KrcMessage};
+use quality::{Answer, Arrival, Window};
 pub use tandem_io::{CHANGE_LOG_LEN, ChangeLog};
 use tandem_sim::SimLwr;
 use tandem_sim::SimWorld;
@@ -97,22 +99,63 @@ pub struct KrcStats {
     pub cmd_stale: u64,
     /// Measurements without an answer before the next one was due.
     pub cmd_missed: u64,
-    /// Datagrams from the remote of the wrong size, id or packetSize: counted and dropped.
-    pub cmd_malformed: u64,
-    /// Datagrams from any address but the remote's: counted and ignored.
-    pub cmd_foreign: u64,
+    /// Datagrams the KRC refused, by cause (`docs/protocols/fri.md` §2.7).
+    pub drops: DropStats,
     /// Commands lost to the injected faults (or beyond the delayed queue's room).
     pub cmd_dropped: u64,
-    /// Datagrams from the remote while the interface was OFF: read and discarded.
-    pub cmd_while_off: u64,
     /// Falls from command to monitor mode forced by a check or the quality.
     pub fallbacks_to_monitor: u64,
+}
+
+/// Datagrams received and refused, by cause (`docs/protocols/fri.md` §2.7); each cause is
+/// logged once, the first time ([`KrcEventKind::Dropped`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize)]
+#[non_exhaustive]
+pub struct DropStats {
+    /// From the remote, of a length other than a command's 376 bytes.
+    pub wrong_size: u64,
+    /// From the remote, a command's length but a datagramId other than 0x1005.
+    pub wrong_id: u64,
+    /// From the remote, a command's length and id but a header packetSize other than 376.
+    pub wrong_packet_size: u64,
+    /// Commands in command mode that answered a measurement after the next one was due: not
+    /// executed (the KRC had moved on; they still count in the statistics as late).
+    pub late: u64,
+    /// From any address but the remote's.
+    pub foreign: u64,
+    /// From the remote while the interface was OFF.
+    pub while_off: u64,
+}
+
+impl DropStats {
+    /// The datagrams refused by the receive checks (size, id, packetSize).
+    pub fn malformed(&self) -> u64 {
+        self.wrong_size + self.wrong_id + self.wrong_packet_size
+    }
+
+    /// Every datagram refused.
+    pub fn total(&self) -> u64 {
+        self.malformed() + self.late + self.foreign + self.while_off
+    }
+
+    fn count(&mut self, cause: &DropCause) -> u64 {
+        let counter = match cause {
+            DropCause::WrongSize { .. } => &mut self.wrong_size,
+            DropCause::WrongId { .. } => &mut self.wrong_id,
+            DropCause::WrongPacketSize { .. } => &mut self.wrong_packet_size,
+            DropCause::Late { .. } => &mut self.late,
+            DropCause::Foreign { .. } => &mut self.foreign,
+            DropCause::WhileOff => &mut self.while_off,
+        };
+        *counter += 1;
+        *counter
+    }
 }
 
 /// A command held back by an injected latency.
 #[derive(Clone, Copy, Debug)]
 struct Delayed {
-    due: MonoTime,
+    arrival: Arrival,
     cmd: CmdData,
 }
 
@@ -140,8 +183,10 @@ struct Delayed {
 ///   measured positions and of the setpoint by the DH model of 4.1 (cmdCartPosFriOffset 0);
 ///   msrJntTrq the simulated arm's joint impedance torque; estExtJntTrq, estExtTcpFT,
 ///   jacobian, massMatrix and gravity are **zeros** (not modelled).
-/// - **Commands**: datagrams from other addresses are ignored (`cmd_foreign`), malformed
-///   ones dropped (`cmd_malformed`); the injected [`NetworkFaults`] apply to the rest. In CMD
+/// - **Commands**: datagrams from other addresses, of the wrong size, id or packetSize, or
+///   arriving in OFF are dropped and counted by cause ([`DropStats`], the first of each cause
+///   logged, `docs/protocols/fri.md` §2.7); the injected [`NetworkFaults`] apply to the rest.
+///   In CMD a command later than its deadline is dropped too. In CMD
 ///   with the drives on, position and joint impedance move the arm to jntPos (impedance
 ///   parameters and additional torques are accepted but not modelled); Cartesian impedance
 ///   holds the arm (no inverse kinematics). In MON, or with the drives off, the arm holds.
@@ -157,8 +202,11 @@ struct Delayed {
 ///   last command's jntPos is more than [`MIRROR_TOLERANCE`] from the setpoint ("FRI
 ///   interpolation error"; in Cartesian impedance, a cartPos off the Cartesian setpoint:
 ///   "cmd.cartPos not properly initialized").
-/// - **Quality**: [`QualityModel`] (this project's model). In CMD, below OK falls back to
-///   MON ("FRI quality below OK: back to monitor mode").
+/// - **Quality**: [`QualityModel`] (this project's model), over a span of time. In CMD,
+///   below OK falls back to MON ("FRI quality below OK: back to monitor mode").
+/// - **Timing**: measurements on the grid of `friOpen` (a late pump skips whole cycles and
+///   never shifts the grid); [`run`](Self::run) and [`wait_for_datagram`](Self::wait_for_datagram)
+///   wait on absolute deadlines (`docs/protocols/fri.md` §2.5).
 /// - **Leaving CMD** keeps the offset; `friClose` folds it into the KRC's own command. Drives
 ///   switched off brake the arm where it is (the setpoint becomes the measured position).
 ///
@@ -224,6 +272,10 @@ pub struct KrcEmulator {
     send_buffer: Box<[u8; MSR_SIZE]>,
     /// The socket still had datagrams when the per-pump limit was reached.
     input_backlog: bool,
+    /// The last pump that found the socket empty: a datagram read later came after it.
+    drained_at: MonoTime,
+    /// The wait of `run` and `wait_for_datagram`, created once.
+    wait: DeadlineWait,
 }
 
 impl core::fmt::Debug for KrcEmulator {
@@ -259,6 +311,28 @@ fn link_quality(q: FriQuality) -> LinkQuality {
         FriQuality::Ok => LinkQuality::Ok,
         FriQuality::Bad => LinkQuality::Bad,
         _ => LinkQuality::Unacceptable,
+    }
+}
+
+/// Which receive check a command failed (`docs/protocols/fri.md` §1.6).
+fn drop_cause(e: FriDecodeError) -> DropCause {
+    match e {
+        FriDecodeError::WrongId { found, .. } => DropCause::WrongId {
+            found,
+            expected: CMD_DATAGRAM_ID,
+        },
+        FriDecodeError::PacketSizeMismatch { field, len } => {
+            DropCause::WrongPacketSize { field, len }
+        }
+        FriDecodeError::WrongSize { len, .. } => DropCause::WrongSize {
+            len,
+            expected: CMD_SIZE,
+        },
+        // The codec's error is non-exhaustive: a check added there is a malformed datagram.
+        _ => DropCause::WrongSize {
+            len: 0,
+            expected: CMD_SIZE,
+        },
     }
 }
 
@@ -305,7 +379,11 @@ impl KrcEmulator {
         rng.set_stream(u64::MAX);
         let cycle = config.cycle_duration();
         let mut window = Window::new(&config.quality);
-        window.reset(cycle);
+        window.reset(cycle, now);
+        let wait = DeadlineWait::new().map_err(|source| KrcError::Io {
+            addr: local,
+            source,
+        })?;
         let krc = KrcEmulator {
             socket,
             local,
@@ -340,6 +418,8 @@ impl KrcEmulator {
             recv_buffer: Box::new([0; RECV_BUFFER]),
             send_buffer: Box::new([0; MSR_SIZE]),
             input_backlog: false,
+            drained_at: now,
+            wait,
         };
         krc.sync_arm_link();
         Ok(krc)
@@ -378,7 +458,8 @@ impl KrcEmulator {
             return Err(self.refuse("friOpen", KrcMessage::InvalidCycle { cycle }));
         }
         self.cycle = cycle;
-        self.window.reset(cycle);
+        self.window.reset(cycle, now);
+        // The measurement grid: every cycle from here on (`docs/protocols/fri.md` §2.5).
         self.next_msr = now;
         self.set_state(FriState::Monitor);
         Ok(self.state)
@@ -449,7 +530,7 @@ impl KrcEmulator {
             self.set_state(FriState::Off);
             self.krc_cmd = self.setpoint;
             self.delayed.clear();
-            self.window.reset(self.cycle);
+            self.window.reset(self.cycle, self.now);
             self.update_quality(FriQuality::Unacceptable);
         }
         Ok(self.state)
@@ -523,7 +604,7 @@ impl KrcEmulator {
         self.step_arm(now);
         if self.state != FriState::Off {
             self.stats.cmd_missed += u64::from(self.window.rate_due(now));
-            self.window.evaluate();
+            self.window.evaluate(now);
             self.update_quality(self.window.quality());
             if now >= self.next_msr {
                 self.send_measurement(now);
@@ -544,13 +625,15 @@ impl KrcEmulator {
             deadline = deadline.min(self.next_msr);
         }
         if let Some(d) = self.delayed.front() {
-            deadline = deadline.min(d.due);
+            deadline = deadline.min(d.arrival.read);
         }
         deadline
     }
 
     /// Runs in real time on `clock` until `stop` is set: `pump`, then wait for a datagram
-    /// (a socket read timeout, no sleep) until the next deadline, at most 50 ms.
+    /// until the next deadline (at most 50 ms ahead, to see `stop`), on an absolute deadline
+    /// (`tandem_io::DeadlineWait`): a datagram wakes it at once, a late wake shortens the next
+    /// wait and never moves the measurement grid.
     ///
     /// # Errors
     /// The first error of [`pump`](Self::pump), or [`KrcError::Io`] when waiting fails.
@@ -574,27 +657,29 @@ impl KrcEmulator {
             let now = clock.now();
             self.pump(now)?;
             krl(self, now);
-            let wait = self
-                .next_deadline()
-                .saturating_duration_since(clock.now())
-                .min(MAX_WAIT);
-            if !wait.is_zero() {
-                self.wait_for_datagram(wait)?;
-            }
+            let deadline = self.next_deadline().min(now + MAX_WAIT);
+            self.wait_for_datagram(clock, deadline)?;
         }
         Ok(())
     }
 
-    /// Blocks until a datagram is waiting (it is left for the next `pump`) or `wait` has
-    /// passed (at least 50 us), on a socket read timeout: the wait of a loop of its own
-    /// around [`pump`](Self::pump), where `run` does not fit (a CLI reading KRL calls).
+    /// Blocks until a datagram is waiting (it is left for the next `pump`) or `deadline` on
+    /// `clock` comes (a passed one only looks), on a timer armed at the absolute deadline and
+    /// polled with the socket: the wait of a loop of its own around [`pump`](Self::pump),
+    /// where `run` does not fit (a CLI reading KRL calls). Returns at once on a signal.
     ///
     /// # Errors
-    /// [`KrcError::Io`] when the socket fails.
-    pub fn wait_for_datagram(&mut self, wait: Duration) -> Result<(), KrcError> {
+    /// [`KrcError::Io`] when the timer or the poll fails.
+    pub fn wait_for_datagram(
+        &mut self,
+        clock: &dyn Clock,
+        deadline: MonoTime,
+    ) -> Result<(), KrcError> {
         let addr = self.local;
-        let fail = |source| KrcError::Io { addr, source };
-        tandem_io::net::wait_readable(&self.socket, wait, Duration::from_micros(50)).map_err(fail)
+        self.wait
+            .until(&[self.socket.as_fd()], clock, deadline)
+            .map(|_| ())
+            .map_err(|source| KrcError::Io { addr, source })
     }
 
     // ---- what tests and the CLI look at ----
@@ -786,10 +871,17 @@ impl KrcEmulator {
 
     /// Reads the waiting datagrams; returns whether some were left unread.
     fn receive(&mut self, now: MonoTime) -> Result<bool, KrcError> {
+        let arrival = Arrival {
+            read: now,
+            earliest: self.drained_at.min(now),
+        };
         for _ in 0..MAX_DATAGRAMS_PER_PUMP {
             match self.socket.recv_from(&mut self.recv_buffer[..]) {
-                Ok((len, from)) => self.datagram(len, from, now),
-                Err(e) if would_block(&e) => return Ok(false),
+                Ok((len, from)) => self.datagram(len, from, arrival),
+                Err(e) if would_block(&e) => {
+                    self.drained_at = now;
+                    return Ok(false);
+                }
                 Err(e) if ignorable(&e) => {}
                 Err(source) => {
                     return Err(KrcError::Io {
@@ -802,21 +894,36 @@ impl KrcEmulator {
         Ok(true)
     }
 
-    /// One datagram of `len` bytes in the receive buffer.
-    fn datagram(&mut self, len: usize, from: SocketAddr, now: MonoTime) {
+    /// A datagram refused: counted by cause, logged the first time of each cause.
+    fn drop_datagram(&mut self, cause: DropCause) {
+        if self.stats.drops.count(&cause) == 1 {
+            self.log(KrcEventKind::Dropped { cause });
+        }
+    }
+
+    /// One datagram of `len` bytes in the receive buffer (the receive checks,
+    /// `docs/protocols/fri.md` §1.6 and §2.7).
+    fn datagram(&mut self, len: usize, from: SocketAddr, arrival: Arrival) {
         if from != self.remote {
-            self.stats.cmd_foreign += 1;
+            self.drop_datagram(DropCause::Foreign {
+                from,
+                remote: self.remote,
+            });
             return;
         }
         if self.state == FriState::Off {
-            self.stats.cmd_while_off += 1;
+            self.drop_datagram(DropCause::WhileOff);
             return;
         }
         let bytes = self.recv_buffer.get(..len).unwrap_or(&[]);
-        let Ok(cmd) = CmdData::decode(bytes) else {
-            self.stats.cmd_malformed += 1;
-            return;
+        let cmd = match CmdData::decode(bytes) {
+            Ok(cmd) => cmd,
+            Err(e) => {
+                self.drop_datagram(drop_cause(e));
+                return;
+            }
         };
+        let now = arrival.read;
         let faults = self.faults;
         if faults.drop_next > 0 {
             self.faults.drop_next -= 1;
@@ -832,7 +939,10 @@ impl KrcEmulator {
             return;
         }
         self.delayed.push_back(Delayed {
-            due: now.saturating_add(faults.extra_latency),
+            arrival: Arrival {
+                read: now.saturating_add(faults.extra_latency),
+                earliest: arrival.earliest.saturating_add(faults.extra_latency),
+            },
             cmd,
         });
     }
@@ -840,21 +950,33 @@ impl KrcEmulator {
     /// Handles the commands whose (delayed) arrival is at or before `now`, in order.
     fn deliver(&mut self, now: MonoTime) {
         while let Some(d) = self.delayed.front().copied() {
-            if d.due > now {
+            if d.arrival.read > now {
                 break;
             }
             self.delayed.pop_front();
-            self.command(&d.cmd, d.due);
+            self.command(&d.cmd, d.arrival);
         }
     }
 
-    /// One command arrived at `at`.
-    fn command(&mut self, cmd: &CmdData, at: MonoTime) {
+    /// One command arrived.
+    fn command(&mut self, cmd: &CmdData, arrival: Arrival) {
+        let at = arrival.read;
         self.stats.cmd_received += 1;
-        match self.window.answer(cmd.head.refl_seq, at).0 {
+        let (answer, latency) = self.window.answer(cmd.head.refl_seq, arrival);
+        match answer {
             Answer::OnTime => self.stats.cmd_on_time += 1,
             Answer::Late => self.stats.cmd_late += 1,
             Answer::Stale => self.stats.cmd_stale += 1,
+        }
+        if answer == Answer::Late && self.state == FriState::Command {
+            // Command mode needs real-time answers (`docs/protocols/fri.md` §2.2): the KRC
+            // has moved on to the next measurement and does not execute an old one.
+            self.drop_datagram(DropCause::Late {
+                seq: cmd.head.refl_seq,
+                latency: latency.unwrap_or_default(),
+                cycle: self.cycle,
+            });
+            return;
         }
         self.krl_from = cmd.krl;
         let threshold = self.command_change_threshold;
@@ -975,10 +1097,14 @@ impl KrcEmulator {
 
     fn send_measurement(&mut self, now: MonoTime) {
         self.send_seq = self.send_seq.wrapping_add(1);
+        // On the grid of `friOpen` (`docs/protocols/fri.md` §2.5): a late pump skips the
+        // whole cycles it missed, it neither bursts nor shifts the grid.
         let mut next = self.next_msr + self.cycle;
         if next <= now {
-            // Fell behind (a late pump): skip, do not burst.
-            next = now + self.cycle;
+            let cycle_ns = self.cycle.as_nanos().max(1);
+            let behind = now.saturating_duration_since(next).as_nanos() / cycle_ns + 1;
+            let skip = u64::try_from(behind.saturating_mul(cycle_ns)).unwrap_or(u64::MAX);
+            next = next.saturating_add(Duration::from_nanos(skip));
         }
         self.next_msr = next;
         let msr = self.measurement(now);

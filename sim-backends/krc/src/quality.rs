@@ -1,16 +1,25 @@
 //! The statistics window and the quality rating (this project's model, see
-//! [`QualityModel`]).
+//! [`QualityModel`], `docs/protocols/fri.md` §2.5).
+//!
+//! The window is a span of time, not a count of datagrams: at 1 ms a window of 100 datagrams
+//! lasts 100 ms, and three late answers in it (one stall of the remote's machine) would
+//! already be 3 %. Its sums are kept as measurements are rated and leave the span, so rating
+//! costs the same whatever the span holds.
 
 use core::time::Duration;
 
 use tandem_fri::codec::{FriQuality, IntfStatistics};
 use tandem_hal::MonoTime;
 
-use super::config::QualityModel;
+use super::config::{MIN_CYCLE, QualityModel};
 
 /// Relative slack on the latency thresholds, so that a latency of exactly one cycle (the
 /// lockstep case) compares as one cycle.
 const LATENCY_SLACK: f64 = 1e-9;
+
+/// Slots beyond the measurements the longest window holds at the shortest cycle: the ones
+/// still waiting for their deadline.
+const SPARE_SLOTS: usize = 4;
 
 /// One measurement sent, and what became of it.
 #[derive(Clone, Copy, Debug)]
@@ -20,15 +29,17 @@ struct Slot {
     sent: MonoTime,
     /// When the next measurement is due: an answer arriving later is late.
     deadline: MonoTime,
-    /// Arrival of the first command reflecting it.
-    answer: Option<MonoTime>,
-    /// Its deadline has passed (it counts in the statistics).
+    /// The first command reflecting it was credited on time.
+    on_time: bool,
+    /// Latency of the first command reflecting it, ns (`None`: no answer yet).
+    latency_ns: Option<u64>,
+    /// Its deadline has passed (it counts in the sums).
     rated: bool,
 }
 
 impl Slot {
     fn missed(&self) -> bool {
-        self.answer.is_none_or(|a| a > self.deadline)
+        !self.on_time
     }
 }
 
@@ -43,95 +54,181 @@ pub(super) enum Answer {
     Stale,
 }
 
-/// The last `window + 1` measurements of a session (the newest may still be waiting), their
-/// statistics and the quality.
+/// When a command arrived, as far as the KRC can tell.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) struct Arrival {
+    /// When the KRC read it (or its injected arrival): the time it is stamped with.
+    pub(super) read: MonoTime,
+    /// The earliest it can have arrived: the last time the KRC had found its socket empty
+    /// (plus the injected latency). An emulator that wakes late for a datagram learns only
+    /// that it came in between; the remote is given the benefit of the doubt.
+    pub(super) earliest: MonoTime,
+}
+
+/// Sums over the rated measurements in the span.
+#[derive(Clone, Copy, Debug, Default)]
+struct Sums {
+    rated: u64,
+    missed: u64,
+    answered: u64,
+    latency_ns: u128,
+    latency_sq_ns: u128,
+}
+
+impl Sums {
+    fn add(&mut self, slot: &Slot) {
+        self.rated += 1;
+        self.missed += u64::from(slot.missed());
+        if let Some(l) = slot.latency_ns {
+            self.add_latency(l);
+        }
+    }
+
+    fn add_latency(&mut self, l: u64) {
+        self.answered += 1;
+        self.latency_ns += u128::from(l);
+        self.latency_sq_ns += u128::from(l) * u128::from(l);
+    }
+
+    fn remove(&mut self, slot: &Slot) {
+        self.rated = self.rated.saturating_sub(1);
+        self.missed = self.missed.saturating_sub(u64::from(slot.missed()));
+        if let Some(l) = slot.latency_ns {
+            self.answered = self.answered.saturating_sub(1);
+            self.latency_ns = self.latency_ns.saturating_sub(u128::from(l));
+            self.latency_sq_ns = self
+                .latency_sq_ns
+                .saturating_sub(u128::from(l) * u128::from(l));
+        }
+    }
+}
+
+/// The measurements of a session rated over the last `window` seconds (and the newest,
+/// still waiting), their statistics and the quality.
 #[derive(Debug)]
 pub(super) struct Window {
     model: QualityModel,
-    /// Ring of slots, oldest at `head`.
+    /// Ring of slots, oldest at `head`, allocated once.
     slots: Vec<Slot>,
     head: usize,
     len: usize,
+    sums: Sums,
     miss_counter: u32,
-    cycle_ns: f64,
+    cycle: Duration,
+    opened: MonoTime,
     stats: IntfStatistics,
     quality: FriQuality,
 }
 
 impl Window {
-    /// An empty window (allocates its ring once).
+    /// An empty window (allocates its ring once, for the longest window at the shortest
+    /// cycle).
     pub(super) fn new(model: &QualityModel) -> Self {
-        let capacity = model.window as usize + 1;
+        let capacity = (model.window / MIN_CYCLE).ceil().max(1.0) as usize + SPARE_SLOTS;
+        let blank = Slot {
+            seq: 0,
+            sent: MonoTime::ZERO,
+            deadline: MonoTime::ZERO,
+            on_time: false,
+            latency_ns: None,
+            rated: false,
+        };
         Window {
             model: model.clone(),
-            slots: Vec::with_capacity(capacity),
+            slots: vec![blank; capacity],
             head: 0,
             len: 0,
+            sums: Sums::default(),
             miss_counter: 0,
-            cycle_ns: 1e6,
+            cycle: Duration::from_millis(1),
+            opened: MonoTime::ZERO,
             stats: IntfStatistics::default(),
             quality: FriQuality::Unacceptable,
         }
     }
 
     fn capacity(&self) -> usize {
-        self.model.window as usize + 1
+        self.slots.len()
     }
 
-    /// Forgets every measurement: a new session of `cycle` (`friOpen`).
-    pub(super) fn reset(&mut self, cycle: Duration) {
-        self.slots.clear();
+    /// The span rated: the configured window, at least one cycle.
+    fn span(&self) -> Duration {
+        Duration::from_secs_f64(self.model.window).max(self.cycle)
+    }
+
+    /// Forgets every measurement: a new session of `cycle` opened at `now` (`friOpen`).
+    pub(super) fn reset(&mut self, cycle: Duration, now: MonoTime) {
         self.head = 0;
         self.len = 0;
+        self.sums = Sums::default();
         self.miss_counter = 0;
-        self.cycle_ns = cycle.as_nanos() as f64;
-        self.evaluate();
+        self.cycle = cycle.max(Duration::from_micros(1));
+        self.opened = now;
+        self.evaluate(now);
     }
 
     fn index(&self, i: usize) -> usize {
-        (self.head + i) % self.capacity()
+        (self.head + i) % self.capacity().max(1)
+    }
+
+    /// Rates `slot` (its deadline came); whether it was missed.
+    fn rate(&mut self, i: usize) -> bool {
+        let Some(slot) = self.slots.get_mut(i) else {
+            return false;
+        };
+        slot.rated = true;
+        let slot = *slot;
+        self.sums.add(&slot);
+        if slot.missed() {
+            self.miss_counter = self.miss_counter.saturating_add(1);
+        }
+        slot.missed()
+    }
+
+    /// Drops the oldest slot, rating it first if its deadline had not come; whether that
+    /// rating was a miss.
+    fn pop_oldest(&mut self) -> bool {
+        let Some(old) = self.slots.get(self.head).copied() else {
+            return false;
+        };
+        let missed = if old.rated {
+            false
+        } else {
+            self.rate(self.head)
+        };
+        self.sums.remove(&old);
+        self.head = self.index(1);
+        self.len -= 1;
+        missed
     }
 
     /// Records a measurement sent at `sent`, the next one due at `deadline`. Returns how many
     /// measurements were rated missed to make room (normally none).
     pub(super) fn sent(&mut self, seq: u16, sent: MonoTime, deadline: MonoTime) -> u32 {
-        let slot = Slot {
-            seq,
-            sent,
-            deadline,
-            answer: None,
-            rated: false,
-        };
         let mut missed = 0;
         if self.len == self.capacity() {
-            // Evict the oldest; rate it first if its deadline had not come (a cycle change).
-            if let Some(old) = self.slots.get(self.head).copied()
-                && !old.rated
-                && old.missed()
-            {
-                missed += 1;
-                self.miss_counter = self.miss_counter.saturating_add(1);
-            }
-            if let Some(s) = self.slots.get_mut(self.head) {
-                *s = slot;
-            }
-            self.head = self.index(1);
-        } else if self.slots.len() < self.capacity() {
-            self.slots.push(slot);
-            self.len += 1;
-        } else {
-            let i = self.index(self.len);
-            if let Some(s) = self.slots.get_mut(i) {
-                *s = slot;
-            }
+            missed += u32::from(self.pop_oldest());
+        }
+        let i = self.index(self.len);
+        if let Some(s) = self.slots.get_mut(i) {
+            *s = Slot {
+                seq,
+                sent,
+                deadline,
+                on_time: false,
+                latency_ns: None,
+                rated: false,
+            };
             self.len += 1;
         }
         missed
     }
 
-    /// A command reflecting `refl` arrived at `arrival`; with the latency when it answered a
-    /// measurement for the first time.
-    pub(super) fn answer(&mut self, refl: u16, arrival: MonoTime) -> (Answer, Option<Duration>) {
+    /// A command reflecting `refl` arrived; with the latency when it answered a measurement
+    /// for the first time. It is on time when it can have arrived by the deadline and the
+    /// measurement was not rated yet; its latency is counted up to the deadline then (an
+    /// answer the KRC found at its deadline was there in time).
+    pub(super) fn answer(&mut self, refl: u16, arrival: Arrival) -> (Answer, Option<Duration>) {
         let Some(newest) = self.len.checked_sub(1) else {
             return (Answer::Stale, None);
         };
@@ -149,12 +246,24 @@ impl Window {
         let Some(slot) = self.slots.get_mut(i) else {
             return (Answer::Stale, None);
         };
-        if slot.seq != refl || slot.answer.is_some() {
+        if slot.seq != refl || slot.latency_ns.is_some() {
             return (Answer::Stale, None);
         }
-        slot.answer = Some(arrival);
-        let latency = arrival.saturating_duration_since(slot.sent);
-        let kind = if arrival <= slot.deadline && !slot.rated {
+        let on_time = !slot.rated && arrival.earliest <= slot.deadline;
+        let counted_until = if on_time {
+            arrival.read.min(slot.deadline)
+        } else {
+            arrival.read
+        };
+        let latency = counted_until.saturating_duration_since(slot.sent);
+        let latency_ns = u64::try_from(latency.as_nanos()).unwrap_or(u64::MAX);
+        slot.on_time = on_time;
+        slot.latency_ns = Some(latency_ns);
+        if slot.rated {
+            // Rated missed already; the late answer still counts in the latency.
+            self.sums.add_latency(latency_ns);
+        }
+        let kind = if on_time {
             Answer::OnTime
         } else {
             Answer::Late
@@ -162,8 +271,8 @@ impl Window {
         (kind, Some(latency))
     }
 
-    /// Rates every measurement whose deadline is at or before `now`; returns how many of them
-    /// were missed.
+    /// Rates every measurement whose deadline is at or before `now` and forgets those that
+    /// left the span; returns how many were rated missed.
     pub(super) fn rate_due(&mut self, now: MonoTime) -> u32 {
         let mut missed = 0;
         // The unrated slots are the newest ones: walk back to the first rated.
@@ -176,73 +285,58 @@ impl Window {
         }
         for k in first..self.len {
             let i = self.index(k);
-            let Some(slot) = self.slots.get_mut(i) else {
-                continue;
-            };
-            if slot.deadline > now {
+            if self.slots.get(i).is_none_or(|s| s.deadline > now) {
                 break;
             }
-            slot.rated = true;
-            if slot.missed() {
-                missed += 1;
-            }
+            missed += u32::from(self.rate(i));
         }
-        self.miss_counter = self.miss_counter.saturating_add(missed);
+        let span = self.span();
+        while self.len > 0
+            && self
+                .slots
+                .get(self.head)
+                .is_some_and(|s| s.rated && s.deadline + span <= now)
+        {
+            missed += u32::from(self.pop_oldest());
+        }
         missed
     }
 
-    /// Recomputes the statistics and the quality from the window (once per pump).
-    pub(super) fn evaluate(&mut self) {
-        let window = self.model.window as usize;
-        let mut rated = 0usize;
-        let mut missed = 0usize;
-        let mut answered = 0usize;
-        let mut sum = 0.0;
-        let mut sum_sq = 0.0;
-        for k in (0..self.len).rev() {
-            if rated == window {
-                break;
-            }
-            let Some(slot) = self.slots.get(self.index(k)) else {
-                continue;
-            };
-            if !slot.rated {
-                continue;
-            }
-            rated += 1;
-            if slot.missed() {
-                missed += 1;
-            }
-            if let Some(a) = slot.answer {
-                answered += 1;
-                let latency = a.saturating_duration_since(slot.sent).as_secs_f64();
-                sum += latency;
-                sum_sq += latency * latency;
-            }
-        }
-        // Not yet rated since the reset: counted as missed (the warm-up of the model).
-        let missed = missed + (window - rated);
-        let w = window as f64;
-        let (latency, jitter) = if answered == 0 {
+    /// Recomputes the statistics and the quality at `now` from the sums (once per pump).
+    pub(super) fn evaluate(&mut self, now: MonoTime) {
+        let span = self.span();
+        let s = self.sums;
+        // Until a whole span has passed since `friOpen`, the measurements the span still
+        // lacks count as missed (the warm-up of the model).
+        let expected = (span.as_secs_f64() / self.cycle.as_secs_f64()).round() as u64;
+        let warm_up = if now.saturating_duration_since(self.opened) < span {
+            expected.saturating_sub(s.rated)
+        } else {
+            0
+        };
+        let missed = s.missed + warm_up;
+        let total = (s.rated + warm_up).max(1) as f64;
+        let (latency, jitter) = if s.answered == 0 {
             (0.0, 0.0)
         } else {
-            let n = answered as f64;
-            let mean = sum / n;
-            (mean, (sum_sq / n - mean * mean).max(0.0).sqrt())
+            let n = s.answered as f64;
+            let mean = s.latency_ns as f64 / n;
+            let var = (s.latency_sq_ns as f64 / n - mean * mean).max(0.0);
+            (mean * 1e-9, var.sqrt() * 1e-9)
         };
-        let miss_rate = missed as f64 / w;
+        let miss_rate = missed as f64 / total;
         self.stats = IntfStatistics {
-            answer_rate: (answered as f64 / w) as f32,
+            answer_rate: (s.answered as f64 / total) as f32,
             latency: latency as f32,
             jitter: jitter as f32,
             miss_rate: miss_rate as f32,
             miss_counter: self.miss_counter,
         };
-        let cycles = latency * 1e9 / self.cycle_ns;
+        let cycles = latency / self.cycle.as_secs_f64();
         let m = &self.model;
         let within = |limit: f64| cycles <= limit * (1.0 + LATENCY_SLACK);
-        let rate_within = |limit: f64| missed as f64 <= limit * w + 1e-9;
-        self.quality = if answered == 0 {
+        let rate_within = |limit: f64| miss_rate <= limit + 1e-12;
+        self.quality = if s.answered == 0 {
             FriQuality::Unacceptable
         } else if missed == 0 && within(m.perfect_max_latency) {
             FriQuality::Perfect

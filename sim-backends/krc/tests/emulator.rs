@@ -63,6 +63,9 @@ impl Rig {
         let remote = remote_socket();
         let mut config = KrcEmulatorConfig::default().ephemeral();
         config.remote = remote.local_addr().unwrap();
+        // A window of 100 measurements at 1 ms keeps these tests short; the default (1 s)
+        // has tests of its own.
+        config.quality.window = 0.1;
         tweak(&mut config);
         let now = MonoTime::from_secs_f64(T0);
         let krc = KrcEmulator::bind(&config, now).unwrap();
@@ -114,6 +117,11 @@ impl Rig {
     /// Answers the last measurement with `jnt_pos` (and the Cartesian setpoint mirrored).
     fn answer(&mut self, jnt_pos: [f32; 7]) {
         let msr = self.last.expect("a measurement to answer");
+        self.answer_to(&msr, jnt_pos);
+    }
+
+    /// Answers `msr` (not necessarily the last) with `jnt_pos`.
+    fn answer_to(&mut self, msr: &MsrData, jnt_pos: [f32; 7]) {
         self.seq = self.seq.wrapping_add(1);
         let mut cart_pos = msr.data.cmd_cart_pos;
         for (c, o) in cart_pos.iter_mut().zip(msr.data.cmd_cart_pos_fri_offset) {
@@ -248,7 +256,7 @@ fn off_sends_nothing_and_discards_commands() {
     rig.krl.int[0] = 7;
     rig.answer([0.0; 7]);
     rig.step();
-    assert_eq!(rig.krc.stats().cmd_while_off, 1);
+    assert_eq!(rig.krc.stats().drops.while_off, 1);
     assert_eq!(rig.krc.stats().cmd_received, 0);
     assert_eq!(rig.krc.krl_from_remote().int[0], 0);
 
@@ -1021,7 +1029,7 @@ fn foreign_datagrams_are_counted_and_ignored() {
         rig.mirror();
     }
     rig.step();
-    assert_eq!(rig.krc.stats().cmd_foreign, 200);
+    assert_eq!(rig.krc.stats().drops.foreign, 200);
     assert_eq!(rig.krc.stats().cmd_received, 200);
     assert_eq!(rig.krc.stats().cmd_stale, 0);
     assert_eq!(rig.krc.krl_from_remote().int[0], 0);
@@ -1040,11 +1048,11 @@ fn foreign_datagrams_are_counted_and_ignored() {
 
     // friSetup to the stranger: measurements go there, the old remote is now foreign.
     rig.krc.set_remote(stranger.local_addr().unwrap());
-    let before = rig.krc.stats().cmd_foreign;
+    let before = rig.krc.stats().drops.foreign;
     rig.mirror();
     rig.now += MS;
     rig.krc.pump(rig.now).unwrap();
-    assert_eq!(rig.krc.stats().cmd_foreign, before + 1);
+    assert_eq!(rig.krc.stats().drops.foreign, before + 1);
     stranger.set_nonblocking(false).unwrap();
     stranger.set_read_timeout(Some(FAILSAFE)).unwrap();
     let (len, _) = stranger.recv_from(&mut buf).unwrap();
@@ -1089,7 +1097,7 @@ fn malformed_datagrams_are_counted_and_dropped() {
         rig.mirrored(1);
     }
     rig.mirrored(1);
-    assert_eq!(rig.krc.stats().cmd_malformed, 20 * bad.len() as u64);
+    assert_eq!(rig.krc.stats().drops.malformed(), 20 * bad.len() as u64);
     assert_eq!(rig.krc.quality(), FriQuality::Perfect);
     assert_eq!(rig.krc.stats().cmd_stale, 0);
     assert!(rig.krc.fri_start(rig.now).is_ok());
@@ -1105,11 +1113,11 @@ fn a_flood_is_read_over_several_pumps() {
     }
     rig.now += MS;
     rig.krc.pump(rig.now).unwrap();
-    assert_eq!(rig.krc.stats().cmd_malformed, 128);
+    assert_eq!(rig.krc.stats().drops.malformed(), 128);
     assert_eq!(rig.krc.next_deadline(), rig.now, "come back at once");
     rig.krc.pump(rig.now).unwrap();
     rig.krc.pump(rig.now).unwrap();
-    assert_eq!(rig.krc.stats().cmd_malformed, 200);
+    assert_eq!(rig.krc.stats().drops.malformed(), 200);
     assert!(rig.krc.next_deadline() > rig.now);
 }
 
@@ -1139,7 +1147,7 @@ proptest! {
         rig.mirrored(3);
         let s = rig.krc.stats();
         prop_assert_eq!(
-            s.cmd_malformed + s.cmd_received - before.cmd_malformed - before.cmd_received,
+            s.drops.malformed() + s.cmd_received - before.drops.malformed() - before.cmd_received,
             // The answer left from commanding(), and two of the three answers here.
             sent + 3
         );
@@ -1157,7 +1165,7 @@ fn the_configuration_names_the_bad_key() {
         ("cycle", |c| c.cycle = 0.2),
         ("cycle", |c| c.cycle = 0.0005),
         ("arm.velocity_scale", |c| c.arm.velocity_scale = 2.0),
-        ("quality.window", |c| c.quality.window = 0),
+        ("quality.window", |c| c.quality.window = 0.0),
         ("quality.bad_max_miss_rate", |c| {
             c.quality.bad_max_miss_rate = 0.01
         }),
@@ -1189,14 +1197,14 @@ fn the_configuration_reads_from_toml() {
         [arm]
         velocity_scale = 0.5
         [quality]
-        window = 50
+        window = 0.5
         ok_max_miss_rate = 0.04
         "#,
     )
     .unwrap();
     config.validate().unwrap();
     assert_eq!(config.cycle_duration(), 2 * MS);
-    assert_eq!(config.quality.window, 50);
+    assert_eq!(config.quality.window, 0.5);
     assert_eq!(config.quality.bad_max_miss_rate, 0.10);
     assert_eq!(config.arm.velocity_scale, 0.5);
     let defaults = KrcEmulatorConfig::default();
@@ -1207,7 +1215,7 @@ fn the_configuration_reads_from_toml() {
 
 #[test]
 fn the_quality_window_is_configurable() {
-    let mut rig = Rig::with(|c| c.quality.window = 20);
+    let mut rig = Rig::with(|c| c.quality.window = 0.02);
     rig.open(MS);
     rig.mirrored(15);
     assert_ne!(rig.krc.quality(), FriQuality::Perfect);
@@ -1296,7 +1304,10 @@ fn waiting_for_a_datagram_leaves_it_for_the_pump() {
     rig.step();
     rig.mirror();
     // Returns at once for the waiting answer (the failsafe would fail the test by time only).
-    rig.krc.wait_for_datagram(FAILSAFE).unwrap();
+    let clock = MonotonicClock::new();
+    rig.krc
+        .wait_for_datagram(&clock, tandem_hal::Clock::now(&clock) + FAILSAFE)
+        .unwrap();
     rig.step();
     assert_eq!(rig.krc.stats().cmd_received, 1);
 }
@@ -1359,5 +1370,256 @@ fn run_with_a_krl_program_serves_a_remote_in_real_time_until_stopped() {
     let stats = krc.stats();
     assert!(stats.msr_sent >= 100);
     assert!(stats.cmd_received >= 99, "{stats:?}");
-    assert_eq!(stats.cmd_malformed + stats.cmd_foreign, 0);
+    assert_eq!(
+        stats.drops.malformed() + stats.drops.foreign,
+        0,
+        "{stats:?}"
+    );
+}
+
+// ---- the measurement grid ----
+
+#[test]
+fn late_pumps_keep_the_measurement_grid() {
+    let mut rig = Rig::new();
+    let opened = rig.now;
+    rig.open(MS);
+    // Every pump late in its cycle by a different amount, up to 0.9 ms: one measurement per
+    // cycle, each stamped when it went, the next always due on the grid of friOpen.
+    let mut stamps = Vec::new();
+    for k in 1..=1000u64 {
+        let late = Duration::from_micros((k * 7919) % 900);
+        rig.now = opened + Duration::from_millis(k) + late;
+        rig.krc.pump(rig.now).unwrap();
+        let m = rig.recv();
+        stamps.push(m.intf.timestamp);
+        assert_eq!(
+            rig.krc.next_deadline(),
+            opened + Duration::from_millis(k + 1),
+            "cycle {k}"
+        );
+    }
+    assert_eq!(rig.krc.stats().msr_sent, 1000);
+    // A stall of 7.5 ms skips the seven whole cycles it spans and resumes on the grid.
+    rig.now = opened + Duration::from_micros(1_007_500);
+    rig.krc.pump(rig.now).unwrap();
+    rig.recv();
+    assert_eq!(
+        rig.krc.next_deadline(),
+        opened + Duration::from_millis(1008)
+    );
+    rig.now = opened + Duration::from_millis(1008);
+    rig.krc.pump(rig.now).unwrap();
+    rig.recv();
+    assert_eq!(rig.krc.stats().msr_sent, 1002);
+    // The stamps: seconds since bind (the rig binds at friOpen's time), each in its cycle.
+    for (k, t) in stamps.iter().enumerate() {
+        let cycle_start = (k + 1) as f32 * 1e-3;
+        assert!(
+            (cycle_start - 1e-6..cycle_start + 0.9e-3 + 1e-6).contains(t),
+            "measurement {k} stamped {t}"
+        );
+    }
+}
+
+// ---- quality over a span of time ----
+
+/// friOpen at 1 ms with the default window (1 s), mirrored answers until PERFECT, friStart.
+fn commanding_with_the_default_window() -> Rig {
+    let mut rig = Rig::with(|c| c.quality = Default::default());
+    rig.open(MS);
+    rig.mirrored(999);
+    assert_ne!(rig.krc.quality(), FriQuality::Perfect, "still warming up");
+    rig.mirrored(10);
+    assert_eq!(rig.krc.quality(), FriQuality::Perfect);
+    assert_eq!(rig.krc.fri_start(rig.now).unwrap(), FriState::Command);
+    rig.mirrored(2);
+    rig
+}
+
+#[test]
+fn ten_minutes_of_answers_on_time_keep_the_quality_through_rare_stalls() {
+    let mut rig = commanding_with_the_default_window();
+    let cycles = 600_000u64;
+    let mut worst = FriQuality::Perfect;
+    let mut worst_after_krc_stall = FriQuality::Perfect;
+    let mut krc_stall_at: Option<MonoTime> = None;
+    let mut queued: Vec<MsrData> = Vec::new();
+    let mut krc_stalls = 0;
+    let mut remote_stalls = 0;
+    let mut remote_asleep_until = MonoTime::ZERO;
+    for k in 1..=cycles {
+        // The emulator's own thread wakes 8 ms late every 30 s.
+        rig.dt = if k.is_multiple_of(30_000) {
+            krc_stalls += 1;
+            krc_stall_at = Some(rig.now);
+            9 * MS
+        } else {
+            MS
+        };
+        // The remote's thread sleeps 6 ms every 30 s, 15 s apart from the emulator's stalls;
+        // then answers what piled up, late.
+        if k % 30_000 == 15_000 {
+            remote_stalls += 1;
+            remote_asleep_until = rig.now + 6 * MS;
+        }
+        if let Some(msr) = rig.step() {
+            queued.push(msr);
+        }
+        if rig.now >= remote_asleep_until {
+            for msr in queued.drain(..) {
+                let q = msr.commanded_joint_positions();
+                rig.answer_to(&msr, q);
+            }
+        }
+        let q = rig.krc.quality();
+        if !q.at_least(worst) {
+            worst = q;
+        }
+        if krc_stall_at.is_some_and(|t| rig.now <= t + 2 * Duration::from_secs(1))
+            && !q.at_least(worst_after_krc_stall)
+        {
+            worst_after_krc_stall = q;
+        }
+    }
+    assert_eq!((krc_stalls, remote_stalls), (20, 20));
+    assert_eq!(rig.krc.state(), FriState::Command);
+    assert_eq!(rig.fallbacks(), 0);
+    assert!(worst.at_least(FriQuality::Ok), "fell to {worst:?}");
+    assert_eq!(
+        worst_after_krc_stall,
+        FriQuality::Perfect,
+        "the emulator's own late wakes cost the remote nothing"
+    );
+    let stats = rig.krc.stats();
+    // The remote's stalls are real misses: counted, and their answers refused as late.
+    assert!(
+        stats.cmd_missed >= 20 && stats.cmd_missed <= 20 * 7,
+        "{stats:?}"
+    );
+    assert_eq!(stats.drops.late, stats.cmd_late, "{stats:?}");
+    assert!(stats.msr_sent > 599_000, "{stats:?}");
+}
+
+#[test]
+fn a_remote_missing_one_answer_in_ten_falls_back_and_stays_back() {
+    let mut rig = commanding_with_the_default_window();
+    let mut k = 0u64;
+    let mut fallen_after = None;
+    for _ in 0..3000 {
+        k += 1;
+        if rig.step().is_some() && !k.is_multiple_of(10) {
+            rig.mirror();
+        }
+        if fallen_after.is_none() && rig.krc.state() == FriState::Monitor {
+            fallen_after = Some(k);
+            assert_fell_back(&rig, "FRI quality below OK: back to monitor mode");
+        }
+        // The KRL program tries again; the quality keeps refusing it.
+        if fallen_after.is_some() && k.is_multiple_of(100) {
+            assert!(rig.krc.fri_start(rig.now).is_err());
+        }
+    }
+    let k = fallen_after.expect("fell back to monitor mode");
+    assert!(k < 1000, "fell back after {k} cycles");
+    assert_eq!(rig.fallbacks(), 1);
+    assert_eq!(rig.krc.state(), FriState::Monitor);
+    let s = rig.krc.statistics();
+    assert!((s.miss_rate - 0.1).abs() < 0.01, "{s:?}");
+    assert!(!rig.krc.quality().at_least(FriQuality::Ok));
+}
+
+#[test]
+fn three_late_answers_in_a_second_lower_the_quality_without_a_fallback() {
+    let mut rig = commanding_with_the_default_window();
+    for _ in 0..3 {
+        let msr = rig.step().unwrap();
+        rig.step();
+        rig.mirror();
+        rig.answer_to(&msr, msr.commanded_joint_positions());
+        rig.mirrored(50);
+    }
+    assert_eq!(rig.krc.quality(), FriQuality::Ok);
+    assert_eq!(rig.krc.stats().cmd_late, 3);
+    assert_eq!(rig.krc.state(), FriState::Command);
+    rig.mirrored(1100);
+    assert_eq!(rig.krc.quality(), FriQuality::Perfect);
+}
+
+// ---- drops by cause ----
+
+#[test]
+fn every_refused_datagram_is_counted_by_cause_and_logged_once() {
+    let mut rig = Rig::new();
+    let krc = rig.krc.local_addr();
+    let stranger = remote_socket();
+    let good = valid_command_bytes(1, 0);
+    // OFF: the interface is closed.
+    for _ in 0..2 {
+        rig.remote.send_to(&good, krc).unwrap();
+    }
+    rig.step();
+    rig.commanding();
+    let seq = rig.last.unwrap().head.send_seq;
+    let mut wrong_id = valid_command_bytes(rig.seq.wrapping_add(1), seq);
+    wrong_id[6..8].copy_from_slice(&0x2006u16.to_le_bytes());
+    let mut wrong_packet_size = valid_command_bytes(rig.seq.wrapping_add(1), seq);
+    wrong_packet_size[4..6].copy_from_slice(&375u16.to_le_bytes());
+    for _ in 0..2 {
+        rig.remote.send_to(&good[..CMD_SIZE - 1], krc).unwrap();
+        rig.remote.send_to(&wrong_id, krc).unwrap();
+        rig.remote.send_to(&wrong_packet_size, krc).unwrap();
+        stranger.send_to(&good, krc).unwrap();
+        rig.mirrored(1);
+    }
+    // Late in command mode: an answer to a measurement after the next one went.
+    for _ in 0..2 {
+        let old = rig.step().unwrap();
+        rig.step();
+        rig.mirror();
+        rig.answer_to(&old, old.commanded_joint_positions());
+        rig.mirrored(2);
+    }
+    let d = rig.krc.stats().drops;
+    assert_eq!(
+        (
+            d.wrong_size,
+            d.wrong_id,
+            d.wrong_packet_size,
+            d.late,
+            d.foreign,
+            d.while_off
+        ),
+        (2, 2, 2, 2, 2, 2),
+        "{d:?}"
+    );
+    assert_eq!(d.total(), 12);
+    assert_eq!(rig.krc.state(), FriState::Command, "no fallback for a drop");
+    let logged: Vec<String> = rig
+        .krc
+        .events()
+        .iter()
+        .filter(|e| matches!(e.kind, KrcEventKind::Dropped { .. }))
+        .map(ToString::to_string)
+        .collect();
+    assert_eq!(logged.len(), 6, "{logged:#?}");
+    let expect = [
+        "FRI: datagram while interface closed",
+        "FRI: wrong datagram size (375 bytes, expected 376)",
+        "FRI: wrong datagram id (0x2006, expected 0x1005)",
+        "FRI: wrong packet size in header (packetSize 375, datagram of 376 bytes)",
+        &format!(
+            "FRI: datagram from unknown sender ({}, expected {})",
+            stranger.local_addr().unwrap(),
+            rig.remote.local_addr().unwrap()
+        ),
+        "FRI: command too late (answer to measurement",
+    ];
+    for (line, text) in logged.iter().zip(expect.iter()) {
+        assert!(line.contains(text), "{line} lacks {text}");
+        assert!(line.contains("dropped"), "{line}");
+    }
+    assert!(logged[5].contains("cycle 1.000 ms"), "{}", logged[5]);
+    // The drops are not the KRC's errors: the last error is untouched.
+    assert!(rig.krc.last_error().is_none());
 }

@@ -197,13 +197,10 @@ fn run(
         if error.is_some() {
             return;
         }
-        let wait = krc
-            .next_deadline()
-            .saturating_duration_since(clock.now())
-            .min(MAX_WAIT);
-        if !wait.is_zero()
-            && let Err(e) = krc.wait_for_datagram(wait)
-        {
+        // An absolute deadline: a datagram wakes the thread at once, a late wake shortens
+        // the wait instead of stretching the FRI cycle.
+        let deadline = krc.next_deadline().min(now + MAX_WAIT);
+        if let Err(e) = krc.wait_for_datagram(&clock, deadline) {
             let message = e.to_string();
             shared.publish(|b| {
                 if let Some(r) = &mut b.report.arm {
