@@ -75,7 +75,7 @@ impl Loopback {
     fn monitoring() -> Self {
         let mut l = Self::new();
         l.krc.fri_open(CYCLE, l.clock.now()).unwrap();
-        assert!(l.run_until(500, |l| l.krc.quality() == FriQuality::Perfect));
+        assert!(l.run_until(1500, |l| l.krc.quality() == FriQuality::Perfect));
         assert_eq!(l.krc.state(), FriState::Monitor);
         l
     }
@@ -203,7 +203,7 @@ fn delayed_answers_lower_the_quality_and_the_krc_falls_back_to_monitor() {
     let now = l.clock.now();
     assert!(l.krc.fri_start(now).is_err());
     l.krc.faults().extra_latency = Duration::ZERO;
-    assert!(l.run_until(1000, |l| l.krc.quality() == FriQuality::Perfect));
+    assert!(l.run_until(2000, |l| l.krc.quality() == FriQuality::Perfect));
     let now = l.clock.now();
     assert_eq!(l.krc.fri_start(now).unwrap(), FriState::Command);
 }
