@@ -12,8 +12,10 @@ use core::sync::atomic::{AtomicBool, Ordering};
 use core::time::Duration;
 use std::io;
 use std::net::{SocketAddr, TcpListener, UdpSocket};
+use std::os::fd::AsFd;
 use std::path::PathBuf;
 use tandem_io::net::{ignorable, would_block};
+use tandem_io::{DeadlineWait, Woke};
 
 use tandem_ardrone::at;
 use tandem_ardrone::config_dump::write_config_dump;
@@ -156,6 +158,9 @@ pub enum EmulatorError {
         /// The file.
         path: PathBuf,
     },
+    /// The deadline timer of the real-time wait cannot be made or armed.
+    #[error("the emulator's deadline timer failed")]
+    Timer(#[source] io::Error),
 }
 
 impl tandem_hal::Error for EmulatorError {
@@ -165,6 +170,7 @@ impl tandem_hal::Error for EmulatorError {
             EmulatorError::Config(_) | EmulatorError::VideoRead { .. } => ErrorKind::Rejected,
             EmulatorError::Bind { .. } | EmulatorError::Io { .. } => ErrorKind::Disconnected,
             EmulatorError::VideoEmpty { .. } => ErrorKind::Protocol,
+            EmulatorError::Timer(_) => ErrorKind::Other,
         }
     }
 }
@@ -263,6 +269,8 @@ pub struct ArDroneEmulator {
     send_buffer: Box<[u8]>,
     /// A UDP socket still had datagrams when the per-pump limit was reached.
     input_backlog: bool,
+    /// The real-time wait on every socket, made once at bind.
+    wait: DeadlineWait,
 }
 
 impl core::fmt::Debug for ArDroneEmulator {
@@ -292,6 +300,7 @@ impl ArDroneEmulator {
     /// capture's errors.
     pub fn bind(config: &ArDroneEmulatorConfig, now: MonoTime) -> Result<Self, EmulatorError> {
         config.validate()?;
+        let wait = DeadlineWait::new().map_err(EmulatorError::Timer)?;
         let video = Video::open(config.video.as_deref())?;
         let machine = Machine::new(config, now)?;
         let addr = |port| SocketAddr::new(config.bind, port);
@@ -355,6 +364,7 @@ impl ArDroneEmulator {
             recv_buffer: vec![0; RECV_BUFFER].into_boxed_slice(),
             send_buffer: vec![0; NAVDATA_MAX_SIZE].into_boxed_slice(),
             input_backlog: false,
+            wait,
         })
     }
 
@@ -417,41 +427,44 @@ impl ArDroneEmulator {
         deadline
     }
 
-    /// Runs in real time on `clock` until `stop` is set: `pump`, then wait for an AT datagram
-    /// until the next deadline (at most 50 ms, so `stop` is seen promptly).
+    /// Runs in real time on `clock` until `stop` is set: `pump`, then
+    /// [`wait_for_input`](Self::wait_for_input) until the next deadline (at most 50 ms ahead,
+    /// so that `stop` is seen promptly).
     ///
     /// # Errors
-    /// The first error of [`pump`](Self::pump), or [`EmulatorError::Io`] when waiting on the
-    /// AT socket fails.
+    /// The first error of [`pump`](Self::pump) or of the wait.
     pub fn run(&mut self, clock: &dyn Clock, stop: &AtomicBool) -> Result<(), EmulatorError> {
         while !stop.load(Ordering::Acquire) {
             self.pump(clock.now())?;
-            let wait = self
-                .next_deadline()
-                .saturating_duration_since(clock.now())
-                .min(MAX_WAIT);
-            if !wait.is_zero() {
-                self.wait_for_command(wait)?;
-            }
+            let deadline = self.next_deadline().min(self.machine.now() + MAX_WAIT);
+            self.wait_for_input(clock, deadline)?;
         }
         Ok(())
     }
 
-    /// Blocks until a datagram is waiting on the AT socket (it is left for the next `pump`)
-    /// or `wait` has passed (at least 1 ms), on a socket read timeout: the wait of a loop of
-    /// its own around [`pump`](Self::pump), where `run` does not fit (one that publishes the
-    /// ground truth after every `pump`).
+    /// Blocks until input waits on one of the emulator's sockets (an AT datagram, a navdata
+    /// wake-up, a connection to the video or control port; it is left for the next `pump`) or
+    /// until `deadline` on `clock`, whichever is first: the wait of a loop of its own around
+    /// [`pump`](Self::pump), where `run` does not fit (one that publishes the ground truth
+    /// after every `pump`). The deadline is absolute (`docs/protocols/ardrone.md` §3.7): a
+    /// caller preempted before the call waits less, not later. A passed deadline only looks.
     ///
     /// # Errors
-    /// [`EmulatorError::Io`] when the AT socket fails.
-    pub fn wait_for_command(&mut self, wait: Duration) -> Result<(), EmulatorError> {
-        let addr = self.addresses.at;
-        let fail = |source| EmulatorError::Io {
-            socket: "at",
-            addr,
-            source,
-        };
-        tandem_io::net::wait_readable(&self.at, wait, Duration::from_millis(1)).map_err(fail)
+    /// [`EmulatorError::Timer`] when the wait itself fails.
+    pub fn wait_for_input(
+        &mut self,
+        clock: &dyn Clock,
+        deadline: MonoTime,
+    ) -> Result<Woke, EmulatorError> {
+        let inputs = [
+            self.at.as_fd(),
+            self.navdata.as_fd(),
+            self.video_clients.listener_fd(),
+            self.control_clients.listener_fd(),
+        ];
+        self.wait
+            .until(&inputs, clock, deadline)
+            .map_err(EmulatorError::Timer)
     }
 
     /// The simulated drone: ground truth for tests (`true_pose`, `true_velocity`, ...).
@@ -607,12 +620,9 @@ impl ArDroneEmulator {
             // Every packet built fits NAVDATA_MAX_SIZE.
             Err(_) => self.machine.stats.navdata_send_errors += 1,
         }
-        let period = mode.period();
-        self.next_navdata += period;
-        if self.next_navdata <= now {
-            // Fell behind (a late pump): skip, do not burst.
-            self.next_navdata = now + period;
-        }
+        // `docs/protocols/ardrone.md` §3.7: the packets keep to a grid, so a late pump
+        // costs no rate; a pump later than a whole period skips the periods it missed.
+        self.next_navdata = next_on_grid(self.next_navdata, mode.period(), now);
     }
 
     /// One frame every 1/30 s of `now` to every video client (`docs/protocols/ardrone.md` §4).
@@ -629,10 +639,7 @@ impl ArDroneEmulator {
             self.machine.stats.video_frames_sent += self.video_clients.broadcast(frame);
         }
         let period = Duration::from_nanos(1_000_000_000 / u64::from(video::FPS));
-        self.next_frame += period;
-        if self.next_frame <= now {
-            self.next_frame = now + period;
-        }
+        self.next_frame = next_on_grid(self.next_frame, period, now);
     }
 
     /// The addresses of the connected video clients.
@@ -643,5 +650,55 @@ impl ArDroneEmulator {
     /// The addresses of the connected control clients.
     pub fn control_clients(&self) -> impl Iterator<Item = SocketAddr> + '_ {
         self.control_clients.peers()
+    }
+}
+
+/// The first instant of the grid `due + k * period` (k >= 1) after `now`: the next slot of a
+/// periodic stream whose slot `due` was just served at `now`. Slots that passed while the
+/// caller was late are skipped whole, never sent in a burst, and the grid never slides.
+fn next_on_grid(due: MonoTime, period: Duration, now: MonoTime) -> MonoTime {
+    let period_ns = u64::try_from(period.as_nanos()).unwrap_or(u64::MAX).max(1);
+    let behind_ns =
+        u64::try_from(now.saturating_duration_since(due).as_nanos()).unwrap_or(u64::MAX);
+    let slots = behind_ns / period_ns + 1;
+    MonoTime::from_nanos(
+        due.as_nanos()
+            .saturating_add(slots.saturating_mul(period_ns)),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MS: Duration = Duration::from_millis(1);
+
+    fn at_ms(ms: u64) -> MonoTime {
+        MonoTime::from_nanos(ms * 1_000_000)
+    }
+
+    #[test]
+    fn the_grid_keeps_its_phase_and_skips_missed_slots_whole() {
+        // On time, or late by less than a period: the next slot of the grid.
+        assert_eq!(next_on_grid(at_ms(10), 5 * MS, at_ms(10)), at_ms(15));
+        assert_eq!(next_on_grid(at_ms(10), 5 * MS, at_ms(14)), at_ms(15));
+        // Late by a whole period or more: the slots that passed are skipped, the phase kept.
+        assert_eq!(next_on_grid(at_ms(10), 5 * MS, at_ms(15)), at_ms(20));
+        assert_eq!(next_on_grid(at_ms(10), 5 * MS, at_ms(27)), at_ms(30));
+        // Early (a slot served before it was due, as a new mode's first packet is).
+        assert_eq!(next_on_grid(at_ms(10), 5 * MS, at_ms(8)), at_ms(15));
+        // A zero period cannot loop forever; the end of the time line saturates.
+        assert_eq!(
+            next_on_grid(at_ms(10), Duration::ZERO, at_ms(10)),
+            MonoTime::from_nanos(10_000_001)
+        );
+        assert_eq!(
+            next_on_grid(
+                MonoTime::from_nanos(u64::MAX - 1),
+                5 * MS,
+                MonoTime::from_nanos(u64::MAX)
+            ),
+            MonoTime::from_nanos(u64::MAX)
+        );
     }
 }

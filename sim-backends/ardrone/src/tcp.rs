@@ -3,6 +3,7 @@
 
 use std::io::{self, Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::os::fd::{AsFd, BorrowedFd};
 
 /// One connected client.
 #[derive(Debug)]
@@ -46,6 +47,11 @@ impl Clients {
     /// The address the listener is bound to.
     pub(crate) fn local_addr(&self) -> io::Result<SocketAddr> {
         self.listener.local_addr()
+    }
+
+    /// The listener, for a wait to watch for connections.
+    pub(crate) fn listener_fd(&self) -> BorrowedFd<'_> {
+        self.listener.as_fd()
     }
 
     /// Whether no client is connected.

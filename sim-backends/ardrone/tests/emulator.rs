@@ -17,7 +17,10 @@ use tandem_ardrone::config_dump::ConfigDump;
 use tandem_ardrone::navdata::{self, ControlState, DroneStateFlags, Navdata};
 use tandem_ardrone::pave::{self, FrameType, PaveReader};
 use tandem_ardrone_emulator::{ArDroneEmulator, ArDroneEmulatorConfig, EmulatorError};
-use tandem_hal::{Error as _, FlightState, FlyingCamera, MonoTime, MonotonicClock};
+use tandem_hal::{
+    Clock as _, Error as _, FlightState, FlyingCamera, ManualClock, MonoTime, MonotonicClock,
+};
+use tandem_io::Woke;
 use tandem_test_support::{CountingAllocator, counted};
 
 #[global_allocator]
@@ -325,6 +328,198 @@ fn demo_mode_is_15_hz_and_full_mode_200_hz_with_valid_checksums() {
     assert!(packet.wind_speed.is_some());
     assert!(packet.wifi.is_some());
     assert!(packet.raw_measures.unwrap().vbat_raw_mv > 12_000);
+}
+
+/// A deterministic source of delays for pump times (xorshift64).
+struct Jitter(u64);
+
+impl Jitter {
+    /// A delay drawn evenly from `0..=max`.
+    fn upto(&mut self, max: Duration) -> Duration {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        let max_ns = max.as_nanos() as u64;
+        Duration::from_nanos(self.0 % (max_ns + 1))
+    }
+}
+
+/// How the pumps of [`navdata_over`] come late.
+#[derive(Clone, Copy)]
+enum Lateness {
+    /// Each pump 0-300 us after the deadline the emulator named.
+    Jitter,
+    /// As `Jitter`, and one pump in 25 late by up to 4 ms.
+    Stalls,
+}
+
+/// The navdata packets a client on loopback receives over `total` of manual time, the
+/// emulator pumped as a real-time loop would pump it: at the deadline it names, a little
+/// late, and also whenever an AT datagram arrives, which a driver sends every 30 ms.
+/// Returns the packets and how many the emulator counted as sent over the same time.
+fn navdata_over(rig: &mut Rig, total: Duration, lateness: Lateness) -> (Vec<Navdata>, u64) {
+    let mut jitter = Jitter(0x5eed_1234_abcd_0001);
+    let sent_before = rig.emu.stats().navdata_sent;
+    let end = rig.now + total;
+    let mut next_command = rig.now;
+    let mut pumps = 0u64;
+    let mut got = Vec::new();
+    loop {
+        let mut late = jitter.upto(Duration::from_micros(300));
+        pumps += 1;
+        if matches!(lateness, Lateness::Stalls) && pumps.is_multiple_of(25) {
+            late += jitter.upto(4 * MS);
+        }
+        let due = rig.emu.next_deadline() + late;
+        let at = if next_command <= due {
+            // The datagram wakes the emulator's wait: it is pumped soon after.
+            let sent_at = next_command;
+            next_command += 30 * MS;
+            rig.send(&[AtCommand::ComWdg, HOVER]);
+            sent_at + jitter.upto(Duration::from_micros(100))
+        } else {
+            due
+        };
+        let at = at.max(rig.now);
+        if at >= end {
+            break;
+        }
+        rig.now = at;
+        rig.emu.pump(rig.now).unwrap();
+        got.extend(rig.drain());
+    }
+    rig.now = end;
+    (got, rig.emu.stats().navdata_sent - sent_before)
+}
+
+/// A rig with a navdata client, `general:navdata_demo` set to `demo`, past the switch.
+fn configured(demo: &str) -> Rig {
+    let mut rig = Rig::new();
+    rig.wake();
+    rig.config("general:navdata_demo", demo);
+    rig.hold(Duration::from_millis(300), LAND, HOVER);
+    rig.drain();
+    rig
+}
+
+#[test]
+fn full_navdata_is_200_hz_over_10_s_of_jittered_pumps() {
+    for lateness in [Lateness::Jitter, Lateness::Stalls] {
+        let mut rig = configured("FALSE");
+        let (got, sent) = navdata_over(&mut rig, Duration::from_secs(10), lateness);
+        assert!(
+            (1900..=2100).contains(&got.len()),
+            "full mode: {} packets in 10 s",
+            got.len()
+        );
+        assert_eq!(
+            got.len() as u64,
+            sent,
+            "every packet sent arrives on loopback"
+        );
+        for pair in got.windows(2) {
+            assert_eq!(pair[1].sequence, pair[0].sequence + 1);
+        }
+        assert!(got.iter().all(|p| p.raw_measures.is_some()));
+    }
+}
+
+#[test]
+fn demo_navdata_is_15_hz_over_10_s_of_jittered_pumps() {
+    for lateness in [Lateness::Jitter, Lateness::Stalls] {
+        let mut rig = configured("TRUE");
+        let (got, sent) = navdata_over(&mut rig, Duration::from_secs(10), lateness);
+        assert!(
+            (143..=157).contains(&got.len()),
+            "demo mode: {} packets in 10 s",
+            got.len()
+        );
+        assert_eq!(got.len() as u64, sent);
+        assert!(
+            got.iter()
+                .all(|p| p.state.contains(DroneStateFlags::NAVDATA_DEMO))
+        );
+    }
+}
+
+#[test]
+fn the_rate_follows_navdata_demo_both_ways() {
+    let mut rig = configured("TRUE");
+    let (demo, _) = navdata_over(&mut rig, Duration::from_secs(2), Lateness::Jitter);
+    assert!((29..=31).contains(&demo.len()), "demo: {}", demo.len());
+    rig.config("general:navdata_demo", "FALSE");
+    let (full, _) = navdata_over(&mut rig, Duration::from_secs(2), Lateness::Jitter);
+    assert!((395..=401).contains(&full.len()), "full: {}", full.len());
+    rig.config("general:navdata_demo", "TRUE");
+    let (demo, _) = navdata_over(&mut rig, Duration::from_secs(2), Lateness::Jitter);
+    assert!(
+        (29..=31).contains(&demo.len()),
+        "demo again: {}",
+        demo.len()
+    );
+}
+
+#[test]
+fn a_late_pump_skips_the_missed_packets_and_keeps_the_grid() {
+    let mut rig = configured("FALSE");
+    // Pumped at its deadlines: one packet each, 5 ms apart.
+    let grid = rig.emu.next_deadline();
+    rig.now = grid;
+    rig.emu.pump(rig.now).unwrap();
+    assert_eq!(rig.drain().len(), 1);
+    assert_eq!(rig.emu.next_deadline(), grid + 5 * MS);
+    // 4 ms late: still one packet, and the next one on the grid, 1 ms later.
+    rig.now = grid + 9 * MS;
+    rig.emu.pump(rig.now).unwrap();
+    assert_eq!(rig.drain().len(), 1);
+    assert_eq!(rig.emu.next_deadline(), grid + 10 * MS);
+    // 12 ms late: the two slots that passed are skipped, not sent in a burst.
+    rig.now = grid + 22 * MS;
+    rig.emu.pump(rig.now).unwrap();
+    assert_eq!(rig.drain().len(), 1);
+    assert_eq!(rig.emu.next_deadline(), grid + 25 * MS);
+    rig.now = grid + 25 * MS;
+    rig.emu.pump(rig.now).unwrap();
+    assert_eq!(rig.drain().len(), 1);
+}
+
+#[test]
+fn the_wait_wakes_for_input_on_every_port() {
+    // The deadline is a minute of manual time away: only input can end these waits.
+    let clock = ManualClock::starting_at(MonoTime::from_secs_f64(100.0));
+    let far = clock.now() + Duration::from_secs(60);
+    let mut rig = Rig::new();
+    assert_eq!(
+        rig.emu.wait_for_input(&clock, clock.now()).unwrap(),
+        Woke::Deadline
+    );
+
+    rig.wake();
+    assert_eq!(rig.emu.wait_for_input(&clock, far).unwrap(), Woke::Input);
+    rig.pump(MS);
+    assert_eq!(rig.emu.stats().navdata_wakeups, 1);
+
+    rig.send(&[AtCommand::ComWdg]);
+    assert_eq!(rig.emu.wait_for_input(&clock, far).unwrap(), Woke::Input);
+    rig.pump(MS);
+    assert_eq!(rig.emu.stats().at_datagrams, 1);
+
+    let _video = TcpStream::connect(rig.emu.addresses().video).unwrap();
+    assert_eq!(rig.emu.wait_for_input(&clock, far).unwrap(), Woke::Input);
+    rig.pump(MS);
+    assert_eq!(rig.emu.stats().video_clients, 1);
+
+    let _control = TcpStream::connect(rig.emu.addresses().control).unwrap();
+    assert_eq!(rig.emu.wait_for_input(&clock, far).unwrap(), Woke::Input);
+    rig.pump(MS);
+    assert_eq!(rig.emu.stats().control_clients, 1);
+
+    // Everything read: a passed deadline ends the wait at once.
+    rig.drain();
+    assert_eq!(
+        rig.emu.wait_for_input(&clock, clock.now()).unwrap(),
+        Woke::Deadline
+    );
 }
 
 #[test]

@@ -56,14 +56,14 @@ fn run(shared: &Shared, stop: &StopSignal, mut drone: ArDroneEmulator, clock: Mo
     while !stop.is_stopped() {
         let mut error = drone.pump(clock.now()).err().map(|e| e.to_string());
         if error.is_none() {
-            let wait = drone
-                .next_deadline()
-                .saturating_duration_since(clock.now())
-                .min(MAX_WAIT);
+            // The deadline is fixed before publishing, so the time publishing takes comes off
+            // the wait instead of delaying the next navdata packet.
+            let deadline = drone.next_deadline().min(clock.now() + MAX_WAIT);
             publish(shared, &drone, None);
-            if !wait.is_zero() {
-                error = drone.wait_for_command(wait).err().map(|e| e.to_string());
-            }
+            error = drone
+                .wait_for_input(&clock, deadline)
+                .err()
+                .map(|e| e.to_string());
         }
         if error.is_some() {
             publish(shared, &drone, error);
