@@ -4,6 +4,7 @@ use core::net::SocketAddr;
 use core::time::Duration;
 use std::io::{ErrorKind as IoErrorKind, Read};
 use std::net::{TcpStream, UdpSocket};
+use std::os::fd::AsFd;
 use std::sync::Arc;
 
 use parking_lot::Mutex;
@@ -11,7 +12,7 @@ use tandem_hal::{
     CameraLimits, Clock, DroneState, DroneVelocity, ErrorType, FlyingCamera, MonoTime,
     MonotonicClock,
 };
-use tandem_io::{StopSignal, Worker};
+use tandem_io::{DeadlineWait, StopSignal, Worker};
 
 use crate::at::Datagram;
 use crate::config::ArDroneConfig;
@@ -33,6 +34,11 @@ const CONFIG_DUMP_TIMEOUT: Duration = Duration::from_secs(3);
 pub const MAX_DATAGRAMS_PER_PUMP: usize = 128;
 /// Most control-port reads of 1 KiB one [`ArDrone::pump`] makes (the dump is a few KiB).
 const MAX_CONTROL_READS_PER_PUMP: usize = 64;
+/// Longest wait of the I/O thread, so that a stop is seen promptly.
+const IO_MAX_WAIT: Duration = Duration::from_millis(20);
+/// Shortest wait of the I/O thread: a deadline `pump` left behind (on a clock that does not
+/// move between steps) would otherwise spin the thread.
+const IO_MIN_WAIT: Duration = Duration::from_micros(500);
 
 /// A configuration dump being read from the control port (`docs/protocols/ardrone.md` §4).
 struct ControlRead {
@@ -54,7 +60,8 @@ struct ControlRead {
 /// ([`LinkStats::navdata_foreign`]).
 pub struct ArDrone<C: Clock = MonotonicClock> {
     session: Session,
-    clock: C,
+    /// Shared with the I/O thread, which waits on its deadlines without the driver's lock.
+    clock: Arc<C>,
     at_socket: UdpSocket,
     navdata_socket: UdpSocket,
     drone_at: SocketAddr,
@@ -101,7 +108,7 @@ impl<C: Clock> ArDrone<C> {
         }
         Ok(ArDrone {
             session,
-            clock,
+            clock: Arc::new(clock),
             at_socket,
             navdata_socket,
             drone_at: SocketAddr::new(config.address, config.at_port),
@@ -308,50 +315,53 @@ impl<C: Clock + 'static> ArDrone<C> {
     /// every deadline: the keep-alive of `docs/protocols/ardrone.md` §2.7, independent of the caller's loop.
     ///
     /// # Errors
-    /// [`ArDroneError::Io`] when the thread or its wait socket cannot be made.
+    /// [`ArDroneError::Io`] when the thread, its wait socket or its deadline timer cannot be
+    /// made.
     pub fn spawn(self) -> Result<ArDroneHandle<C>, ArDroneError> {
         let wait_socket = self
             .navdata_socket
             .try_clone()
             .map_err(ArDroneError::io("clone the navdata socket"))?;
+        let mut wait =
+            DeadlineWait::new().map_err(ArDroneError::io("create the I/O thread's timer"))?;
+        let clock = Arc::clone(&self.clock);
         let worker = Worker::spawn(
             "ardrone-io",
             Arc::new(Mutex::new(self)),
-            move |shared, stop| io_loop(shared, stop, &wait_socket),
+            move |shared, stop| io_loop(shared, stop, &wait_socket, &*clock, &mut wait),
         )
         .map_err(ArDroneError::io("start the AR.Drone I/O thread"))?;
         Ok(ArDroneHandle { worker })
     }
 }
 
-/// The I/O thread: pump, then wait for navdata or the next deadline. The wait is a blocking
-/// peek with a read timeout, so arriving navdata wakes it at once. The clone shares the
-/// socket's blocking flag, so the socket is blocking only during that peek, with the driver
-/// locked out of it by the mutex everywhere else.
-fn io_loop<C: Clock>(shared: &Mutex<ArDrone<C>>, stop: &StopSignal, wait_socket: &UdpSocket) {
-    let mut probe = [0u8; 1];
+/// The I/O thread: pump, then wait for navdata or the next deadline, whichever is first
+/// (`docs/protocols/ardrone.md` §3.7). The wait polls a clone of the navdata socket (non-blocking,
+/// as it stays) with a timer armed at the deadline, absolute on the driver's clock: arriving
+/// navdata wakes it at once, and the time the thread spends outside the wait comes off the
+/// wait instead of delaying the next AT datagram. The lock is not held while waiting.
+fn io_loop<C: Clock>(
+    shared: &Mutex<ArDrone<C>>,
+    stop: &StopSignal,
+    wait_socket: &UdpSocket,
+    clock: &C,
+    wait: &mut DeadlineWait,
+) {
     while !stop.is_stopped() {
-        let mut drone = shared.lock();
-        drone.pump();
-        let now = drone.clock.now();
-        let wait = drone
-            .next_deadline()
-            .saturating_duration_since(now)
-            .clamp(Duration::from_micros(500), Duration::from_millis(20));
-        drop(drone);
-        let blocking = wait_socket.set_nonblocking(false).is_ok()
-            && wait_socket.set_read_timeout(Some(wait)).is_ok();
-        if blocking {
-            let _ = wait_socket.peek_from(&mut probe);
-        }
-        // Non-blocking again before anyone pumps: `pump` drains the socket.
-        let guard = shared.lock();
-        if wait_socket.set_nonblocking(true).is_err() {
-            // Without a non-blocking socket pumping would block: stop the thread; the drone's
-            // own watchdog then lands it, and the handle's state goes stale.
+        let deadline = {
+            let mut drone = shared.lock();
+            drone.pump();
+            let now = drone.clock.now();
+            drone
+                .next_deadline()
+                .clamp(now + IO_MIN_WAIT, now + IO_MAX_WAIT)
+        };
+        if wait.until(&[wait_socket.as_fd()], clock, deadline).is_err() {
+            // The wait cannot fail on a valid socket and timer; if it does, stop the thread
+            // rather than spin: the drone's own watchdog then lands it, and the handle's state
+            // goes stale.
             return;
         }
-        drop(guard);
     }
 }
 
@@ -369,9 +379,8 @@ impl<C: Clock + 'static> core::fmt::Debug for ArDroneHandle<C> {
 }
 
 impl<C: Clock + 'static> ArDroneHandle<C> {
-    /// Runs `f` on the driver, with the I/O thread held off meanwhile (keep it short). Do not
-    /// call [`ArDrone::pump`] through it: the I/O thread pumps, and between its rounds it may be
-    /// waiting on the socket in blocking mode.
+    /// Runs `f` on the driver, with the I/O thread held off meanwhile (keep it short). There
+    /// is no need to call [`ArDrone::pump`] through it: the I/O thread pumps.
     pub fn with<R>(&self, f: impl FnOnce(&mut ArDrone<C>) -> R) -> R {
         f(&mut self.worker.shared().lock())
     }

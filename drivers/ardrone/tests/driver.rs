@@ -275,3 +275,35 @@ fn a_navdata_flood_does_not_starve_the_at_stream() {
     );
     assert!(stats.navdata_accepted > 1, "{stats:?}");
 }
+
+/// The I/O thread waits on the driver's own clock: on a manual clock it sends one AT datagram
+/// per 30 ms the clock is moved, however long the moves take in real time, and it handles
+/// navdata as it arrives, the socket left non-blocking for the driver (`pump` through the
+/// handle returns).
+#[test]
+#[allow(clippy::disallowed_methods)] // A bound on the wait, not a timing assertion.
+fn the_io_thread_keeps_to_the_drivers_clock_and_handles_navdata() {
+    let mut fake = FakeDrone::new();
+    let clock = ManualClock::new();
+    let drone = ArDrone::connect(&fake.config(), clock.clone())
+        .unwrap()
+        .spawn()
+        .unwrap();
+    fake.await_wakeup();
+    fake.at_datagram();
+    for k in 1..=10u64 {
+        clock.advance(TICK);
+        fake.at_datagram();
+        assert_eq!(drone.stats().at_datagrams, 1 + k);
+    }
+    for sequence in 1..=5u32 {
+        fake.send(&packet(sequence, Some(flying(0.0))));
+        let start = Instant::now();
+        while drone.stats().navdata_accepted < u64::from(sequence) {
+            assert!(start.elapsed() < DEADLINE, "{:?}", drone.stats());
+            std::thread::yield_now();
+        }
+    }
+    drone.with(|d| d.pump());
+    assert_eq!(drone.stats().navdata_accepted, 5);
+}
