@@ -218,9 +218,9 @@ impl tandem_hal::Error for EmulatorError {
 ///   the demo option and the supported ones of `general:navdata_options`) or full (200 Hz:
 ///   demo, time, raw_measures, euler_angles, pwm, altitude, pressure_raw, magneto,
 ///   wind_speed, kalman_pressure, wifi). The sequence starts at 1 and restarts at 1 after a
-///   lost link (this project's model). At most one packet per `pump`. VISION_DETECT (tag 16,
-///   in the default `navdata_options`) is not sent: the codec has no layout for it, so a
-///   default demo packet is 172 bytes, not the drone's 500.
+///   lost link (this project's model). At most one packet per `pump`, on a grid of the period
+///   (3.7). VISION_DETECT (tag 16, in the default `navdata_options`) is not sent: the codec
+///   has no layout for it, so a default demo packet is 172 bytes, not the drone's 500.
 /// - **Demo values** (conventions.md): control state from the flight (in emergency Landed on
 ///   the ground, Default while falling; HOVERING_LOST_COM as the minor state while hovering
 ///   without a link), battery %, theta/phi from the commanded tilt (mdeg, + nose up, + right
