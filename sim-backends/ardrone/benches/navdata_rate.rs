@@ -11,7 +11,7 @@
 //! emulator adds.
 //!
 //! Run: `cargo bench -p tandem-ardrone-emulator --bench navdata_rate` (10 s per mode;
-//! `ARDRONE_RATE_SECONDS=20` for more).
+//! `ARDRONE_RATE_SECONDS=20` for more; `cargo test --benches` runs 1 s per mode).
 #![allow(
     missing_docs,
     clippy::unwrap_used,
@@ -105,8 +105,11 @@ fn arrivals(demo: &str, total: Duration) -> (Vec<Instant>, String) {
 }
 
 fn main() {
-    // `cargo test --benches` runs benchmarks with `--test`: keep that short.
-    let quick = std::env::args().any(|a| a == "--test" || a == "--list");
+    // Only `cargo bench` passes `--bench`; `cargo test --benches` passes nothing (or `--test`
+    // or `--list` when asked): keep those a short smoke run.
+    let args: Vec<String> = std::env::args().collect();
+    let quick =
+        !args.iter().any(|a| a == "--bench") || args.iter().any(|a| a == "--test" || a == "--list");
     let seconds: u64 = std::env::var("ARDRONE_RATE_SECONDS")
         .ok()
         .and_then(|s| s.parse().ok())
