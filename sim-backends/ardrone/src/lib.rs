@@ -158,8 +158,9 @@ pub enum EmulatorError {
         /// The file.
         path: PathBuf,
     },
-    /// The deadline timer of the real-time wait cannot be made or armed.
-    #[error("the emulator's deadline timer failed")]
+    /// The real-time wait failed: its deadline timer cannot be made or armed, or the poll of
+    /// the sockets failed.
+    #[error("the emulator's real-time wait (deadline timer and poll) failed")]
     Timer(#[source] io::Error),
 }
 
