@@ -4,13 +4,13 @@
 
 use std::net::SocketAddr;
 use std::sync::atomic::Ordering;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::{Context, bail};
 use tandem_canopen::{
-    CanBus, MemBus, NodeId, NodeInfo, SocketCanBus, UdpBus, read_object, scan, write_object,
+    CanBus, NodeId, NodeInfo, SocketCanBus, UdpBus, read_object, scan, write_object,
 };
-use tandem_canopen_emulator::{CanOpenDriveEmulator, DriveEmulatorConfig};
+use tandem_canopen_emulator::{DriveEmulatorConfig, UdpDrives};
 use tandem_cli::sdo_value::{ObjectAddress, SdoCommand, hex, show_read};
 use tandem_hal::{Clock, MonotonicClock};
 
@@ -18,9 +18,8 @@ use crate::args::run_seconds;
 use crate::drone::interrupt_flag;
 use crate::out::{errln, outln};
 
-/// Datagrams (and bridged frames) one turn of the emulator's loop moves at most, so that a
-/// flood cannot hold the drives' steps.
-const MAX_FRAMES_PER_TURN: usize = 128;
+/// How often the emulator's loop looks at its stop flag when no deadline wakes it sooner.
+const STOP_LOOK: Duration = Duration::from_millis(100);
 
 /// `tandem canopen` subcommands.
 #[derive(Debug, clap::Subcommand)]
@@ -217,7 +216,7 @@ fn parse_nodes(list: &str) -> anyhow::Result<Vec<u8>> {
     Ok(nodes)
 }
 
-/// The drives on an in-memory bus, bridged to one UDP socket that hears `peers` (or anyone,
+/// The drives on an in-memory bus, bridged to one UDP socket ([`UdpDrives`]) that hears `peers` (or anyone,
 /// learning them, with `learn`).
 fn emulate(
     bind: SocketAddr,
@@ -232,50 +231,30 @@ fn emulate(
             "whom do the drives answer? name the master with --peer ADDR:PORT, or hear anyone with --learn-peers"
         );
     }
-    let hub = MemBus::new();
-    let mut bridge = hub.endpoint();
-    let mut drives = Vec::new();
-    for id in &ids {
-        drives.push(
-            CanOpenDriveEmulator::bind(hub.endpoint(), DriveEmulatorConfig::new(*id))
-                .map_err(|e| anyhow::anyhow!("node {id}: {e}"))?,
-        );
-    }
     let mut udp = UdpBus::with_peers(bind, peers)?;
     udp.learn_peers(learn);
-    errln!(
-        "CiA 402 drives {} on UDP {} (tandem canopen scan --udp-peer {})",
-        list,
-        udp.local_addr()?,
-        udp.local_addr()?
-    );
+    let addr = udp.local_addr()?;
+    let mut drives = UdpDrives::new(udp, ids.iter().map(|id| DriveEmulatorConfig::new(*id)))?;
+    errln!("CiA 402 drives {list} on UDP {addr} (tandem canopen scan --udp-peer {addr})");
     let clock = MonotonicClock::new();
     let interrupted = interrupt_flag();
-    let began = Instant::now();
-    while !interrupted.load(Ordering::Acquire) && limit.is_none_or(|l| began.elapsed() < l) {
-        for _ in 0..MAX_FRAMES_PER_TURN {
-            match udp.try_recv()? {
-                // Through the bridge's endpoint, so that it is not sent back where it came from.
-                Some(frame) => bridge.send(&frame)?,
-                None => break,
-            }
-        }
+    let began = clock.now();
+    let end = limit.map(|l| began + l);
+    // The drives' deadlines pace the loop (`docs/protocols/canopen.md` §1.4); the stop flag is
+    // looked at least this often in case Ctrl-C reaches another thread than this one.
+    let mut look = began;
+    while !interrupted.load(Ordering::Acquire) {
         let now = clock.now();
-        for drive in &mut drives {
-            drive.step(now)?;
+        if end.is_some_and(|e| now >= e) {
+            break;
         }
-        for _ in 0..MAX_FRAMES_PER_TURN {
-            match bridge.try_recv()? {
-                // Before the first frame from a learned master there is nobody to send to.
-                Some(frame) => {
-                    let _ = udp.send(&frame);
-                }
-                None => break,
-            }
+        drives.pump(now)?;
+        while look <= now {
+            look += STOP_LOOK;
         }
-        udp.wait_readable(Duration::from_micros(500))?;
+        drives.wait(&clock, end.map_or(look, |e| e.min(look)))?;
     }
-    let stats = udp.stats();
+    let stats = drives.udp().stats();
     errln!(
         "stopped: {} frames received, {} sent, {} malformed, {} from strangers dropped",
         stats.received,

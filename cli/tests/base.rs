@@ -113,7 +113,7 @@ fn emulated_drives() -> (
     use std::sync::{Arc, Mutex};
     use tandem_canopen::{CanBus, MemBus, UdpBus};
     use tandem_canopen_emulator::{CanOpenDriveEmulator, DriveEmulatorConfig};
-    use tandem_hal::{Clock, MonotonicClock};
+    use tandem_hal::{Clock, MonoTime, MonotonicClock};
 
     let mut udp = UdpBus::bind("127.0.0.1:0".parse().unwrap()).unwrap();
     udp.learn_peers(true);
@@ -130,6 +130,11 @@ fn emulated_drives() -> (
             })
             .collect();
         let clock = MonotonicClock::new();
+        let mut wait = tandem_io::DeadlineWait::new().unwrap();
+        // The stop flag is looked at on this grid when neither a frame nor a drive's deadline
+        // wakes the loop sooner.
+        let look = std::time::Duration::from_millis(2);
+        let mut next_look = clock.now();
         while !stop_in.load(Ordering::Acquire) {
             while let Some(frame) = udp.try_recv().unwrap() {
                 if (0x201..=0x203).contains(&frame.id()) && frame.len() >= 2 {
@@ -158,8 +163,14 @@ fn emulated_drives() -> (
                     *v = d.node().velocity();
                 }
             }
-            udp.wait_readable(std::time::Duration::from_micros(500))
-                .unwrap();
+            while next_look <= now {
+                next_look += look;
+            }
+            let deadline = drives
+                .iter()
+                .filter_map(|d| d.node().next_deadline())
+                .fold(next_look, MonoTime::min);
+            udp.wait_until(&mut wait, &clock, deadline).unwrap();
         }
     });
     (address, seen, stop, thread)

@@ -10,10 +10,12 @@ use core::net::SocketAddr;
 use std::collections::VecDeque;
 use std::io::ErrorKind as IoErrorKind;
 use std::net::UdpSocket;
+use std::os::fd::{AsFd, BorrowedFd};
 use std::sync::Arc;
 
 use parking_lot::Mutex;
-use tandem_hal::ErrorKind;
+use tandem_hal::{Clock, ErrorKind, MonoTime};
+use tandem_io::{DeadlineWait, Woke};
 
 use crate::frame::{CanFrame, UDP_FRAME_LEN};
 
@@ -370,14 +372,41 @@ impl UdpBus {
     }
 
     /// Blocks until a datagram is waiting (it is left for the next
-    /// [`try_recv`](CanBus::try_recv)) or `wait` has passed (at least 50 us), on a socket read
-    /// timeout: the wait of an emulator's loop around the bus, instead of a sleep.
+    /// [`try_recv`](CanBus::try_recv)) or `deadline` on `clock` comes: the wait of a loop
+    /// around the bus with deadlines of its own (heartbeat, SYNC, TPDO event timers). `wait` is
+    /// the loop's reusable timer; the deadline is absolute, so time lost before the call
+    /// shortens the wait instead of shifting the loop's grid.
+    ///
+    /// # Errors
+    /// [`BusError::Io`] when the socket or the timer fails.
+    pub fn wait_until(
+        &self,
+        wait: &mut DeadlineWait,
+        clock: &dyn Clock,
+        deadline: MonoTime,
+    ) -> Result<Woke, BusError> {
+        wait.until(&[self.socket.as_fd()], clock, deadline)
+            .map_err(BusError::io("wait for a frame"))
+    }
+
+    /// Blocks until a datagram is waiting (it is left for the next
+    /// [`try_recv`](CanBus::try_recv)) or `wait` has passed (at least 50 us): a one-shot wait
+    /// with no deadline to keep (a test waiting for an answer). A loop with deadlines uses
+    /// [`wait_until`](Self::wait_until).
     ///
     /// # Errors
     /// [`BusError::Io`] when the socket fails.
     pub fn wait_readable(&self, wait: core::time::Duration) -> Result<(), BusError> {
         tandem_io::net::wait_readable(&self.socket, wait, core::time::Duration::from_micros(50))
             .map_err(BusError::io("wait for a frame"))
+    }
+}
+
+/// The socket, for a loop that waits on it together with other inputs
+/// ([`DeadlineWait`] with several fds).
+impl AsFd for UdpBus {
+    fn as_fd(&self) -> BorrowedFd<'_> {
+        self.socket.as_fd()
     }
 }
 

@@ -8,6 +8,7 @@ mod nmt;
 mod node;
 mod pdo;
 mod sdo_server;
+mod udp;
 
 pub use config::DriveEmulatorConfig;
 pub use dictionary::{
@@ -16,3 +17,4 @@ pub use dictionary::{
 };
 pub use emulator::CanOpenDriveEmulator;
 pub use node::{ConnectionFault, DriveNode, EmulatorStats, HEARTBEAT_CONSUMERS};
+pub use udp::{MAX_FRAMES_PER_PUMP, UdpDrives, UdpDrivesError};

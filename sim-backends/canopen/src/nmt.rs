@@ -7,7 +7,7 @@ use tandem_hal::MonoTime;
 use tandem_canopen::frame::CanFrame;
 use tandem_canopen::nmt::{NmtCommand, NmtRequest, NmtState};
 
-use crate::node::DriveNode;
+use crate::node::{DriveNode, next_on_grid};
 
 impl DriveNode {
     pub(crate) fn boot(&mut self, now: MonoTime) {
@@ -29,12 +29,9 @@ impl DriveNode {
         if now < next {
             return;
         }
-        // Late steps do not produce a burst: the schedule restarts from now.
-        self.next_heartbeat = Some(if now.saturating_duration_since(next) < period {
-            next + period
-        } else {
-            now + period
-        });
+        // On the grid of the first deadline (`canopen.md` §2.2): a late step sends one
+        // heartbeat, and periods missed whole are skipped, not sent in a burst.
+        self.next_heartbeat = Some(next_on_grid(next, period, now));
         if !self.heartbeat_paused {
             self.push(state.heartbeat(self.node));
             self.stats.heartbeats += 1;

@@ -356,6 +356,61 @@ impl DriveNode {
         }
     }
 
+    /// The earliest time at which a step has something to do without a frame coming in (boot,
+    /// heartbeat, event-timer TPDO, or a deadline of the master's heartbeat or RPDOs running
+    /// out, `canopen.md` §2.2, §2.6, §2.8), on the clock of the steps; `None` when only a frame
+    /// can change anything. The loop around the node waits for a frame until then.
+    pub fn next_deadline(&self) -> Option<MonoTime> {
+        let Some(state) = self.nmt else {
+            // The boot-up message is due at the first step.
+            return Some(MonoTime::ZERO);
+        };
+        let mut earliest: Option<MonoTime> = None;
+        let mut consider = |t: MonoTime| {
+            earliest = Some(earliest.map_or(t, |e| e.min(t)));
+        };
+        // A deadline "lost after more than t" is passed one nanosecond after t.
+        let past = |t: MonoTime| t + core::time::Duration::from_nanos(1);
+        for (entry, seen) in self.heartbeat_consumers.iter().zip(&self.consumer_seen) {
+            let (_, ms) = consumer_entry(*entry);
+            if let Some(last) = *seen
+                && ms > 0
+            {
+                consider(past(
+                    last + core::time::Duration::from_millis(u64::from(ms)),
+                ));
+            }
+        }
+        if !self.offline
+            && self.heartbeat_ms > 0
+            && let Some(next) = self.next_heartbeat
+        {
+            consider(next);
+        }
+        if state == NmtState::Operational {
+            for slot in &self.rpdo {
+                if let Some(deadline) = slot.next_event
+                    && slot.valid()
+                    && slot.event_timer > 0
+                {
+                    consider(past(deadline));
+                }
+            }
+            if !self.offline {
+                for slot in &self.tpdo {
+                    if let Some(due) = slot.next_event
+                        && slot.valid()
+                        && slot.transmission_type >= 254
+                        && slot.event_timer > 0
+                    {
+                        consider(due);
+                    }
+                }
+            }
+        }
+        earliest
+    }
+
     /// The next frame the node sends.
     pub fn pop_output(&mut self) -> Option<CanFrame> {
         let frame = self.outbox.pop_front();
@@ -539,6 +594,18 @@ impl DriveNode {
     pub(crate) fn velocity_counts(&self) -> i32 {
         self.wheel.velocity_counts()
     }
+}
+
+/// The first deadline after `now` on the grid `due + k * period` (`due <= now`): the periods
+/// missed whole are skipped, and the phase of the grid is kept.
+pub(crate) fn next_on_grid(due: MonoTime, period: core::time::Duration, now: MonoTime) -> MonoTime {
+    let period_ns = u64::try_from(period.as_nanos()).unwrap_or(u64::MAX).max(1);
+    let late_ns = now.as_nanos().saturating_sub(due.as_nanos());
+    let periods = late_ns / period_ns + 1;
+    MonoTime::from_nanos(
+        due.as_nanos()
+            .saturating_add(periods.saturating_mul(period_ns)),
+    )
 }
 
 /// The node and the time (ms) of a 0x1016 entry (bits 23..16 and 15..0; CiA 301).

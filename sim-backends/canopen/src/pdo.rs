@@ -14,7 +14,7 @@ use tandem_canopen::nmt::NmtState;
 use tandem_canopen::pdo::{COB_ID_INVALID, decode_mapping_entry};
 use tandem_canopen::sdo::SdoAbortCode;
 
-use crate::node::{ConnectionFault, DriveNode};
+use crate::node::{ConnectionFault, DriveNode, next_on_grid};
 
 /// One PDO's communication and mapping parameters.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -143,7 +143,8 @@ impl DriveNode {
         if now < due {
             return;
         }
-        slot.next_event = Some(now + period);
+        // The event timer keeps its grid (`canopen.md` §2.6), as the heartbeat does.
+        slot.next_event = Some(next_on_grid(due, period, now));
         self.send_tpdo(i);
     }
 

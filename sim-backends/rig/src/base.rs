@@ -8,9 +8,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 
 use parking_lot::Mutex;
-use tandem_canopen::bus::CanBus as _;
-use tandem_canopen::{CanOpenBaseConfig, MemBus, MemEndpoint, UdpBus};
-use tandem_canopen_emulator::{CanOpenDriveEmulator, DriveEmulatorConfig};
+use tandem_canopen::{CanOpenBaseConfig, UdpBus};
+use tandem_canopen_emulator::{DriveEmulatorConfig, UdpDrives};
 use tandem_cia402::DriveState;
 use tandem_drivetrain::DriveTrain;
 use tandem_drivetrain::motion::advance_odometry;
@@ -19,7 +18,7 @@ use tandem_ethercat_emulator::{
     CsvDriveConfig, EmulatedChain, InProcessLink, RawEthernet, RawLinkError, serve_raw,
 };
 use tandem_hal::base::MAX_WHEELS;
-use tandem_hal::{Clock as _, MonotonicClock, Pose2};
+use tandem_hal::{Clock as _, Pose2};
 use tandem_io::{StopSignal, Worker};
 
 use crate::report::{BaseReport, DriveReport};
@@ -28,9 +27,9 @@ use crate::{EmulateError, EmulatedLink, Shared, boxed};
 /// How often the EtherCAT line's wheels are sampled for the ground truth.
 const TRUTH_PERIOD: Duration = Duration::from_millis(5);
 
-/// The longest wait of the CANopen loop for a frame: the drives' heartbeat and wheel are
-/// stepped at least this often.
-const CANOPEN_WAIT: Duration = Duration::from_millis(2);
+/// How often the CANopen loop publishes the drives' report and the ground truth (their wheels
+/// are integrated at every pump, so the report is exact whatever the period).
+const CANOPEN_REPORT: Duration = Duration::from_millis(2);
 
 /// The shortest `pdu_timeout` set for the in-process line, s: the pump thread shares two
 /// cores with everything else, and ethercrab's 30 ms default is tight for that.
@@ -367,16 +366,6 @@ pub(crate) fn canopen(
     let train = tandem_drivetrain::drive_train_spec!(config, "nodes", config.nodes.len())
         .build()
         .map_err(train_error("canopen"))?;
-    let hub = MemBus::new();
-    let bridge = hub.endpoint();
-    let mut drives = Vec::with_capacity(config.nodes.len());
-    for &node in &config.nodes {
-        let drive = CanOpenDriveEmulator::bind(hub.endpoint(), DriveEmulatorConfig::new(node))
-            .map_err(|e| {
-                EmulateError::start(EmulatedLink::Base, "canopen", format!("node {node}"))(boxed(e))
-            })?;
-        drives.push(drive);
-    }
     let bind = SocketAddr::new(IpAddr::V4(Ipv4Addr::LOCALHOST), 0);
     let udp_error = |what: &'static str| {
         move |e| EmulateError::start(EmulatedLink::Base, "canopen", what)(boxed(e))
@@ -389,17 +378,18 @@ pub(crate) fn canopen(
         .local_addr()
         .map_err(udp_error("reading the UDP bus's address"))?;
     config.udp_peer = Some(addr);
+    let drives = UdpDrives::new(
+        udp,
+        config
+            .nodes
+            .iter()
+            .map(|&node| DriveEmulatorConfig::new(node)),
+    )
+    .map_err(|e| EmulateError::start(EmulatedLink::Base, "canopen", "the drives")(boxed(e)))?;
     let bus = format!("canopen udp {addr}");
     let truth = BaseTruth::new(train);
     let worker = Worker::spawn("emu-canopen", Arc::clone(shared), move |shared, stop| {
-        let mut bench = CanopenBench {
-            _hub: hub,
-            bridge,
-            drives,
-            udp,
-            truth,
-            bus,
-        };
+        let mut bench = CanopenBench { drives, truth, bus };
         bench.run(shared, stop);
     })
     .map_err(|e| {
@@ -412,56 +402,44 @@ pub(crate) fn canopen(
 
 /// The CANopen drives and their bridge, owned by their thread.
 struct CanopenBench {
-    /// Keeps the hub alive with its endpoints.
-    _hub: MemBus,
-    bridge: MemEndpoint,
-    drives: Vec<CanOpenDriveEmulator<MemEndpoint>>,
-    udp: UdpBus,
+    drives: UdpDrives,
     truth: BaseTruth,
     bus: String,
 }
 
 impl CanopenBench {
+    /// Pumps the drives at every frame and every deadline of theirs, each on its own grid
+    /// (`docs/protocols/canopen.md` §1.4), and publishes the report every [`CANOPEN_REPORT`]
+    /// (also the longest the stop request waits).
     fn run(&mut self, shared: &Shared, stop: &StopSignal) {
         let clock = shared.clock;
+        let mut report = clock.now();
         while !stop.is_stopped() {
-            let error = self.step(&clock).err();
-            self.publish(shared, error.clone());
-            if error.is_some() {
+            let now = clock.now();
+            if let Err(e) = self.drives.pump(now) {
+                self.publish(shared, Some(e.to_string()));
                 return;
             }
-            if let Err(e) = self.udp.wait_readable(CANOPEN_WAIT) {
+            if now >= report {
+                self.publish(shared, None);
+                while report <= now {
+                    report += CANOPEN_REPORT;
+                }
+            }
+            if let Err(e) = self.drives.wait(&clock, report) {
                 self.publish(shared, Some(e.to_string()));
                 return;
             }
         }
     }
 
-    /// Frames from the master onto the bus, one step of every drive, their frames back.
-    fn step(&mut self, clock: &MonotonicClock) -> Result<(), String> {
-        while let Some(frame) = self.udp.try_recv().map_err(|e| e.to_string())? {
-            // The bridge's own send reaches every drive and not the bridge: the master never
-            // hears its own frames back.
-            self.bridge.send(&frame).map_err(|e| e.to_string())?;
-        }
-        let now = clock.now();
-        for drive in &mut self.drives {
-            drive.step(now).map_err(|e| e.to_string())?;
-        }
-        while let Some(frame) = self.bridge.try_recv().map_err(|e| e.to_string())? {
-            // Before the first frame from the master there is nobody to send to; a refused
-            // datagram is the master's loss, counted by the bus.
-            let _ = self.udp.send(&frame);
-        }
-        Ok(())
-    }
-
     fn publish(&mut self, shared: &Shared, error: Option<String>) {
         let pose = self
             .truth
-            .update(self.drives.iter().map(|d| d.node().position()));
+            .update(self.drives.drives().iter().map(|d| d.node().position()));
         let drives = self
             .drives
+            .drives()
             .iter()
             .enumerate()
             .map(|(i, d)| {
@@ -474,7 +452,7 @@ impl CanopenBench {
                 )
             })
             .collect();
-        let stats = self.udp.stats();
+        let stats = self.drives.udp().stats();
         let report = BaseReport {
             bus: self.bus.clone(),
             frames_received: stats.received,
