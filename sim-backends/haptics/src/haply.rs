@@ -397,9 +397,8 @@ impl Server {
         if self.send(&mut ws, inventory).await.is_err() {
             return Ended::Client;
         }
-        let period = Duration::from_secs_f64(1.0 / self.config.rate_hz);
-        let mut tick = tokio::time::interval(period);
-        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        let mut tick =
+            crate::ticks::FrameTicks::new(Duration::from_secs_f64(1.0 / self.config.rate_hz));
         let mut owed: u64 = 0;
         loop {
             tokio::select! {

@@ -4,3 +4,4 @@
 pub mod falcon;
 pub mod haply;
 pub mod rosbridge;
+mod ticks;

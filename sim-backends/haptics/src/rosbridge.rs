@@ -316,7 +316,7 @@ impl<C: Clock + 'static> MockRosbridge<C> {
     /// plus a button event if the buttons changed. Returns the number of poses published so
     /// far.
     pub fn publish_due(&self) -> u64 {
-        publish_due(&self.shared)
+        publish_due(&self.shared, false)
     }
 
     /// Sends `text` as a text frame to every client as it is (to test malformed input).
@@ -381,7 +381,11 @@ fn stamp(t: MonoTime) -> Time {
     Time::from_secs_f64(t.as_secs_f64())
 }
 
-fn publish_due<C: Clock>(shared: &MockShared<C>) -> u64 {
+/// Publishes the poses due on the clock (one per `1 / rate_hz` since the last), and the buttons
+/// if they changed. With `skip_missed` (the real-time ticks of `auto_publish`) only the latest
+/// due pose goes out, as a publisher on a timer does after a stall: the periods missed whole
+/// are skipped, and the grid of stamps is kept.
+fn publish_due<C: Clock>(shared: &MockShared<C>, skip_missed: bool) -> u64 {
     let now = shared.clock.now();
     let config = &shared.config;
     let mut messages: Vec<(String, String)> = Vec::new();
@@ -390,6 +394,13 @@ fn publish_due<C: Clock>(shared: &MockShared<C>) -> u64 {
     {
         let mut schedule = shared.schedule.lock();
         let mut due = schedule.next_due.unwrap_or(now);
+        if skip_missed && due <= now {
+            let period_ns = shared.period.as_nanos().max(1);
+            let missed = now.saturating_duration_since(due).as_nanos() / period_ns;
+            due += shared
+                .period
+                .saturating_mul(u32::try_from(missed).unwrap_or(u32::MAX));
+        }
         let mut sent = 0;
         while due <= now && sent < MAX_POSES_PER_CALL {
             let s = schedule.stylus;
@@ -468,8 +479,7 @@ async fn serve<C: Clock + 'static>(shared: Arc<MockShared<C>>, listener: std::ne
     let Ok(listener) = tokio::net::TcpListener::from_std(listener) else {
         return;
     };
-    let mut ticker = tokio::time::interval(shared.period);
-    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut ticker = crate::ticks::FrameTicks::new(shared.period);
     loop {
         if shared.stop.load(Ordering::Acquire) {
             return;
@@ -500,7 +510,7 @@ async fn serve<C: Clock + 'static>(shared: Arc<MockShared<C>>, listener: std::ne
                 }
             }
             _ = ticker.tick(), if shared.config.auto_publish => {
-                publish_due(&shared);
+                publish_due(&shared, true);
             }
             () = shared.wake.notified() => {}
         }
@@ -638,5 +648,51 @@ fn handle_client<C: Clock>(
             note(shared, |r| r.malformed += 1);
             None
         }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use tandem_hal::ManualClock;
+
+    fn mock() -> (Arc<ManualClock>, MockRosbridge<Arc<ManualClock>>) {
+        let clock = Arc::new(ManualClock::new());
+        let config = MockRosbridgeConfig {
+            rate_hz: 100.0,
+            ..MockRosbridgeConfig::default()
+        };
+        let mock = MockRosbridge::bind(config, Arc::clone(&clock)).unwrap();
+        (clock, mock)
+    }
+
+    #[test]
+    fn timer_publishing_skips_the_periods_a_stall_missed_and_keeps_the_grid() {
+        let (clock, mock) = mock();
+        assert_eq!(publish_due(&mock.shared, true), 1);
+        // 35 ms late at 100 Hz: one pose (the one due at 30 ms), not four, and the next is
+        // due at 40 ms, on the grid.
+        clock.advance(Duration::from_millis(35));
+        assert_eq!(publish_due(&mock.shared, true), 2);
+        let next = mock.shared.schedule.lock().next_due;
+        assert_eq!(next, Some(MonoTime::from_nanos(40_000_000)));
+        clock.advance(Duration::from_millis(5));
+        assert_eq!(publish_due(&mock.shared, true), 3);
+        // 1000 ticks, each a little late: exactly 1000 poses more.
+        for _ in 0..1000 {
+            clock.advance(Duration::from_millis(10));
+            publish_due(&mock.shared, true);
+        }
+        assert_eq!(mock.record().poses_published, 1003);
+    }
+
+    #[test]
+    fn manual_publishing_makes_up_every_period_passed() {
+        let (clock, mock) = mock();
+        assert_eq!(publish_due(&mock.shared, false), 1);
+        clock.advance(Duration::from_millis(35));
+        // 10, 20 and 30 ms: one per period of clock time, as `publish_due` documents.
+        assert_eq!(publish_due(&mock.shared, false), 4);
     }
 }
