@@ -19,7 +19,7 @@ use tandem_ethercat_emulator::{
 };
 use tandem_hal::base::MAX_WHEELS;
 use tandem_hal::{Clock as _, Pose2};
-use tandem_io::{StopSignal, Worker};
+use tandem_io::{DeadlineWait, StopSignal, Worker};
 
 use crate::report::{BaseReport, DriveReport};
 use crate::{EmulateError, EmulatedLink, Shared, boxed};
@@ -345,6 +345,12 @@ fn track(
     chain: &Mutex<EmulatedChain>,
     truth: &Mutex<BaseTruth>,
 ) {
+    // On a grid of absolute deadlines; the stop request is seen within one period.
+    let Ok(mut wait) = DeadlineWait::new() else {
+        return;
+    };
+    let clock = shared.clock;
+    let mut next = clock.now();
     loop {
         let pose = {
             let chain = chain.lock();
@@ -352,7 +358,11 @@ fn track(
             truth.lock().update(positions)
         };
         shared.publish(|b| b.world.base_pose = Some(pose));
-        if stop.sleep(TRUTH_PERIOD) {
+        let now = clock.now();
+        while next <= now {
+            next += TRUTH_PERIOD;
+        }
+        if stop.is_stopped() || wait.until(&[], &clock, next).is_err() || stop.is_stopped() {
             return;
         }
     }
