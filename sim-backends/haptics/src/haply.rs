@@ -38,7 +38,8 @@ pub struct HaplyEmulatorConfig {
     /// The Inverse3s listed, in order. Default one, `"049D"` at `(0, -0.12, 0.15)` m.
     pub devices: Vec<EmulatedInverse3>,
     /// The highest rate of state frames, Hz (wall time): a frame answers each client message,
-    /// no sooner than one period after the previous frame. Default 1000.
+    /// at the next deadline of a grid of `1 / rate_hz` (`docs/protocols/haptics.md` §1.3).
+    /// Default 1000.
     pub rate_hz: f64,
     /// The simulated cursor's mass, kg. Default 0.2.
     pub mass_kg: f64,
