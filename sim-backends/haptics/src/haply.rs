@@ -38,7 +38,8 @@ pub struct HaplyEmulatorConfig {
     /// The Inverse3s listed, in order. Default one, `"049D"` at `(0, -0.12, 0.15)` m.
     pub devices: Vec<EmulatedInverse3>,
     /// The highest rate of state frames, Hz (wall time): a frame answers each client message,
-    /// no sooner than one period after the previous frame. Default 1000.
+    /// at the next deadline of a grid of `1 / rate_hz` (`docs/protocols/haptics.md` §1.3).
+    /// Default 1000.
     pub rate_hz: f64,
     /// The simulated cursor's mass, kg. Default 0.2.
     pub mass_kg: f64,
@@ -397,9 +398,8 @@ impl Server {
         if self.send(&mut ws, inventory).await.is_err() {
             return Ended::Client;
         }
-        let period = Duration::from_secs_f64(1.0 / self.config.rate_hz);
-        let mut tick = tokio::time::interval(period);
-        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        let mut tick =
+            crate::ticks::FrameTicks::new(Duration::from_secs_f64(1.0 / self.config.rate_hz));
         let mut owed: u64 = 0;
         loop {
             tokio::select! {
