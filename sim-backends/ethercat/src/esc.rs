@@ -96,6 +96,11 @@ pub const REG_DC_SYNC0_CYCLE: u16 = 0x09A0;
 pub const AL_ERROR: u16 = 0x0010;
 /// AL status code for a refused state request (`docs/protocols/ethercat.md` §3.6).
 pub const AL_CODE_INVALID_STATE: u16 = 0x0011;
+/// AL status code: unknown requested state (not 1, 2, 3, 4 or 8; ETG.1000.6 Table 11).
+pub const AL_CODE_UNKNOWN_STATE: u16 = 0x0012;
+/// AL status code: bootstrap not supported (BOOT requested of a device without a bootstrap
+/// mailbox; ETG.1000.6 Table 11).
+pub const AL_CODE_NO_BOOTSTRAP: u16 = 0x0013;
 /// AL status code: invalid mailbox configuration for PRE-OP (ETG.1000.6 Table 11).
 pub const AL_CODE_INVALID_MAILBOX: u16 = 0x0016;
 /// AL status code: invalid output configuration (SM2 / output FMMU, `docs/protocols/ethercat.md` §3.6).
@@ -114,14 +119,39 @@ pub const SUPPORT_DC64_SYNC: u16 = 0x010C;
 /// SM status bit 3: mailbox full.
 pub const SM_STATUS_FULL: u8 = 0x08;
 
-/// DL status of the last device in a line: link on port 0 only (`docs/protocols/ethercat.md` §3.3).
-const DL_LAST: u16 = 0x0010;
-/// DL status of any other device: link on ports 0 and 1, else ethercrab fails with Topology.
-const DL_MIDDLE: u16 = 0x0030;
-/// SII control bits: read command (8), read size 8 bytes (6), busy (15).
-const SII_READ: u16 = 1 << 8;
-const SII_READ_8: u16 = 1 << 6;
+/// DL status of the last device in a line (`docs/protocols/ethercat.md` §3.3): PDI operational
+/// and PDI watchdog fine (bits 0, 1), link on port 0 (bit 4) with communication (bit 9), ports
+/// 1..3 closed (loop bits 10, 12, 14).
+pub const DL_STATUS_LAST: u16 = 0x5613;
+/// DL status of any other device: port 1 open as well, with link (bit 5) and communication
+/// (bit 11); without its link bit ethercrab fails with `Error::Topology`.
+pub const DL_STATUS_MIDDLE: u16 = 0x5A33;
+/// SII control/status (0x0502) bits, ETG.1000.4 Table 46 (`docs/protocols/ethercat.md` §3.9):
+/// write enable (0), read size 8 bytes (6), read / write / reload commands (8, 9, 10),
+/// checksum error (11), command error (13), write-enable error (14), busy (15).
+pub const SII_WRITE_ENABLE: u16 = 1 << 0;
+/// SII control: read size 8 bytes (a status bit).
+pub const SII_READ_8: u16 = 1 << 6;
+/// SII control: read command.
+pub const SII_READ: u16 = 1 << 8;
+/// SII control: write command (one word from 0x0508 to the word address).
+pub const SII_WRITE: u16 = 1 << 9;
+/// SII control: reload command (the ESC configuration area, the alias among it).
+pub const SII_RELOAD: u16 = 1 << 10;
+/// SII status: checksum error in the configuration area (words 0..6 against word 7).
+pub const SII_CHECKSUM_ERROR: u16 = 1 << 11;
+/// SII status: command error (more than one command, or an address past the EEPROM).
+pub const SII_COMMAND_ERROR: u16 = 1 << 13;
+/// SII status: a write command without the write enable bit in the same access.
+pub const SII_WRITE_ENABLE_ERROR: u16 = 1 << 14;
 const SII_BUSY: u16 = 1 << 15;
+/// SM activate byte (+6) bit 1, written by the master: repeat request (toggled).
+pub const SM_ACTIVATE_REPEAT: u8 = 0x02;
+/// SM PDI control byte (+7) bit 1, device-owned: repeat acknowledge (follows the request once
+/// the last read-mailbox content is posted again).
+pub const SM_PDI_REPEAT_ACK: u8 = 0x02;
+/// Where the sync-manager register blocks end.
+const REG_SM_END: usize = 0x0880;
 
 /// How one SubDevice is built.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -131,7 +161,8 @@ pub struct EscConfig {
     pub eeprom: Vec<u16>,
     /// Support flags at 0x0008 (0x0000 = no DC).
     pub support_flags: u16,
-    /// Whether this device is the last in the line (DL status 0x0010), else 0x0030.
+    /// Whether this device is the last in the line ([`DL_STATUS_LAST`]), else
+    /// [`DL_STATUS_MIDDLE`].
     pub last_in_line: bool,
 }
 
@@ -242,6 +273,12 @@ pub struct Esc {
     al_refusals: u64,
     /// Local time of the last process-data watchdog trigger (or restart), ns.
     wd_triggered_ns: u64,
+    /// Read mailboxes posted again on a repeat request.
+    repeats: u64,
+    /// Datagrams refused with WKC 0 by a mailbox (an empty one read, a full one written).
+    mailbox_refusals: u64,
+    /// SII write commands refused for want of the write enable bit.
+    sii_write_refusals: u64,
 }
 
 impl Esc {
@@ -256,6 +293,9 @@ impl Esc {
             sm_written: 0,
             al_refusals: 0,
             wd_triggered_ns: 0,
+            repeats: 0,
+            mailbox_refusals: 0,
+            sii_write_refusals: 0,
         };
         // Type 0x11, 16 FMMUs, 16 SMs, 60 kB RAM (informational, `docs/protocols/ethercat.md` §3.3).
         esc.set_u8(0x0000, 0x11);
@@ -334,6 +374,24 @@ impl Esc {
     /// AL requests refused so far (error bit set by a request).
     pub fn al_refusals(&self) -> u64 {
         self.al_refusals
+    }
+
+    /// Read mailboxes posted again because the master toggled the repeat request
+    /// (`docs/protocols/ethercat.md` §3.5).
+    pub fn mailbox_repeats(&self) -> u64 {
+        self.repeats
+    }
+
+    /// Datagrams a mailbox refused (WKC not incremented, data untouched): reads of an empty
+    /// read mailbox and writes into a full write mailbox (`docs/protocols/ethercat.md` §3.1).
+    pub fn mailbox_refusals(&self) -> u64 {
+        self.mailbox_refusals
+    }
+
+    /// SII write commands refused because the write enable bit (0x0502 bit 0) was not in the
+    /// same write (`docs/protocols/ethercat.md` §3.9).
+    pub fn sii_write_refusals(&self) -> u64 {
+        self.sii_write_refusals
     }
 
     /// Whether the support flags (0x0008) advertise distributed clocks.
@@ -415,9 +473,17 @@ impl Esc {
         self.port_delays = (port0, port1);
     }
 
-    /// Sets the DL status for the last device in a line (0x0010) or a middle one (0x0030).
+    /// Sets the DL status for the last device in a line ([`DL_STATUS_LAST`]) or a middle one
+    /// ([`DL_STATUS_MIDDLE`]).
     pub fn set_last_in_line(&mut self, last: bool) {
-        self.set_u16(REG_DL_STATUS, if last { DL_LAST } else { DL_MIDDLE });
+        self.set_u16(
+            REG_DL_STATUS,
+            if last {
+                DL_STATUS_LAST
+            } else {
+                DL_STATUS_MIDDLE
+            },
+        );
     }
 
     /// Turns the AL checks of `docs/protocols/ethercat.md` §3.6 on (`Some`) or off (`None`: every valid
@@ -630,6 +696,7 @@ impl Esc {
     /// Writes `data` to memory at `addr..`, skipping device-owned bytes, then runs side effects.
     fn write_from(&mut self, addr: usize, data: &[u8]) {
         let full_before = self.full_write_mailboxes();
+        let sm_before = self.sm_block();
         for (i, d) in data.iter().enumerate() {
             let a = addr + i;
             if self.master_writable(a)
@@ -638,13 +705,14 @@ impl Esc {
                 *b = *d;
             }
         }
-        self.after_write(addr, data, full_before);
+        self.after_write(addr, data, full_before, &sm_before);
     }
 
     /// Read and write in one pass: `data` gets the old contents, memory the new ones.
     fn swap(&mut self, addr: usize, data: &mut [u8]) {
         self.before_read(addr, data.len());
         let full_before = self.full_write_mailboxes();
+        let sm_before = self.sm_block();
         for (i, d) in data.iter_mut().enumerate() {
             let a = addr + i;
             let old = self.byte(a);
@@ -658,8 +726,16 @@ impl Esc {
         self.after_read(addr, data.len());
         // The written values are gone from `data` (it holds the old ones now); the side effects
         // that need values read them back from memory.
-        self.after_write_regs(addr, data.len());
+        self.after_write_regs(addr, data.len(), &sm_before);
         self.after_write_areas(addr, data.len(), full_before);
+    }
+
+    /// The sync-manager register blocks as they are, to tell a reconfiguration from a repeat
+    /// request after a write.
+    fn sm_block(&self) -> [u8; REG_SM_END - REG_SM0 as usize] {
+        let mut block = [0u8; REG_SM_END - REG_SM0 as usize];
+        self.read_into(usize::from(REG_SM0), &mut block, false);
+        block
     }
 
     /// Bit n set for each write mailbox SM n that is full (locked) right now.
@@ -678,15 +754,15 @@ impl Esc {
         })
     }
 
-    fn after_write(&mut self, addr: usize, data: &[u8], full_before: u16) {
+    fn after_write(&mut self, addr: usize, data: &[u8], full_before: u16, sm_before: &[u8]) {
         let len = data.len();
         self.dc_time_write(addr, data);
-        self.after_write_regs(addr, len);
+        self.after_write_regs(addr, len, sm_before);
         self.after_write_areas(addr, len, full_before);
     }
 
     /// Register side effects of a master write at `addr..addr+len`.
-    fn after_write_regs(&mut self, addr: usize, len: usize) {
+    fn after_write_regs(&mut self, addr: usize, len: usize, sm_before: &[u8]) {
         let touches = |reg: u16| {
             let r = usize::from(reg);
             addr <= r && r < addr + len
@@ -700,13 +776,11 @@ impl Esc {
         if self.has_dc() && (0..4).any(|k| touches(REG_DC_PORT0 + k)) {
             self.dc_latch();
         }
-        // A (re)configured sync manager starts with an empty buffer.
         let mut watchdog_changed = false;
         for n in 0..SM_COUNT {
             let base = usize::from(REG_SM0 + 8 * n);
             if addr < base + 8 && base < addr + len {
-                self.set_sm_status(n, 0);
-                watchdog_changed = true;
+                watchdog_changed |= self.sm_written_regs(n, sm_before);
             }
         }
         if touches(REG_WD_COUNTER_PD) {
@@ -719,6 +793,50 @@ impl Esc {
         if watchdog_changed {
             self.trigger_watchdog();
         }
+    }
+
+    /// A master write reached SM `n`'s registers (`docs/protocols/ethercat.md` §3.5, §3.9): a
+    /// new start, length, control byte or enable bit starts the SM afresh, empty; a toggled
+    /// repeat request (activate bit 1) alone posts the read mailbox's last content again (it is
+    /// still in the area: only the device writes there) and acknowledges in PDI control bit 1.
+    /// A write that changes nothing leaves the mailbox alone. Returns whether the SM was
+    /// reconfigured.
+    fn sm_written_regs(&mut self, n: u16, sm_before: &[u8]) -> bool {
+        let off = usize::from(8 * n);
+        let base = usize::from(REG_SM0) + off;
+        let (Some(old), Some(now)) = (
+            sm_before.get(off..off + 8),
+            self.mem.get(base..base + 8).map(|b| {
+                let mut a = [0u8; 8];
+                a.copy_from_slice(b);
+                a
+            }),
+        ) else {
+            return false;
+        };
+        let (old_activate, new_activate) = (old.get(6).copied(), now.get(6).copied());
+        let reconfigured = old.get(..5) != now.get(..5)
+            || old_activate.map(|a| a & 1) != new_activate.map(|a| a & 1);
+        let pdi = REG_SM0 + 8 * n + 7;
+        let request = new_activate.unwrap_or(0) & SM_ACTIVATE_REPEAT;
+        if reconfigured {
+            self.set_sm_status(n, 0);
+            // A fresh SM has no repeat pending: the acknowledge matches the request.
+            let pdi_control = self.byte(usize::from(pdi)) & !SM_PDI_REPEAT_ACK;
+            self.set_u8(pdi, pdi_control | request);
+            return true;
+        }
+        let toggled = (old_activate.unwrap_or(0) ^ new_activate.unwrap_or(0)) & SM_ACTIVATE_REPEAT;
+        if toggled != 0 {
+            let sm = self.sm(n);
+            if sm.enabled && sm.is_mailbox() && sm.master_reads() {
+                self.set_sm_status(n, sm.status | SM_STATUS_FULL);
+                self.repeats += 1;
+            }
+            let pdi_control = self.byte(usize::from(pdi)) & !SM_PDI_REPEAT_ACK;
+            self.set_u8(pdi, pdi_control | request);
+        }
+        false
     }
 
     /// Sync-manager area side effects: written flags, and a write mailbox becomes full when its
@@ -788,8 +906,9 @@ impl Esc {
     /// PRE-OP <-> SAFE-OP <-> OP and any state back down; others set the error bit and code
     /// 0x0011. With [`AlChecks`], PRE-OP needs the mailbox SMs and SAFE-OP the process-data SMs
     /// and FMMUs of the current mapping (codes 0x0016, 0x001D, 0x001E), and OP running SYNC0
-    /// where the checks ask for it (0x0030). While the error bit is set, only a request
-    /// carrying the error ack (bit 4) changes state.
+    /// where the checks ask for it (0x0030). BOOT is refused with 0x0013 (no bootstrap
+    /// mailbox), a state that does not exist with 0x0012. While the error bit is set, only a
+    /// request carrying the error ack (bit 4), or one for INIT, changes state.
     fn al_request(&mut self) {
         let control = self.u16_at(REG_AL_CONTROL);
         let requested = control & 0x000F;
@@ -797,13 +916,15 @@ impl Esc {
         let status = self.al_status();
         let current = status & 0x000F;
         let in_error = status & AL_ERROR != 0;
-        if in_error && !ack {
+        // INIT needs no acknowledge: it is the way out of any error (ETG.1000.6, AL control).
+        if in_error && !ack && requested != 1 {
             return;
         }
-        let verdict = if !matches!(requested, 1 | 2 | 4 | 8) {
-            Err(AL_CODE_INVALID_STATE)
-        } else {
-            self.transition_check(current, requested)
+        let verdict = match requested {
+            1 | 2 | 4 | 8 => self.transition_check(current, requested),
+            // No bootstrap mailbox (SII words 0x0014..0x0017) in any emulated device.
+            3 => Err(AL_CODE_NO_BOOTSTRAP),
+            _ => Err(AL_CODE_UNKNOWN_STATE),
         };
         match verdict {
             Ok(()) => {
@@ -883,19 +1004,90 @@ impl Esc {
         sm_ok && fmmu_ok
     }
 
-    /// SII read (`docs/protocols/ethercat.md` §3.3): on a read command, load 4 words at the word address
-    /// into 0x0508 and report 8-byte reads (bit 6), busy, read and error bits clear.
+    /// A master write of SII control (ETG.1000.4 Table 46, `docs/protocols/ethercat.md` §3.3,
+    /// §3.9): one command of read (4 words from the word address into 0x0508), write (the word
+    /// at 0x0508 into the image at the word address, only with the write enable bit in the same
+    /// write, else the write-enable error) or reload (the configuration area: the alias of word
+    /// 4 into 0x0012 when the checksum of word 7 holds, else the checksum error). More than one
+    /// command, or an address past the EEPROM, is a command error. The write enable clears
+    /// itself; the error bits stay until the next write of the register. The emulated EEPROM is
+    /// never busy.
     fn sii_command(&mut self) {
         let control = self.u16_at(REG_SII_CONTROL);
-        if control & SII_READ != 0 {
-            let word = self.u32_at(REG_SII_ADDRESS);
-            for k in 0..4u16 {
-                let w = self.eeprom_word(word.wrapping_add(u32::from(k)));
-                self.set_u16(REG_SII_DATA + 2 * k, w);
+        let command = control & (SII_READ | SII_WRITE | SII_RELOAD);
+        let word = self.u32_at(REG_SII_ADDRESS);
+        let error = match command {
+            0 => 0,
+            SII_READ => {
+                for k in 0..4u16 {
+                    let w = self.eeprom_word(word.wrapping_add(u32::from(k)));
+                    self.set_u16(REG_SII_DATA + 2 * k, w);
+                }
+                0
             }
+            SII_WRITE if control & SII_WRITE_ENABLE == 0 => {
+                self.sii_write_refusals += 1;
+                SII_WRITE_ENABLE_ERROR
+            }
+            SII_WRITE => {
+                let value = self.u16_at(REG_SII_DATA);
+                if self.eeprom_store(word, value) {
+                    0
+                } else {
+                    SII_COMMAND_ERROR
+                }
+            }
+            SII_RELOAD => {
+                if self.load_config_area() {
+                    0
+                } else {
+                    SII_CHECKSUM_ERROR
+                }
+            }
+            _ => SII_COMMAND_ERROR,
+        };
+        self.set_u16(REG_SII_CONTROL, SII_READ_8 | error);
+    }
+
+    /// Stores `value` at EEPROM word `word`: within the size word 0x003E gives (kbit - 1), or
+    /// the image's length where that word is blank; a blank EEPROM grows with 0xFFFF words up
+    /// to it. `false` past the end.
+    fn eeprom_store(&mut self, word: u32, value: u16) -> bool {
+        let size_word = self.eeprom_word(0x003E);
+        let capacity = if size_word == 0xFFFF {
+            self.eeprom.len()
+        } else {
+            (usize::from(size_word) + 1) * 1024 / 16
+        };
+        let Ok(w) = usize::try_from(word) else {
+            return false;
+        };
+        if w >= capacity.max(self.eeprom.len()) {
+            return false;
         }
-        let kept = control & !(SII_READ | SII_BUSY | 0x7800);
-        self.set_u16(REG_SII_CONTROL, kept | SII_READ_8);
+        if self.eeprom.len() <= w {
+            self.eeprom.resize(w + 1, 0xFFFF);
+        }
+        if let Some(slot) = self.eeprom.get_mut(w) {
+            *slot = value;
+        }
+        true
+    }
+
+    /// Loads the ESC configuration area as a reload does: the alias (word 4) into 0x0012 when
+    /// the CRC of words 0..6 matches word 7 (`docs/protocols/ethercat.md` §3.4). `false` (0x0012
+    /// kept) on a checksum mismatch.
+    fn load_config_area(&mut self) -> bool {
+        let mut head = [0u8; 14];
+        for (k, pair) in head.chunks_exact_mut(2).enumerate() {
+            pair.copy_from_slice(&self.eeprom_word(k as u32).to_le_bytes());
+        }
+        if u16::from(crate::sii::crc8(&head)) != self.eeprom_word(7) & 0x00FF {
+            return false;
+        }
+        let alias = self.eeprom_word(4);
+        self.set_u16(REG_ALIAS, alias);
+        true
     }
 
     /// Applies every PDU of `frame` as this device would, in place (`docs/protocols/ethercat.md` §3.1).
@@ -943,6 +1135,10 @@ impl Esc {
         pdu: &mut PduMut<'_>,
         wkc: u16,
     ) -> bool {
+        if addressed && self.mailbox_refuses(cmd, ado, pdu.len()) {
+            self.mailbox_refusals += 1;
+            return false;
+        }
         let inc = match cmd {
             // Read-multiple-write: the addressed device reads, every other one writes.
             Command::Armw | Command::Frmw => {
@@ -979,6 +1175,33 @@ impl Esc {
         };
         pdu.set_wkc(wkc.wrapping_add(inc));
         inc > 0
+    }
+
+    /// Whether a mailbox refuses this access (ETG.1000.4, the sync manager's mailbox mode): a
+    /// read reaching an empty read mailbox, or a write reaching a full write mailbox, is not
+    /// executed and leaves the working counter as it was, so that the master tells "nothing
+    /// there yet" from a reply.
+    fn mailbox_refuses(&self, cmd: Command, ado: usize, len: usize) -> bool {
+        let (reads, writes) = match cmd {
+            Command::Aprd | Command::Fprd | Command::Brd => (true, false),
+            Command::Apwr | Command::Fpwr | Command::Bwr => (false, true),
+            Command::Aprw | Command::Fprw | Command::Brw => (true, true),
+            _ => (false, false),
+        };
+        if ado + len <= 0x1000 || len == 0 {
+            return false;
+        }
+        (0..SM_COUNT).any(|n| {
+            let sm = self.sm(n);
+            let Some(last) = sm.last_byte() else {
+                return false;
+            };
+            let overlaps = ado <= last && usize::from(sm.start) < ado + len;
+            let full = sm.status & SM_STATUS_FULL != 0;
+            overlaps
+                && sm.is_mailbox()
+                && ((reads && sm.master_reads() && !full) || (writes && sm.master_writes() && full))
+        })
     }
 
     /// LRD/LWR/LRW through the enabled FMMUs (`docs/protocols/ethercat.md` §3.6), byte granular: writes

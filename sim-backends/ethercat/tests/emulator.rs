@@ -21,6 +21,7 @@ use futures_lite::future::block_on;
 use parking_lot::Mutex;
 use proptest::prelude::*;
 use tandem_cia402::{CsvRxPdo, CsvTxPdo, DriveState};
+use tandem_ethercat_emulator::esc::{DL_STATUS_LAST, DL_STATUS_MIDDLE};
 use tandem_ethercat_emulator::{
     Command, CsvDriveConfig, EcatFrame, EmulatedChain, FrameBuilder, InProcessLink, physical,
 };
@@ -768,17 +769,23 @@ fn foreign_malformed_and_own_frames_are_counted() {
 #[test]
 fn disconnect_makes_the_cut_drive_the_line_end() {
     let mut chain = EmulatedChain::csv_drives(3);
-    assert_eq!(chain.drive(0).unwrap().esc().u16_at(0x0110), 0x0030);
-    assert_eq!(chain.drive(2).unwrap().esc().u16_at(0x0110), 0x0010);
+    assert_eq!(
+        chain.drive(0).unwrap().esc().u16_at(0x0110),
+        DL_STATUS_MIDDLE
+    );
+    assert_eq!(chain.drive(2).unwrap().esc().u16_at(0x0110), DL_STATUS_LAST);
     chain.disconnect_from(1);
-    assert_eq!(chain.drive(0).unwrap().esc().u16_at(0x0110), 0x0010);
+    assert_eq!(chain.drive(0).unwrap().esc().u16_at(0x0110), DL_STATUS_LAST);
     let mut f = brd_frame();
     assert!(chain.process(&mut f, MonoTime::from_secs_f64(1.0)));
     let wkc_at = 14 + 2 + 10 + 1;
     assert_eq!(u16::from_le_bytes([f[wkc_at], f[wkc_at + 1]]), 1);
     chain.reconnect();
     assert_eq!(chain.connected(), 3);
-    assert_eq!(chain.drive(0).unwrap().esc().u16_at(0x0110), 0x0030);
+    assert_eq!(
+        chain.drive(0).unwrap().esc().u16_at(0x0110),
+        DL_STATUS_MIDDLE
+    );
 }
 
 #[test]

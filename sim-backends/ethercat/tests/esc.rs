@@ -7,6 +7,7 @@
 //! The emulated EtherCAT SubDevice against the wire rules of `docs/protocols/ethercat.md` §3.1-§3.6.
 
 use proptest::prelude::*;
+use tandem_ethercat_emulator::esc::{DL_STATUS_LAST, DL_STATUS_MIDDLE};
 use tandem_ethercat_emulator::mailbox::MAX_OBJECT_LEN;
 use tandem_ethercat_emulator::sii::{self, SiiBuilder, SiiMailbox, SiiSyncManager};
 use tandem_ethercat_emulator::{
@@ -83,15 +84,15 @@ fn apwr_sets_station_addresses_and_fprd_reaches_one_device() {
     let p = pdus(&mut f);
     assert_eq!(p[0].0, 1);
     assert_eq!(p[0].1, 0x1001u16.to_le_bytes().to_vec());
-    // DL status: 0x0030 in the middle, 0x0010 at the end (2.4).
+    // DL status: ports 0 and 1 open in the middle, port 0 only at the end (§3.3).
     let mut f = frame(&[
         (Command::Fprd, physical(0x1000, 0x0110), &[0, 0]),
         (Command::Fprd, physical(0x1002, 0x0110), &[0, 0]),
     ]);
     chain(&mut devs, &mut f).unwrap();
     let p = pdus(&mut f);
-    assert_eq!(p[0].1, vec![0x30, 0]);
-    assert_eq!(p[1].1, vec![0x10, 0]);
+    assert_eq!(p[0].1, DL_STATUS_MIDDLE.to_le_bytes().to_vec());
+    assert_eq!(p[1].1, DL_STATUS_LAST.to_le_bytes().to_vec());
     // An address nobody has.
     let mut f = frame(&[(Command::Fprd, physical(0x2000, 0x0010), &[0, 0])]);
     chain(&mut devs, &mut f).unwrap();
@@ -126,8 +127,8 @@ fn al_state_requests_and_error_bit() {
         chain(&mut devs, &mut f).unwrap();
         assert_eq!(read(&mut devs), state);
     }
-    // An invalid state (3) on device 0x1001 sets the error bit and code 0x0011.
-    let mut f = frame(&[(Command::Fpwr, physical(0x1001, 0x0120), &[3, 0])]);
+    // A skipped state (OP from INIT) on device 0x1001 sets the error bit and code 0x0011.
+    let mut f = frame(&[(Command::Fpwr, physical(0x1001, 0x0120), &[8, 0])]);
     chain(&mut devs, &mut f).unwrap();
     assert_eq!(devs[1].al_status(), 0x0011);
     assert_eq!(devs[1].u16_at(0x0134), 0x0011);
@@ -630,7 +631,7 @@ fn mailbox_full_flags_follow_the_last_byte() {
     let mut f = frame(&[(Command::Fpwr, physical(0x1000, 0x1080), &[7; 4])]);
     chain(&mut devs, &mut f).unwrap();
     assert_eq!(&devs[0].memory()[0x1080..0x1084], &[9; 4]);
-    // Reconfiguring an SM empties it.
+    // Writing the same configuration again changes nothing; disabling the SM empties it.
     assert!(devs[0].mailbox_send(1, &[1]));
     let mut f = frame(&[(
         Command::Fpwr,
@@ -638,7 +639,166 @@ fn mailbox_full_flags_follow_the_last_byte() {
         &sm_block(0x1080, 128, 0x22),
     )]);
     chain(&mut devs, &mut f).unwrap();
+    assert_eq!(status(&mut devs, 0x080D), 0x08);
+    let mut f = frame(&[(Command::Fpwr, physical(0x1000, 0x080E), &[0])]);
+    chain(&mut devs, &mut f).unwrap();
+    let mut f = frame(&[(Command::Fpwr, physical(0x1000, 0x080E), &[1])]);
+    chain(&mut devs, &mut f).unwrap();
     assert_eq!(status(&mut devs, 0x080D), 0);
+}
+
+/// One FPRD/FPWR to device 0x1000: (wkc, data).
+fn access(devs: &mut [Esc], cmd: Command, reg: u16, data: &[u8]) -> (u16, Vec<u8>) {
+    let mut f = frame(&[(cmd, physical(0x1000, reg), data)]);
+    chain(devs, &mut f).unwrap();
+    let p = pdus(&mut f);
+    (p[0].0, p[0].1.clone())
+}
+
+#[test]
+fn a_repeat_request_posts_a_lost_reply_again() {
+    let mut devs = mailbox_device();
+    let reply: Vec<u8> = (1..=128).collect();
+    assert!(devs[0].mailbox_send(1, &reply));
+    // The master reads the reply, and the frame carrying it is lost on the way back.
+    let (wkc, first) = access(&mut devs, Command::Fprd, 0x1080, &[0; 128]);
+    assert_eq!((wkc, &first), (1, &reply));
+    assert_eq!(status(&mut devs, 0x080D), 0, "read: empty");
+    // ETG.1000.4: toggle the repeat request (activate bit 1), wait for the acknowledge (PDI
+    // control bit 1) to follow, read again.
+    assert_eq!(status(&mut devs, 0x080F) & 0x02, 0);
+    let (wkc, _) = access(&mut devs, Command::Fpwr, 0x080E, &[0x03]);
+    assert_eq!(wkc, 1);
+    assert_eq!(
+        status(&mut devs, 0x080F) & 0x02,
+        0x02,
+        "repeat acknowledged"
+    );
+    assert_eq!(
+        status(&mut devs, 0x080D),
+        0x08,
+        "the last reply is posted again"
+    );
+    let (wkc, again) = access(&mut devs, Command::Fprd, 0x1080, &[0; 128]);
+    assert_eq!((wkc, &again), (1, &reply), "identical");
+    assert_eq!(devs[0].mailbox_repeats(), 1);
+    // Toggling back asks again and is acknowledged again.
+    access(&mut devs, Command::Fpwr, 0x080E, &[0x01]);
+    assert_eq!(status(&mut devs, 0x080F) & 0x02, 0);
+    assert_eq!(access(&mut devs, Command::Fprd, 0x1080, &[0; 128]).1, reply);
+    // A write of the activate byte that toggles nothing neither clears nor refills.
+    access(&mut devs, Command::Fpwr, 0x080E, &[0x01]);
+    assert_eq!(status(&mut devs, 0x080D), 0);
+    assert_eq!(devs[0].mailbox_repeats(), 2);
+    // The master cannot write the acknowledge itself.
+    access(&mut devs, Command::Fpwr, 0x080F, &[0x02]);
+    assert_eq!(status(&mut devs, 0x080F) & 0x02, 0);
+}
+
+#[test]
+fn an_empty_read_mailbox_and_a_full_write_mailbox_refuse_with_wkc_0() {
+    let mut devs = mailbox_device();
+    // Nothing posted: the read is not executed, the frame keeps its own bytes.
+    let (wkc, data) = access(&mut devs, Command::Fprd, 0x1080, &[0xAA; 128]);
+    assert_eq!((wkc, data), (0, vec![0xAA; 128]));
+    // After a reply has been read, reading again does not give the old reply back.
+    assert!(devs[0].mailbox_send(1, &[7; 16]));
+    assert_eq!(access(&mut devs, Command::Fprd, 0x1080, &[0; 128]).0, 1);
+    let (wkc, data) = access(&mut devs, Command::Fprd, 0x1080, &[0x55; 128]);
+    assert_eq!((wkc, data), (0, vec![0x55; 128]));
+    // A write that fills the write mailbox counts; the next one while it is full does not,
+    // and leaves the first request in place.
+    assert_eq!(access(&mut devs, Command::Fpwr, 0x1000, &[1; 128]).0, 1);
+    assert_eq!(status(&mut devs, 0x0805), 0x08);
+    assert_eq!(access(&mut devs, Command::Fpwr, 0x1000, &[2; 128]).0, 0);
+    assert_eq!(&devs[0].memory()[0x1000..0x1080], &[1; 128]);
+    assert_eq!(devs[0].mailbox_refusals(), 3);
+    // Registers next to the mailboxes are not affected.
+    assert_eq!(access(&mut devs, Command::Fprd, 0x080D, &[0]).0, 1);
+}
+
+/// Writes SII control + address (6 bytes, as ethercrab does) on device 0x1000.
+fn sii_command(devs: &mut [Esc], control: u16, word: u16) -> u16 {
+    let c = control.to_le_bytes();
+    let w = word.to_le_bytes();
+    let (wkc, _) = access(devs, Command::Fpwr, 0x0502, &[c[0], c[1], w[0], w[1], 0, 0]);
+    assert_eq!(wkc, 1);
+    let (_, status) = access(devs, Command::Fprd, 0x0502, &[0, 0]);
+    u16::from_le_bytes([status[0], status[1]])
+}
+
+#[test]
+fn an_sii_write_needs_write_enable_and_a_reload_loads_the_written_alias() {
+    let image = SiiBuilder::new(0x9A, 1, 1, 1).alias(0x0007).build();
+    let mut devs = line(1, image);
+    address(&mut devs);
+    assert_eq!(devs[0].u16_at(0x0012), 0x0007, "loaded at power-up");
+    // A write command without the write enable bit: refused with the write-enable error.
+    access(&mut devs, Command::Fpwr, 0x0508, &0x1234u16.to_le_bytes());
+    let status = sii_command(&mut devs, 0x0200, 4);
+    assert_eq!(status & 0x4000, 0x4000, "{status:#06x}");
+    assert_eq!(status & 0x8200, 0, "not busy, no command left");
+    assert_eq!(devs[0].eeprom()[4], 0x0007);
+    assert_eq!(devs[0].sii_write_refusals(), 1);
+    // The next write of the register clears the error.
+    assert_eq!(sii_command(&mut devs, 0x0000, 0) & 0x7800, 0);
+    // With write enable (bit 0) in the same write: stored. The alias needs its checksum too.
+    assert_eq!(sii_command(&mut devs, 0x0201, 4) & 0x7800, 0);
+    assert_eq!(devs[0].eeprom()[4], 0x1234);
+    assert_eq!(devs[0].u16_at(0x0012), 0x0007, "0x0012 waits for a reload");
+    // A reload with the old checksum fails and keeps the alias.
+    assert_eq!(sii_command(&mut devs, 0x0400, 0) & 0x0800, 0x0800);
+    assert_eq!(devs[0].u16_at(0x0012), 0x0007);
+    let mut head = Vec::new();
+    for w in &devs[0].eeprom()[..7] {
+        head.extend_from_slice(&w.to_le_bytes());
+    }
+    access(
+        &mut devs,
+        Command::Fpwr,
+        0x0508,
+        &u16::from(sii::crc8(&head)).to_le_bytes(),
+    );
+    assert_eq!(sii_command(&mut devs, 0x0201, 7) & 0x7800, 0);
+    assert_eq!(sii_command(&mut devs, 0x0400, 0) & 0x7800, 0);
+    assert_eq!(devs[0].u16_at(0x0012), 0x1234, "reloaded");
+    // Read back through the SII like any word.
+    let status = sii_command(&mut devs, 0x0100, 4);
+    assert_eq!(status & 0x7800, 0);
+    assert_eq!(
+        access(&mut devs, Command::Fprd, 0x0508, &[0, 0]).1,
+        vec![0x34, 0x12]
+    );
+    // INIT keeps it.
+    access(&mut devs, Command::Fpwr, 0x0120, &[2, 0]);
+    access(&mut devs, Command::Fpwr, 0x0120, &[1, 0]);
+    assert_eq!(devs[0].u16_at(0x0012), 0x1234);
+    // Two commands at once, or an address past the EEPROM: command error.
+    assert_eq!(sii_command(&mut devs, 0x0300, 0) & 0x2000, 0x2000);
+    assert_eq!(sii_command(&mut devs, 0x0201, 0xF000) & 0x2000, 0x2000);
+}
+
+#[test]
+fn init_leaves_an_error_without_acknowledge_and_boot_is_not_supported() {
+    let mut devs = line(1, vec![]);
+    address(&mut devs);
+    access(&mut devs, Command::Fpwr, 0x0120, &[2, 0]);
+    // BOOT: no bootstrap mailbox, 0x0013.
+    access(&mut devs, Command::Fpwr, 0x0120, &[3, 0]);
+    assert_eq!(devs[0].al_status(), 0x0012);
+    assert_eq!(devs[0].al_status_code(), 0x0013);
+    // SAFE-OP without the acknowledge is ignored while the error is set ...
+    access(&mut devs, Command::Fpwr, 0x0120, &[4, 0]);
+    assert_eq!(devs[0].al_status(), 0x0012);
+    // ... INIT is taken and clears it.
+    access(&mut devs, Command::Fpwr, 0x0120, &[1, 0]);
+    assert_eq!(devs[0].al_status(), 0x0001);
+    assert_eq!(devs[0].al_status_code(), 0);
+    // A state that does not exist: 0x0012.
+    access(&mut devs, Command::Fpwr, 0x0120, &[5, 0]);
+    assert_eq!(devs[0].al_status(), 0x0011);
+    assert_eq!(devs[0].al_status_code(), 0x0012);
+    assert_eq!(devs[0].al_refusals(), 2);
 }
 
 // ---------------------------------------------------------------------------------------
