@@ -5,7 +5,7 @@
 //! What it models, and the choices made:
 //! - **SII** ([`CsvDriveConfig::eeprom`]): identity, the standard CoE mailbox (SM0 out
 //!   0x1000/128, SM1 in 0x1080/128), General with the name as order string and CoE details
-//!   SDO + PDO assign + PDO config (0x0D), FMMUs [outputs, inputs, SM status], SM0..SM3
+//!   SDO + SDO information + PDO assign + PDO config (0x0F), FMMUs [outputs, inputs, SM status], SM0..SM3
 //!   (controls 0x26, 0x22, 0x64, 0x20; SM2 0x24 without [`CsvDriveConfig::sm_watchdog_trigger`]).
 //!   Names are cut to 64 bytes, ethercrab's limit.
 //! - **Object dictionary**: 0x1000, 0x1001, 0x1008 (the name), 0x1018:1-4, 0x1C00 = [4; 1, 2,
@@ -15,7 +15,9 @@
 //!   0x60FF, 0x6502. Assignment and mapping change only in PRE-OP (else 0x08000022) and an
 //!   entry only while sub 0 is 0 (0x06010003); mappable are 0x6040/16, 0x60FF/32, 0x6060/8
 //!   (outputs), 0x6041/16, 0x6064/32, 0x606C/32, 0x603F/16, 0x6061/8, 0x6077/16 (inputs) and
-//!   index-0 padding of whole bytes; at most 128 bytes per direction.
+//!   index-0 padding of whole bytes; at most 128 bytes per direction. SDO Information
+//!   (`docs/protocols/ethercat.md` §3.10) lists and describes exactly these objects, with
+//!   their CoE data types, object codes, access and PDO mappability.
 //! - **AL**: the [`Esc`] refuses SAFE-OP unless SM2/SM3 and their FMMUs match the mapping
 //!   (0x001D / 0x001E), and with [`CsvDriveConfig::sync0_required`] OP unless DC SYNC0 is
 //!   configured (0x0030), see [`crate::esc::AlChecks`]. SYNC0 pulses themselves are
@@ -49,10 +51,12 @@ use super::esc::{
     AL_CODE_SM_WATCHDOG, AlChecks, Esc, EscConfig, SM_CONTROL_WATCHDOG, SUPPORT_DC64_SYNC,
 };
 use super::frame::{Command, PduMut};
-use super::mailbox::{MailboxStats, ObjectDictionary, SdoAbort, SdoServer};
+use super::mailbox::{
+    EntryInfo, MailboxStats, ObjectDictionary, ObjectInfo, SdoAbort, SdoServer, access, object_code,
+};
 use super::sii::{
-    COE_PDO_ASSIGN, COE_PDO_CONFIG, COE_SDO, FMMU_INPUTS, FMMU_OUTPUTS, FMMU_SM_STATUS, SiiBuilder,
-    SiiMailbox, SiiSyncManager,
+    COE_PDO_ASSIGN, COE_PDO_CONFIG, COE_SDO, COE_SDO_INFO, FMMU_INPUTS, FMMU_OUTPUTS,
+    FMMU_SM_STATUS, SiiBuilder, SiiMailbox, SiiSyncManager,
 };
 
 /// 0x1008 manufacturer device name (visible string).
@@ -145,7 +149,7 @@ impl CsvDriveConfig {
         )
         .mailbox(SiiMailbox::STANDARD_COE)
         .name(self.sii_name())
-        .coe_details(COE_SDO | COE_PDO_ASSIGN | COE_PDO_CONFIG)
+        .coe_details(COE_SDO | COE_SDO_INFO | COE_PDO_ASSIGN | COE_PDO_CONFIG)
         .fmmus(&[FMMU_OUTPUTS, FMMU_INPUTS, FMMU_SM_STATUS])
         .sync_managers(&self.sync_managers())
         .build()
@@ -262,6 +266,187 @@ fn natural_len(index: u16, sub: u8) -> Option<usize> {
 
 fn has_index(index: u16) -> bool {
     natural_len(index, 0).is_some() || index == DEVICE_NAME
+}
+
+/// CoE data type indices (ETG.1000.6 Table 63).
+const INT8: u16 = 0x0002;
+const INT16: u16 = 0x0003;
+const INT32: u16 = 0x0004;
+const UINT8: u16 = 0x0005;
+const UINT16: u16 = 0x0006;
+const UINT32: u16 = 0x0007;
+const VISIBLE_STRING: u16 = 0x0009;
+const PDO_MAPPING: u16 = 0x0021;
+const IDENTITY_TYPE: u16 = 0x0023;
+
+/// One object of the dictionary as SDO Information describes it: index, object code, data
+/// type, highest sub-index, name, and the data type, access and name of the entries (sub 0 of
+/// an ARRAY or RECORD is the UINT8 count, read-only unless the entries are configured).
+struct ObjectEntry {
+    index: u16,
+    code: u8,
+    data_type: u16,
+    max_sub: u8,
+    name: &'static str,
+    entry_type: u16,
+    access: u16,
+    entry_name: &'static str,
+}
+
+const RO: u16 = access::READ;
+const RW: u16 = access::READ | access::WRITE;
+const RW_PRE_OP: u16 = access::READ | access::WRITE_PRE_OP;
+
+const fn var(index: u16, data_type: u16, access: u16, name: &'static str) -> ObjectEntry {
+    ObjectEntry {
+        index,
+        code: object_code::VAR,
+        data_type,
+        max_sub: 0,
+        name,
+        entry_type: data_type,
+        access,
+        entry_name: name,
+    }
+}
+
+/// The objects of `CsvDrive`'s dictionary, ascending (the module docs list them).
+const OBJECTS: [ObjectEntry; 21] = [
+    var(obj::DEVICE_TYPE, UINT32, RO, "Device type"),
+    var(obj::ERROR_REGISTER, UINT8, RO, "Error register"),
+    var(DEVICE_NAME, VISIBLE_STRING, RO, "Manufacturer device name"),
+    ObjectEntry {
+        index: obj::IDENTITY,
+        code: object_code::RECORD,
+        data_type: IDENTITY_TYPE,
+        max_sub: 4,
+        name: "Identity",
+        entry_type: UINT32,
+        access: RO,
+        entry_name: "",
+    },
+    ObjectEntry {
+        index: obj::RXPDO1_MAPPING,
+        code: object_code::RECORD,
+        data_type: PDO_MAPPING,
+        max_sub: MAX_MAP as u8,
+        name: "RxPDO 1 mapping",
+        entry_type: UINT32,
+        access: RW_PRE_OP,
+        entry_name: "Mapped object",
+    },
+    ObjectEntry {
+        index: obj::TXPDO1_MAPPING,
+        code: object_code::RECORD,
+        data_type: PDO_MAPPING,
+        max_sub: MAX_MAP as u8,
+        name: "TxPDO 1 mapping",
+        entry_type: UINT32,
+        access: RW_PRE_OP,
+        entry_name: "Mapped object",
+    },
+    ObjectEntry {
+        index: SM_COMM_TYPES,
+        code: object_code::ARRAY,
+        data_type: UINT8,
+        max_sub: 4,
+        name: "Sync manager communication type",
+        entry_type: UINT8,
+        access: RO,
+        entry_name: "Communication type",
+    },
+    ObjectEntry {
+        index: obj::SM2_ASSIGN,
+        code: object_code::ARRAY,
+        data_type: UINT16,
+        max_sub: MAX_ASSIGN as u8,
+        name: "Sync manager 2 PDO assignment",
+        entry_type: UINT16,
+        access: RW_PRE_OP,
+        entry_name: "Assigned PDO",
+    },
+    ObjectEntry {
+        index: obj::SM3_ASSIGN,
+        code: object_code::ARRAY,
+        data_type: UINT16,
+        max_sub: MAX_ASSIGN as u8,
+        name: "Sync manager 3 PDO assignment",
+        entry_type: UINT16,
+        access: RW_PRE_OP,
+        entry_name: "Assigned PDO",
+    },
+    var(obj::ERROR_CODE, UINT16, RO | access::TXPDO, "Error code"),
+    var(obj::CONTROLWORD, UINT16, RW | access::RXPDO, "Controlword"),
+    var(obj::STATUSWORD, UINT16, RO | access::TXPDO, "Statusword"),
+    var(
+        obj::MODES_OF_OPERATION,
+        INT8,
+        RW | access::RXPDO,
+        "Modes of operation",
+    ),
+    var(
+        obj::MODES_OF_OPERATION_DISPLAY,
+        INT8,
+        RO | access::TXPDO,
+        "Modes of operation display",
+    ),
+    var(
+        obj::POSITION_ACTUAL,
+        INT32,
+        RO | access::TXPDO,
+        "Position actual value",
+    ),
+    var(
+        obj::VELOCITY_ACTUAL,
+        INT32,
+        RO | access::TXPDO,
+        "Velocity actual value",
+    ),
+    var(
+        obj::TORQUE_ACTUAL,
+        INT16,
+        RO | access::TXPDO,
+        "Torque actual value",
+    ),
+    var(MAX_MOTOR_SPEED, UINT32, RW, "Max motor speed"),
+    var(
+        obj::QUICK_STOP_DECELERATION,
+        UINT32,
+        RW,
+        "Quick stop deceleration",
+    ),
+    var(
+        obj::TARGET_VELOCITY,
+        INT32,
+        RW | access::RXPDO,
+        "Target velocity",
+    ),
+    var(
+        obj::SUPPORTED_DRIVE_MODES,
+        UINT32,
+        RO,
+        "Supported drive modes",
+    ),
+];
+
+/// The names of the identity record's entries (0x1018:1..4).
+const IDENTITY_NAMES: [&str; 4] = [
+    "Vendor ID",
+    "Product code",
+    "Revision number",
+    "Serial number",
+];
+
+fn object_entry(index: u16) -> Option<&'static ObjectEntry> {
+    OBJECTS.iter().find(|o| o.index == index)
+}
+
+fn bit_len(data_type: u16) -> u16 {
+    match data_type {
+        INT8 | UINT8 => 8,
+        INT16 | UINT16 => 16,
+        _ => 32,
+    }
 }
 
 /// The bit length `index:sub` maps with in the given direction (`outputs` = RxPDO).
@@ -574,6 +759,57 @@ impl ObjectDictionary for Objects {
             }
             _ => Err(SdoAbort::ReadOnly),
         }
+    }
+
+    fn object_list(&self, out: &mut [u16]) -> usize {
+        for (slot, o) in out.iter_mut().zip(&OBJECTS) {
+            *slot = o.index;
+        }
+        out.len().min(OBJECTS.len())
+    }
+
+    fn object_info(&self, index: u16) -> Option<ObjectInfo> {
+        object_entry(index).map(|o| ObjectInfo {
+            data_type: o.data_type,
+            max_sub: o.max_sub,
+            object_code: o.code,
+            name: o.name,
+        })
+    }
+
+    fn entry_info(&self, index: u16, sub: u8) -> Option<EntryInfo> {
+        let o = object_entry(index)?;
+        if sub > o.max_sub {
+            return None;
+        }
+        if o.code != object_code::VAR && sub == 0 {
+            // The count: written (to 0 and back) where the entries are configured.
+            return Some(EntryInfo {
+                data_type: UINT8,
+                bit_len: 8,
+                access: o.access & !(access::RXPDO | access::TXPDO),
+                name: "Number of entries",
+            });
+        }
+        let bit_len = if index == DEVICE_NAME {
+            u16::try_from(self.name.len() * 8).unwrap_or(u16::MAX)
+        } else {
+            bit_len(o.entry_type)
+        };
+        let name = if index == obj::IDENTITY {
+            IDENTITY_NAMES
+                .get(usize::from(sub).saturating_sub(1))
+                .copied()
+                .unwrap_or("")
+        } else {
+            o.entry_name
+        };
+        Some(EntryInfo {
+            data_type: o.entry_type,
+            bit_len,
+            access: o.access,
+            name,
+        })
     }
 }
 
@@ -929,6 +1165,15 @@ impl CsvDrive {
                 }
             }
             self.update_al_checks();
+        }
+        if self.sdo.fragment_pending() && !self.esc.mailbox_full(1) {
+            self.mbx_response.fill(0);
+            if let Some(len) = self.sdo.next_fragment(&mut self.mbx_response) {
+                let response = self.mbx_response.get(..len).unwrap_or_default();
+                if !self.esc.mailbox_send(1, response) {
+                    self.stats.mailbox_overruns += 1;
+                }
+            }
         }
         let written = self.esc.take_sm_written();
         if written & (1 << 2) != 0 {

@@ -17,8 +17,19 @@
 //! Aborts go out with CoE service 2 (SDO request), as real devices send them (ethercrab's own
 //! capture `error_not_found`); responses with service 3. An Emergency (service 1) is never put
 //! into the mailbox: ethercrab 0.7.1 asserts on it (`docs/protocols/ethercat.md` §3.5). The response
-//! echoes the request's mailbox counter. Requests that are not CoE SDO (other mailbox types,
-//! SDO information) are counted in [`MailboxStats::unsupported`] and not answered.
+//! echoes the request's mailbox counter.
+//!
+//! **SDO Information** (CoE service 8, ETG.1000.6 5.6.3, `docs/protocols/ethercat.md` §3.10)
+//! is served from what [`ObjectDictionary::object_list`], [`ObjectDictionary::object_info`] and
+//! [`ObjectDictionary::entry_info`] tell: Get OD List (list type 0: the five counts; 1 all
+//! objects; 2 / 3 RxPDO / TxPDO mappable; 4 backup; 5 settings), Get Object Description and Get
+//! Entry Description (no unit, default, minimum or maximum: value info 0 in the answer); an
+//! unknown object or entry is answered with an SDO Info Error carrying the abort code
+//! (0x06020000, 0x06090011). An answer longer than the read mailbox goes out in fragments:
+//! the incomplete bit (0x80 of the opcode) and the fragments left after this one, each a
+//! mailbox message of its own, posted by [`SdoServer::next_fragment`] as soon as the master
+//! has read the one before (as SOEM reads them, without a new request). Other mailbox types
+//! and CoE services are counted in [`MailboxStats::unsupported`] and not answered.
 
 /// Mailbox header length, bytes.
 pub const MAILBOX_HEADER_LEN: usize = 6;
@@ -30,8 +41,87 @@ pub const COE_EMERGENCY: u8 = 1;
 pub const COE_SDO_REQUEST: u8 = 2;
 /// CoE service: SDO response.
 pub const COE_SDO_RESPONSE: u8 = 3;
+/// CoE service: SDO Information.
+pub const COE_SDO_INFO: u8 = 8;
 /// The largest object value the server moves, bytes.
 pub const MAX_OBJECT_LEN: usize = 512;
+/// The largest SDO Information answer (before fragmentation), bytes: an OD list of 1023
+/// indices.
+pub const MAX_INFO_LEN: usize = 2048;
+/// SDO Information opcodes (ETG.1000.6 Table 43), the low 7 bits of the first byte.
+pub mod info_opcode {
+    /// Get OD List request.
+    pub const GET_OD_LIST_REQ: u8 = 0x01;
+    /// Get OD List response.
+    pub const GET_OD_LIST_RES: u8 = 0x02;
+    /// Get Object Description request.
+    pub const GET_OBJECT_DESC_REQ: u8 = 0x03;
+    /// Get Object Description response.
+    pub const GET_OBJECT_DESC_RES: u8 = 0x04;
+    /// Get Entry Description request.
+    pub const GET_ENTRY_DESC_REQ: u8 = 0x05;
+    /// Get Entry Description response.
+    pub const GET_ENTRY_DESC_RES: u8 = 0x06;
+    /// SDO Info Error request (what the server answers a failed request with).
+    pub const SDO_INFO_ERROR: u8 = 0x07;
+    /// Bit 7 of the opcode byte: more fragments follow.
+    pub const INCOMPLETE: u8 = 0x80;
+}
+
+/// Object codes of an object description (ETG.1000.6 Table 44).
+pub mod object_code {
+    /// A single value.
+    pub const VAR: u8 = 7;
+    /// Entries of one data type.
+    pub const ARRAY: u8 = 8;
+    /// Entries of different data types.
+    pub const RECORD: u8 = 9;
+}
+
+/// The object access bits of an entry description (ETG.1000.6 Table 46).
+pub mod access {
+    /// Readable in PRE-OP, SAFE-OP and OP.
+    pub const READ: u16 = 0x0007;
+    /// Writable in PRE-OP.
+    pub const WRITE_PRE_OP: u16 = 0x0008;
+    /// Writable in PRE-OP, SAFE-OP and OP.
+    pub const WRITE: u16 = 0x0038;
+    /// Mappable into an RxPDO (outputs).
+    pub const RXPDO: u16 = 0x0040;
+    /// Mappable into a TxPDO (inputs).
+    pub const TXPDO: u16 = 0x0080;
+    /// Part of the backup.
+    pub const BACKUP: u16 = 0x0100;
+    /// Part of the settings.
+    pub const SETTINGS: u16 = 0x0200;
+}
+
+/// What Get Object Description tells of one object (ETG.1000.6 5.6.3.5).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ObjectInfo {
+    /// The data type index (0x0007 UNSIGNED32, 0x0023 IDENTITY ...); of the entries for an
+    /// ARRAY.
+    pub data_type: u16,
+    /// The highest sub-index.
+    pub max_sub: u8,
+    /// [`object_code`]: VAR, ARRAY or RECORD.
+    pub object_code: u8,
+    /// The object's name.
+    pub name: &'static str,
+}
+
+/// What Get Entry Description tells of one entry (ETG.1000.6 5.6.3.6).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct EntryInfo {
+    /// The data type index.
+    pub data_type: u16,
+    /// Length, bits.
+    pub bit_len: u16,
+    /// [`access`] bits.
+    pub access: u16,
+    /// The entry's name.
+    pub name: &'static str,
+}
 
 /// An SDO abort (CiA 301 / ETG.1000.6 Table 41), with its 32-bit code.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, thiserror::Error)]
@@ -131,6 +221,22 @@ pub trait ObjectDictionary {
     fn read(&self, index: u16, sub: u8, out: &mut [u8]) -> Result<usize, SdoAbort>;
     /// Writes `data` to `index:sub`.
     fn write(&mut self, index: u16, sub: u8, data: &[u8]) -> Result<(), SdoAbort>;
+    /// The object indices, ascending, into `out`; returns how many (at most `out.len()`).
+    /// Default: none (SDO Information then lists nothing).
+    fn object_list(&self, out: &mut [u16]) -> usize {
+        let _ = out;
+        0
+    }
+    /// The description of object `index`, `None` when it does not exist.
+    fn object_info(&self, index: u16) -> Option<ObjectInfo> {
+        let _ = index;
+        None
+    }
+    /// The description of entry `index:sub`, `None` when it does not exist.
+    fn entry_info(&self, index: u16, sub: u8) -> Option<EntryInfo> {
+        let _ = (index, sub);
+        None
+    }
 }
 
 /// Counters of a mailbox server.
@@ -146,6 +252,23 @@ pub struct MailboxStats {
     pub malformed: u64,
     /// Requests of another mailbox type or CoE service (not answered).
     pub unsupported: u64,
+    /// SDO Information requests answered (errors included).
+    pub info_requests: u64,
+    /// SDO Information fragments sent after the first.
+    pub info_fragments: u64,
+}
+
+/// An SDO Information answer being sent in fragments.
+#[derive(Clone, Copy, Debug)]
+struct InfoTransfer {
+    /// The response opcode (without the incomplete bit).
+    opcode: u8,
+    /// The answer's length, bytes (in [`SdoServer::info`]).
+    len: usize,
+    /// Bytes already sent.
+    offset: usize,
+    /// The mailbox counter of the last fragment.
+    counter: u8,
 }
 
 #[derive(Clone, Debug, Default)]
@@ -161,6 +284,9 @@ pub struct SdoServer {
     /// The value of a segmented upload in progress (allocated once, [`MAX_OBJECT_LEN`]).
     value: Vec<u8>,
     upload: Option<SegmentedUpload>,
+    /// The SDO Information answer being sent (allocated once, [`MAX_INFO_LEN`]).
+    info: Vec<u8>,
+    info_transfer: Option<InfoTransfer>,
     stats: MailboxStats,
 }
 
@@ -180,6 +306,8 @@ impl SdoServer {
         SdoServer {
             value: vec![0; MAX_OBJECT_LEN],
             upload: None,
+            info: vec![0; MAX_INFO_LEN],
+            info_transfer: None,
             stats: MailboxStats::default(),
         }
     }
@@ -210,6 +338,10 @@ impl SdoServer {
         }
         let counter = (kind >> 4) & 0x07;
         let service = u16_at(request, 6).map_or(0, |c| (c >> 12) as u8);
+        if kind & 0x0F == MAILBOX_TYPE_COE && service == COE_SDO_INFO {
+            let body = request.get(MAILBOX_HEADER_LEN..MAILBOX_HEADER_LEN + len)?;
+            return self.info_request(body, counter, od, response);
+        }
         if kind & 0x0F != MAILBOX_TYPE_COE || service != COE_SDO_REQUEST {
             self.stats.unsupported += 1;
             return None;
@@ -242,6 +374,202 @@ impl SdoServer {
         }
         self.stats.responses += 1;
         Some(n)
+    }
+
+    /// Whether an SDO Information answer has fragments left to send.
+    pub fn fragment_pending(&self) -> bool {
+        self.info_transfer.is_some()
+    }
+
+    /// The next fragment of an SDO Information answer into `response` (the read mailbox, whose
+    /// last message the master has read); `None` when none is pending. Returns its length,
+    /// bytes.
+    pub fn next_fragment(&mut self, response: &mut [u8]) -> Option<usize> {
+        let n = self.info_fragment(response)?;
+        self.stats.info_fragments += 1;
+        Some(n)
+    }
+
+    /// An SDO Information request (`body` from the CoE header on): the whole answer into
+    /// [`SdoServer::info`], then its first fragment into `response`.
+    fn info_request(
+        &mut self,
+        body: &[u8],
+        counter: u8,
+        od: &impl ObjectDictionary,
+        response: &mut [u8],
+    ) -> Option<usize> {
+        self.stats.info_requests += 1;
+        self.info_transfer = None;
+        let opcode = body.get(2).copied().unwrap_or(0) & !info_opcode::INCOMPLETE;
+        let data = body.get(6..).unwrap_or_default();
+        let answer = match opcode {
+            info_opcode::GET_OD_LIST_REQ => self.od_list(data, od),
+            info_opcode::GET_OBJECT_DESC_REQ => self.object_description(data, od),
+            info_opcode::GET_ENTRY_DESC_REQ => self.entry_description(data, od),
+            _ => Err(SdoAbort::InvalidCommand),
+        };
+        let (opcode, len) = match answer {
+            Ok(answer) => answer,
+            Err(abort) => {
+                if let Some(d) = self.info.get_mut(..4) {
+                    d.copy_from_slice(&abort.code().to_le_bytes());
+                }
+                self.stats.aborts += 1;
+                (info_opcode::SDO_INFO_ERROR, 4)
+            }
+        };
+        self.info_transfer = Some(InfoTransfer {
+            opcode,
+            len,
+            offset: 0,
+            counter,
+        });
+        let n = self.info_fragment(response)?;
+        self.stats.responses += 1;
+        Some(n)
+    }
+
+    /// Writes the next fragment of the pending answer: mailbox header (the counter moves on
+    /// from the request's, 1..7), CoE header (service 8), opcode with the incomplete bit while
+    /// fragments follow, reserved byte, u16 fragments left, data.
+    fn info_fragment(&mut self, response: &mut [u8]) -> Option<usize> {
+        let mut t = self.info_transfer?;
+        let room = response.len().checked_sub(MAILBOX_HEADER_LEN + 6)?;
+        if room == 0 {
+            self.info_transfer = None;
+            return None;
+        }
+        let remaining = t.len.saturating_sub(t.offset);
+        let chunk = remaining.min(room);
+        let left_after = (remaining - chunk).div_ceil(room);
+        let src = self.info.get(t.offset..t.offset + chunk)?;
+        let total = Self::headers(response, 6 + chunk, COE_SDO_INFO);
+        let counter = if t.offset == 0 {
+            t.counter
+        } else {
+            t.counter % 7 + 1
+        };
+        if let Some(b) = response.get_mut(5) {
+            *b = MAILBOX_TYPE_COE | (counter << 4);
+        }
+        let incomplete = if left_after > 0 {
+            info_opcode::INCOMPLETE
+        } else {
+            0
+        };
+        let left = u16::try_from(left_after).unwrap_or(u16::MAX).to_le_bytes();
+        if let Some(h) = response.get_mut(8..12) {
+            h.copy_from_slice(&[t.opcode | incomplete, 0, left[0], left[1]]);
+        }
+        if let Some(d) = response.get_mut(12..12 + chunk) {
+            d.copy_from_slice(src);
+        }
+        t.offset += chunk;
+        t.counter = counter;
+        self.info_transfer = (left_after > 0).then_some(t);
+        Some(total)
+    }
+
+    /// Get OD List: u16 list type, then the five counts (type 0) or the indices.
+    fn od_list(
+        &mut self,
+        data: &[u8],
+        od: &impl ObjectDictionary,
+    ) -> Result<(u8, usize), SdoAbort> {
+        let list_type = u16_at(data, 0).ok_or(SdoAbort::LengthTooLow)?;
+        if list_type > 5 {
+            return Err(SdoAbort::ValueRange);
+        }
+        let mut indices = [0u16; (MAX_INFO_LEN - 2) / 2];
+        let n = od.object_list(&mut indices).min(indices.len());
+        let all = indices.get(..n).unwrap_or_default();
+        let in_list = |index: u16, t: u16| -> bool {
+            let bit = match t {
+                1 => return true,
+                2 => access::RXPDO,
+                3 => access::TXPDO,
+                4 => access::BACKUP,
+                _ => access::SETTINGS,
+            };
+            let max_sub = od.object_info(index).map_or(0, |o| o.max_sub);
+            (0..=max_sub).any(|sub| {
+                od.entry_info(index, sub)
+                    .is_some_and(|e| e.access & bit != 0)
+            })
+        };
+        let out = &mut self.info;
+        if let Some(d) = out.get_mut(..2) {
+            d.copy_from_slice(&list_type.to_le_bytes());
+        }
+        let mut at = 2;
+        let mut put = |v: u16, at: &mut usize| {
+            if let Some(d) = out.get_mut(*at..*at + 2) {
+                d.copy_from_slice(&v.to_le_bytes());
+                *at += 2;
+            }
+        };
+        if list_type == 0 {
+            for t in 1..=5u16 {
+                let count = all.iter().filter(|i| in_list(**i, t)).count();
+                put(u16::try_from(count).unwrap_or(u16::MAX), &mut at);
+            }
+        } else {
+            for &index in all.iter().filter(|i| in_list(**i, list_type)) {
+                put(index, &mut at);
+            }
+        }
+        Ok((info_opcode::GET_OD_LIST_RES, at))
+    }
+
+    /// Get Object Description: u16 index, u16 data type, u8 max sub-index, u8 object code,
+    /// name.
+    fn object_description(
+        &mut self,
+        data: &[u8],
+        od: &impl ObjectDictionary,
+    ) -> Result<(u8, usize), SdoAbort> {
+        let index = u16_at(data, 0).ok_or(SdoAbort::LengthTooLow)?;
+        let o = od.object_info(index).ok_or(SdoAbort::NoObject)?;
+        let name = o.name.as_bytes();
+        let len = (6 + name.len()).min(self.info.len());
+        let [i0, i1] = index.to_le_bytes();
+        let [t0, t1] = o.data_type.to_le_bytes();
+        if let Some(d) = self.info.get_mut(..6) {
+            d.copy_from_slice(&[i0, i1, t0, t1, o.max_sub, o.object_code]);
+        }
+        if let (Some(d), Some(src)) = (self.info.get_mut(6..len), name.get(..len - 6)) {
+            d.copy_from_slice(src);
+        }
+        Ok((info_opcode::GET_OBJECT_DESC_RES, len))
+    }
+
+    /// Get Entry Description: u16 index, u8 sub-index, u8 value info, u16 data type, u16 bit
+    /// length, u16 object access, name.
+    fn entry_description(
+        &mut self,
+        data: &[u8],
+        od: &impl ObjectDictionary,
+    ) -> Result<(u8, usize), SdoAbort> {
+        let index = u16_at(data, 0).ok_or(SdoAbort::LengthTooLow)?;
+        let sub = data.get(2).copied().ok_or(SdoAbort::LengthTooLow)?;
+        if od.object_info(index).is_none() {
+            return Err(SdoAbort::NoObject);
+        }
+        let e = od.entry_info(index, sub).ok_or(SdoAbort::NoSubIndex)?;
+        let name = e.name.as_bytes();
+        let len = (10 + name.len()).min(self.info.len());
+        let [i0, i1] = index.to_le_bytes();
+        let [t0, t1] = e.data_type.to_le_bytes();
+        let [b0, b1] = e.bit_len.to_le_bytes();
+        let [a0, a1] = e.access.to_le_bytes();
+        if let Some(d) = self.info.get_mut(..10) {
+            d.copy_from_slice(&[i0, i1, sub, 0, t0, t1, b0, b1, a0, a1]);
+        }
+        if let (Some(d), Some(src)) = (self.info.get_mut(10..len), name.get(..len - 10)) {
+            d.copy_from_slice(src);
+        }
+        Ok((info_opcode::GET_ENTRY_DESC_RES, len))
     }
 
     /// Writes the mailbox and CoE headers for a body of `body_len` bytes (CoE header

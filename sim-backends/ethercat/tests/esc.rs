@@ -402,7 +402,10 @@ fn sii_builder_round_trips_through_the_categories() {
     let general = &cats[1].data;
     assert_eq!(general.len(), 32);
     assert_eq!(general[2], 1, "order string = the name");
-    assert_eq!(general[5], 0x0D, "CoE: SDO, PDO assign, PDO config");
+    assert_eq!(
+        general[5], 0x0F,
+        "CoE: SDO, SDO info, PDO assign, PDO config"
+    );
     assert_eq!(general[5] & !0x3F, 0, "only legal CoE bits");
     assert_eq!(general[11] & !0x1F, 0, "only legal flags");
     assert_eq!(cats[2].data, vec![1, 2, 3, 0xFF]);
@@ -957,11 +960,18 @@ fn sdo_short_garbage_and_other_services_are_counted() {
     let mut eoe = sdo(1, 0x40, 0x2000, 0, [0; 4]);
     eoe[5] = 0x12; // EoE
     assert!(ask(&mut s, &mut o, &eoe).is_none());
+    // SDO information with an opcode that is none of its services: an SDO Info Error.
     let mut info = sdo(1, 0x40, 0x2000, 0, [0; 4]);
-    info[7] = 0x80; // SDO information
-    assert!(ask(&mut s, &mut o, &info).is_none());
+    info[7] = 0x80;
+    let r = ask(&mut s, &mut o, &info).unwrap();
+    assert_eq!((r[7] >> 4, r[8]), (8, 0x07));
+    assert_eq!(
+        u32::from_le_bytes(r[12..16].try_into().unwrap()),
+        0x0504_0001
+    );
     // The master's abort ends a transfer silently.
     assert!(ask(&mut s, &mut o, &sdo(1, 0x80, 0x2000, 0, [0; 4])).is_none());
     let st = s.stats();
-    assert_eq!((st.malformed, st.unsupported, st.responses), (2, 2, 0));
+    assert_eq!((st.malformed, st.unsupported, st.responses), (2, 1, 1));
+    assert_eq!(st.info_requests, 1);
 }
