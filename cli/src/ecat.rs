@@ -26,6 +26,9 @@ const MAX_TIMEOUT_MS: u64 = 60_000;
 /// How long the emulator blocks in one receive, so that it sees Ctrl-C promptly.
 const RECEIVE_TIMEOUT: Duration = Duration::from_millis(50);
 
+/// How often the emulated drives' time moves on without frames (SM watchdog, wheels).
+const IDLE_TICK: Duration = Duration::from_millis(1);
+
 /// `tandem ecat` subcommands.
 #[derive(Debug, clap::Subcommand)]
 pub enum EcatCommand {
@@ -319,13 +322,15 @@ fn emulate(iface: &str, emulated: &EmulatedDrives, limit: Option<Duration>) -> a
         })
     };
     let clock = MonotonicClock::new();
-    // Between frames the drives' time runs on too: a master gone silent trips their SM
-    // watchdog within one receive timeout of its expiry.
+    // Between frames the drives' time runs on too, on absolute ticks: a master gone silent
+    // trips their SM watchdog within one tick of its expiry (ethercat.md §3.8).
     let stats = serve_raw_idle(
         &mut link,
         &stop,
+        &clock,
+        IDLE_TICK,
         |frame| chain.borrow_mut().process(frame, clock.now()),
-        || chain.borrow_mut().advance(clock.now()),
+        |now| chain.borrow_mut().advance(now),
     )?;
     let _ = watchdog.join();
     errln!("{stats:?}; chain {:?}", chain.borrow().stats());

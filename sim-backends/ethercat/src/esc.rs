@@ -144,7 +144,6 @@ pub const SII_CHECKSUM_ERROR: u16 = 1 << 11;
 pub const SII_COMMAND_ERROR: u16 = 1 << 13;
 /// SII status: a write command without the write enable bit in the same access.
 pub const SII_WRITE_ENABLE_ERROR: u16 = 1 << 14;
-const SII_BUSY: u16 = 1 << 15;
 /// SM activate byte (+6) bit 1, written by the master: repeat request (toggled).
 pub const SM_ACTIVATE_REPEAT: u8 = 0x02;
 /// SM PDI control byte (+7) bit 1, device-owned: repeat acknowledge (follows the request once
