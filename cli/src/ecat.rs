@@ -205,7 +205,7 @@ pub fn run(command: EcatCommand) -> anyhow::Result<()> {
             let clock = MonotonicClock::new();
             let found = scan(Transport::Interface(iface.clone()), &clock, &config)
                 .with_context(|| format!("scanning {iface}"))?;
-            print_subdevices(&found, json)
+            print_subdevices(&iface, &LinkState::of(&iface), &found, json)
         }
         EcatCommand::Sdo(command) => sdo(command),
         EcatCommand::Emulate {
@@ -230,13 +230,71 @@ pub fn run(command: EcatCommand) -> anyhow::Result<()> {
     }
 }
 
-fn print_subdevices(found: &[SubDeviceInfo], json: bool) -> anyhow::Result<()> {
+/// The link of the scanned interface as the kernel reports it (`/sys/class/net/IFACE`), so
+/// that an empty answer tells a cable or link problem from a line without SubDevices.
+#[derive(Debug, serde::Serialize)]
+struct LinkState {
+    /// RFC 2863 operational state: "up", "down", "lowerlayerdown", "unknown" ...
+    operstate: String,
+    /// Whether the physical layer has a carrier; `None` where the kernel does not say (the
+    /// interface is administratively down).
+    carrier: Option<bool>,
+}
+
+impl LinkState {
+    fn of(iface: &str) -> LinkState {
+        let read = |file: &str| {
+            std::fs::read_to_string(format!("/sys/class/net/{iface}/{file}"))
+                .ok()
+                .map(|s| s.trim().to_owned())
+        };
+        LinkState {
+            operstate: read("operstate").unwrap_or_else(|| "unknown".to_owned()),
+            carrier: read("carrier").and_then(|c| match c.as_str() {
+                "1" => Some(true),
+                "0" => Some(false),
+                _ => None,
+            }),
+        }
+    }
+}
+
+impl std::fmt::Display for LinkState {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let carrier = match self.carrier {
+            Some(true) => "carrier",
+            Some(false) => "no carrier",
+            None => "carrier unknown",
+        };
+        write!(f, "link {}, {carrier}", self.operstate)
+    }
+}
+
+/// What `tandem ecat scan --json` prints.
+#[derive(serde::Serialize)]
+struct ScanReport<'a> {
+    iface: &'a str,
+    link: &'a LinkState,
+    subdevices: &'a [SubDeviceInfo],
+}
+
+fn print_subdevices(
+    iface: &str,
+    link: &LinkState,
+    found: &[SubDeviceInfo],
+    json: bool,
+) -> anyhow::Result<()> {
     if json {
-        outln!("{}", serde_json::to_string_pretty(found)?)?;
+        let report = ScanReport {
+            iface,
+            link,
+            subdevices: found,
+        };
+        outln!("{}", serde_json::to_string_pretty(&report)?)?;
         return Ok(());
     }
     if found.is_empty() {
-        outln!("no SubDevice answered")?;
+        outln!("no SubDevice answered on {iface} ({link})")?;
     }
     for d in found {
         outln!(

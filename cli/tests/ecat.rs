@@ -79,7 +79,9 @@ fn emulate_and_scan(name: &str, args: &[&str]) -> Option<Vec<serde_json::Value>>
             "2000",
         ]);
         let found: serde_json::Value = serde_json::from_str(&out).unwrap();
-        found.as_array().unwrap().clone()
+        assert_eq!(found["iface"], master);
+        assert_eq!(found["link"]["operstate"], "up", "{out}");
+        found["subdevices"].as_array().unwrap().clone()
     })
 }
 
@@ -194,7 +196,40 @@ fn scan_of_a_line_with_nothing_on_it_says_so() {
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{stderr}");
-    assert_eq!(stdout.trim(), "no SubDevice answered", "{stderr}");
+    // The interface, its link as the kernel sees it (the peer is up in its namespace), and
+    // no timeout of any kind: an empty line is an answer, not an error.
+    assert_eq!(
+        stdout.trim(),
+        format!(
+            "no SubDevice answered on {} (link up, carrier)",
+            ns.master_iface()
+        ),
+        "{stderr}"
+    );
+    assert!(!stderr.to_lowercase().contains("timeout"), "{stderr}");
+    let out = tandem()
+        .args([
+            "ecat",
+            "scan",
+            "--iface",
+            ns.master_iface(),
+            "--timeout-ms",
+            "200",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(report["iface"], ns.master_iface());
+    assert_eq!(report["link"]["operstate"], "up");
+    assert_eq!(report["link"]["carrier"], true);
+    assert_eq!(report["subdevices"], serde_json::json!([]));
+    assert!(
+        !String::from_utf8_lossy(&out.stderr)
+            .to_lowercase()
+            .contains("timeout")
+    );
 }
 
 #[test]
