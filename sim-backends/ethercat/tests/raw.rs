@@ -341,3 +341,57 @@ fn ethercrab_enumerates_three_escs_over_veth_and_reaches_op() {
     assert!(stats.served > 10, "{stats:?}");
     assert_eq!((stats.declined, stats.send_errors), (0, 0), "{stats:?}");
 }
+
+#[test]
+fn serve_raw_idle_runs_the_duty_on_the_clock_s_ticks_and_answers_between_them() {
+    let _serial = serial();
+    let Some(ns) = veth_or_loud("ecraw-idle") else {
+        return;
+    };
+    let clock = tandem_hal::ManualClock::new();
+    let tick = Duration::from_millis(1);
+    let stop = Arc::new(AtomicBool::new(false));
+    let (ready_tx, ready_rx) = mpsc::channel();
+    let (idle_tx, idle_rx) = mpsc::channel();
+    let device = ns.device_iface().to_owned();
+    let server = {
+        let stop = stop.clone();
+        let clock = clock.clone();
+        ns.spawn_inside(move || {
+            let mut link = RawEthernet::open(&device, TIMEOUT).unwrap();
+            let mut escs = line(1);
+            ready_tx.send(()).unwrap();
+            tandem_ethercat_emulator::serve_raw_idle(
+                &mut link,
+                &stop,
+                &clock,
+                tick,
+                |frame| chain(&mut escs, frame).is_ok(),
+                |now| idle_tx.send(now).unwrap(),
+            )
+        })
+        .unwrap()
+    };
+    ready_rx.recv().unwrap();
+    // A frame is answered while the manual clock stands still; its reply also shows that the
+    // loop (and its first deadline, a tick after the start) is running.
+    let mut master = RawEthernet::open(ns.master_iface(), TIMEOUT).unwrap();
+    master.send(&brd_frame(3)).unwrap();
+    let reply = next_reply(&mut master);
+    assert_eq!(reply[17], 3);
+    let t0 = tandem_hal::Clock::now(&clock);
+    // One tick of manual time: one duty, at that time.
+    clock.advance(tick);
+    assert_eq!(idle_rx.recv().unwrap(), t0 + tick);
+    // Ten ticks at once: one duty, not a burst of ten; the next deadline is a tick later.
+    clock.advance(tick * 10);
+    assert_eq!(idle_rx.recv().unwrap(), t0 + tick * 11);
+    clock.advance(tick);
+    assert_eq!(idle_rx.recv().unwrap(), t0 + tick * 12);
+    stop.store(true, Ordering::Release);
+    // The server sees the stop at its next wake (the tick's wait on the wall clock).
+    let stats = server.join().unwrap().unwrap();
+    assert_eq!(stats.ticks, 3, "{stats:?}");
+    assert_eq!(stats.served, 1, "{stats:?}");
+    assert!(idle_rx.try_recv().is_err(), "no duty without manual time");
+}
