@@ -3,10 +3,11 @@
 //! (`docs/protocols/ethercat.md` §3.1-§3.7, `docs/protocols/cia402.md` §1).
 //!
 //! - [`frame`]: EtherCAT frames parsed in place, and a builder for tests.
-//! - [`esc`]: one ESC: registers, addressing, WKC, AL states and checks, SII reads, FMMUs, SM
-//!   mailbox handshake, DC registers.
+//! - [`esc`]: one ESC: registers, addressing, WKC (refused mailbox accesses included), AL
+//!   states and checks, SII reads, writes and reload, FMMUs, SM mailbox handshake and repeat,
+//!   DL status, DC registers.
 //! - [`sii`]: SII EEPROM images (builder and parser).
-//! - [`mailbox`]: the CoE SDO server.
+//! - [`mailbox`]: the CoE SDO server and SDO Information.
 //! - [`drive`]: [`CsvDrive`], an ESC with a CiA 402 object dictionary, state machine and wheel.
 //! - [`chain`](mod@chain): [`EmulatedChain`], a line of drives processing whole frames.
 //! - [`inprocess`]: [`InProcessLink`], the pump between ethercrab's PduTx/PduRx and a chain.
