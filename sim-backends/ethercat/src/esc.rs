@@ -1,6 +1,7 @@
 //! One emulated EtherCAT SubDevice: a 64 KiB register/RAM image and the command rules of
-//! `docs/protocols/ethercat.md` §3.1, the registers of 2.4, SII EEPROM reads of 2.5, the FMMU
-//! mapping of 2.7, the sync-manager mailbox handshake of 2.6, the distributed-clock registers of
+//! `docs/protocols/ethercat.md` §3.1 (refused mailbox accesses included), the registers of 2.4,
+//! SII EEPROM reads, writes and reload (§3.9), the FMMU mapping of 2.7, the sync-manager
+//! mailbox handshake and repeat request of 2.6, the distributed-clock registers of
 //! 1.4 / 2.4 and the AL state checks of 2.7.
 //!
 //! Ownership of the image follows a real ESC: the master cannot write the identity registers,
@@ -14,8 +15,8 @@
 //!   master cannot tell the difference when the device refreshes inputs before every datagram).
 //! - A refused AL request leaves the current state with the error bit set (ETG.1000.6: the
 //!   error indicator plus the state the device stays in) and the code in 0x0134; ethercrab then
-//!   times out waiting for the state. Only a request carrying the error ack (bit 4) is taken
-//!   while the error bit is set.
+//!   times out waiting for the state. Only a request carrying the error ack (bit 4), or one for
+//!   INIT, is taken while the error bit is set.
 //! - The process-data watchdog (`docs/protocols/ethercat.md` §3.8) runs on the local time of
 //!   [`Esc::set_time`]: it expires when no master write reached a sync manager with the
 //!   watchdog trigger enabled (control bit 6) for divider x time; 0x0440 bit 0 and the counter
