@@ -7,9 +7,12 @@
     clippy::indexing_slicing
 )]
 
-use std::io::{BufRead, BufReader};
+mod common;
+
 use std::path::PathBuf;
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Command, Output, Stdio};
+
+use common::{Lines, Running};
 
 fn tandem(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_tandem"))
@@ -102,8 +105,10 @@ fn decode_refuses_what_it_cannot_read_and_says_why() {
 
 /// `tandem drone emulate` on ephemeral ports; killed when dropped.
 struct Emulator {
-    child: Child,
+    child: std::process::Child,
     ports: [String; 3],
+    /// Kept so that the emulator's stderr has a reader for as long as it runs.
+    _stderr: Lines,
 }
 
 impl Emulator {
@@ -125,10 +130,8 @@ impl Emulator {
             .stdout(Stdio::null())
             .spawn()
             .unwrap();
-        let mut line = String::new();
-        BufReader::new(child.stderr.take().unwrap())
-            .read_line(&mut line)
-            .unwrap();
+        let mut stderr = Lines::of(child.stderr.take().unwrap());
+        let line = stderr.next_line().expect("the emulator's first line");
         // "AR.Drone emulator: AT 127.0.0.1:P (UDP), navdata 127.0.0.1:P (UDP), video ..., control 127.0.0.1:P (TCP)"
         let port_after = |name: &str| {
             let rest = &line[line
@@ -145,7 +148,11 @@ impl Emulator {
             port_after("navdata"),
             port_after("control"),
         ];
-        Emulator { child, ports }
+        Emulator {
+            child,
+            ports,
+            _stderr: stderr,
+        }
     }
 
     fn run(&self, args: &[&str]) -> Output {
@@ -168,14 +175,16 @@ impl Emulator {
         all
     }
 
-    /// `tandem drone ARGS` in the background, its stderr piped.
-    fn spawn(&self, args: &[&str]) -> Child {
-        Command::new(env!("CARGO_BIN_EXE_tandem"))
-            .args(self.args(args))
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap()
+    /// `tandem drone ARGS` in the background, and its stderr's lines.
+    fn spawn(&self, args: &[&str]) -> (Running, Lines) {
+        let mut child = Running::spawn(
+            common::tandem()
+                .args(self.args(args))
+                .stdout(Stdio::null())
+                .stderr(Stdio::piped()),
+        );
+        let stderr = child.stderr();
+        (child, stderr)
     }
 
     fn flight(&self) -> String {
@@ -315,51 +324,34 @@ fn duration_flags_outside_their_range_are_refused_before_connecting() {
     }
 }
 
-/// Reads a child's stderr up to the line holding `what`; the lines read.
-fn read_until(reader: &mut impl BufRead, what: &str) -> String {
-    let mut seen = String::new();
-    loop {
-        let mut line = String::new();
-        assert!(
-            reader.read_line(&mut line).unwrap() > 0,
-            "no `{what}` in {seen}"
-        );
-        seen.push_str(&line);
-        if line.contains(what) {
-            return seen;
-        }
-    }
-}
-
-fn signal(child: &Child, signal: nix::sys::signal::Signal) {
-    let pid = nix::unistd::Pid::from_raw(i32::try_from(child.id()).unwrap());
+fn signal(pid: u32, signal: nix::sys::signal::Signal) {
+    let pid = nix::unistd::Pid::from_raw(i32::try_from(pid).unwrap());
     nix::sys::signal::kill(pid, signal).unwrap();
 }
 
 #[test]
 fn sigterm_while_hovering_hovers_then_lands() {
     let emulator = Emulator::start();
-    let mut child = emulator.spawn(&["takeoff", "--for", "3600"]);
-    let mut stderr = BufReader::new(child.stderr.take().unwrap());
-    read_until(&mut stderr, "hovering");
-    signal(&child, nix::sys::signal::Signal::SIGTERM);
-    let log = read_until(&mut stderr, "landed");
+    let (mut child, mut stderr) = emulator.spawn(&["takeoff", "--for", "3600"]);
+    stderr.until("hovering");
+    child.signal(nix::sys::signal::Signal::SIGTERM);
+    let log = stderr.until("landed");
     assert!(log.contains("landing"), "{log}");
-    assert!(child.wait().unwrap().success());
+    assert_eq!(child.wait(), Some(0), "{}", stderr.seen());
     assert_eq!(emulator.flight(), "landed");
 }
 
 #[test]
 fn a_closed_terminal_while_hovering_lands_the_drone() {
     let emulator = Emulator::start();
-    let mut flying = emulator.spawn(&["takeoff", "--for", "3600"]);
-    let mut stderr = BufReader::new(flying.stderr.take().unwrap());
-    read_until(&mut stderr, "hovering");
-    // Its terminal goes away: stderr has no reader any more, and SIGHUP arrives.
+    let (mut flying, mut stderr) = emulator.spawn(&["takeoff", "--for", "3600"]);
+    stderr.until("hovering");
+    // Its terminal goes away: stderr loses its reader (the pipe closes at the next line the
+    // reading thread can no longer hand over), and SIGHUP arrives.
     drop(stderr);
-    signal(&flying, nix::sys::signal::Signal::SIGHUP);
-    let status = flying.wait().unwrap();
-    assert!(status.code().is_some(), "killed by the signal: {status:?}");
+    flying.signal(nix::sys::signal::Signal::SIGHUP);
+    // An exit code, not death by the signal: the safe stop ran.
+    assert!(flying.wait().is_some(), "killed by the signal");
     assert_eq!(emulator.flight(), "landed");
 }
 
@@ -369,37 +361,32 @@ fn sigint_while_holding_a_hover_lands_the_drone() {
     // A flying drone, left hovering by a client that died. (`hover` connects with REF bit 9
     // clear, as every new session does, so the drone may already be descending when it takes
     // over; what this shows is that SIGINT runs `hover`'s safe stop to the end.)
-    let mut flying = emulator.spawn(&["takeoff", "--for", "3600"]);
-    let mut stderr = BufReader::new(flying.stderr.take().unwrap());
-    read_until(&mut stderr, "hovering");
-    let _ = flying.kill();
-    let _ = flying.wait();
-    let mut hover = emulator.spawn(&["hover", "--for", "3600"]);
-    let mut stderr = BufReader::new(hover.stderr.take().unwrap());
-    read_until(&mut stderr, "holding hover");
-    signal(&hover, nix::sys::signal::Signal::SIGINT);
-    read_until(&mut stderr, "landed");
-    assert!(hover.wait().unwrap().success());
+    let (flying, mut stderr) = emulator.spawn(&["takeoff", "--for", "3600"]);
+    stderr.until("hovering");
+    drop(flying);
+    let (mut hover, mut stderr) = emulator.spawn(&["hover", "--for", "3600"]);
+    stderr.until("holding hover");
+    hover.signal(nix::sys::signal::Signal::SIGINT);
+    stderr.until("landed");
+    assert_eq!(hover.wait(), Some(0), "{}", stderr.seen());
     assert_eq!(emulator.flight(), "landed");
 }
 
 #[test]
 fn a_lost_link_while_hovering_is_an_error_that_still_lands_the_drone() {
     let emulator = Emulator::start();
-    let mut flying = emulator.spawn(&["takeoff", "--for", "3600"]);
-    let mut stderr = BufReader::new(flying.stderr.take().unwrap());
-    read_until(&mut stderr, "hovering");
+    let (mut flying, mut stderr) = emulator.spawn(&["takeoff", "--for", "3600"]);
+    stderr.until("hovering");
     // The drone goes silent (its process stopped): the flying command's link goes stale, for
     // as long as it takes, whatever the machine's load. The drone answers again once the safe
     // stop has begun, and takes the landing sent meanwhile.
-    signal(&emulator.child, nix::sys::signal::Signal::SIGSTOP);
-    let mut log = read_until(&mut stderr, "landing");
-    signal(&emulator.child, nix::sys::signal::Signal::SIGCONT);
-    log.push_str(&read_until(&mut stderr, "landed"));
-    let mut rest = String::new();
-    std::io::Read::read_to_string(&mut stderr, &mut rest).unwrap();
-    let status = flying.wait().unwrap();
-    assert!(!status.success(), "{log}{rest}");
+    signal(emulator.child.id(), nix::sys::signal::Signal::SIGSTOP);
+    let mut log = stderr.until("landing");
+    signal(emulator.child.id(), nix::sys::signal::Signal::SIGCONT);
+    log.push_str(&stderr.until("landed"));
+    let rest = stderr.rest().join("\n");
+    let code = flying.wait();
+    assert_ne!(code, Some(0), "{log}{rest}");
     assert!(rest.contains("link to the flying drone"), "{log}{rest}");
     assert_eq!(emulator.flight(), "landed");
 }

@@ -132,6 +132,10 @@ pub struct EthercatBaseConfig {
     pub state_timeout: f64,
     /// How long a drive may take to answer an SDO, s (default 1).
     pub mailbox_timeout: f64,
+    /// How long one SII EEPROM access may keep the ESC busy, s (default 0.05). ethercrab's own
+    /// 10 ms leaves no room for a stall of the machine running the master (or an emulator)
+    /// during discovery; SOEM allows 20 ms; a real ESC needs tens of microseconds per word.
+    pub eeprom_timeout: f64,
     /// Static drift-compensation frames sent to the DC reference at start-up (default 10 000,
     /// ethercrab's default; 0 skips them).
     pub dc_sync_iterations: u32,
@@ -191,6 +195,7 @@ impl Default for EthercatBaseConfig {
             pdu_timeout: 0.03,
             state_timeout: 5.0,
             mailbox_timeout: 1.0,
+            eeprom_timeout: 0.05,
             dc_sync_iterations: 10_000,
             sync: SyncMode::Auto,
             sync0_shift: 0.0005,
@@ -217,6 +222,7 @@ pub(crate) struct Settings {
     pub pdu_timeout: Duration,
     pub state_timeout: Duration,
     pub mailbox_timeout: Duration,
+    pub eeprom_timeout: Duration,
     pub dc_sync_iterations: u32,
     pub sync: SyncMode,
     pub sync0_shift: Duration,
@@ -248,6 +254,7 @@ impl EthercatBaseConfig {
             ("pdu_timeout", self.pdu_timeout),
             ("state_timeout", self.state_timeout),
             ("mailbox_timeout", self.mailbox_timeout),
+            ("eeprom_timeout", self.eeprom_timeout),
         ] {
             nn(key, value, b::TIMEOUT, "s", "an EtherCAT timing")?;
         }
@@ -314,6 +321,7 @@ impl EthercatBaseConfig {
             pdu_timeout: seconds("pdu_timeout", self.pdu_timeout)?,
             state_timeout: seconds("state_timeout", self.state_timeout)?,
             mailbox_timeout: seconds("mailbox_timeout", self.mailbox_timeout)?,
+            eeprom_timeout: seconds("eeprom_timeout", self.eeprom_timeout)?,
             dc_sync_iterations: self.dc_sync_iterations,
             sync: self.sync,
             sync0_shift,

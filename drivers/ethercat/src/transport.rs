@@ -90,6 +90,7 @@ pub(crate) fn start_master(transport: Transport, s: &Settings) -> Result<Master,
         pdu: s.pdu_timeout,
         wait_loop_delay: WAIT_LOOP_DELAY,
         mailbox_response: s.mailbox_timeout,
+        eeprom: s.eeprom_timeout,
         ..Timeouts::default()
     };
     let config = MainDeviceConfig {
