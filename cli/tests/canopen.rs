@@ -7,43 +7,40 @@
     clippy::indexing_slicing
 )]
 
-use std::io::{BufRead, BufReader};
-use std::process::{Command, Stdio};
+mod common;
 
-fn tandem() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_tandem"))
-}
+use std::process::Stdio;
 
-/// `tandem canopen emulate ARGS` in its own process, and the UDP address it prints.
-fn emulator(args: &[&str]) -> (std::process::Child, String) {
-    let mut emulator = tandem()
-        .args(["canopen", "emulate", "--for", "30", "--learn-peers"])
-        .args(args)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(emulator.stderr.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
+use common::{Lines, Running, tandem};
+
+/// `tandem canopen emulate ARGS` in its own process (killed when the guard drops), and the UDP
+/// address it prints.
+fn emulator(args: &[&str]) -> ((Running, Lines), String) {
+    let mut emulator = Running::spawn(
+        tandem()
+            .args(["canopen", "emulate", "--for", "30", "--learn-peers"])
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped()),
+    );
+    let mut stderr = emulator.stderr();
+    let line = stderr.next_line().expect("the emulator's first line");
     let at = line.find("UDP ").unwrap_or_else(|| panic!("{line}")) + 4;
     let address: String = line[at..]
         .chars()
         .take_while(|c| !c.is_whitespace())
         .collect();
-    (emulator, address)
+    ((emulator, stderr), address)
 }
 
 #[test]
 fn scan_finds_the_emulated_drives() {
-    let (mut emulator, address) = emulator(&["--nodes", "2,7"]);
+    let (emulator, address) = emulator(&["--nodes", "2,7"]);
     let out = tandem()
         .args(["canopen", "scan", "--udp-peer", &address, "--json"])
         .output()
         .unwrap();
-    let _ = emulator.kill();
-    let _ = emulator.wait();
+    drop(emulator);
     assert!(
         out.status.success(),
         "{}",
@@ -63,7 +60,7 @@ fn scan_finds_the_emulated_drives() {
 
 #[test]
 fn sdo_read_and_write_reach_one_emulated_node() {
-    let (mut emulator, address) = emulator(&["--nodes", "2,7"]);
+    let (emulator, address) = emulator(&["--nodes", "2,7"]);
     let sdo = |op: &str, rest: &[&str]| {
         tandem()
             .args([
@@ -98,8 +95,7 @@ fn sdo_read_and_write_reach_one_emulated_node() {
         &["--node", "7", "0x6085", "--type", "u32", "--json"],
     ));
     let missing = sdo("read", &["--node", "2", "0x2345:1"]);
-    let _ = emulator.kill();
-    let _ = emulator.wait();
+    drop(emulator);
     assert_eq!(serial.trim(), "0x1018:04 = 7 (0x00000007)");
     assert_eq!(name.trim(), "0x1008:00 = tandem CiA 402 drive emulator");
     let back: serde_json::Value = serde_json::from_str(&back).unwrap();
@@ -159,16 +155,15 @@ fn the_emulator_hears_only_its_peers_and_counts_strangers() {
     let master = UdpSocket::bind("127.0.0.1:0").unwrap();
     let stranger = UdpSocket::bind("127.0.0.1:0").unwrap();
     let peer = master.local_addr().unwrap().to_string();
-    let mut emulator = tandem()
-        .args(["canopen", "emulate", "--for", "30", "--nodes", "2"])
-        .args(["--peer", &peer])
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut stderr = BufReader::new(emulator.stderr.take().unwrap());
-    let mut line = String::new();
-    stderr.read_line(&mut line).unwrap();
+    let mut emulator = Running::spawn(
+        tandem()
+            .args(["canopen", "emulate", "--for", "30", "--nodes", "2"])
+            .args(["--peer", &peer])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped()),
+    );
+    let mut stderr = emulator.stderr();
+    let line = stderr.next_line().expect("the emulator's first line");
     let at = line.find("UDP ").unwrap_or_else(|| panic!("{line}")) + 4;
     let address: String = line[at..]
         .chars()
@@ -191,14 +186,9 @@ fn the_emulator_hears_only_its_peers_and_counts_strangers() {
         }
     }
     assert_eq!(&answer[4..6], &[0x00, 0x10], "{:02x?}", &answer[..11]);
-    nix::sys::signal::kill(
-        nix::unistd::Pid::from_raw(emulator.id() as i32),
-        nix::sys::signal::Signal::SIGTERM,
-    )
-    .unwrap();
-    let mut rest = String::new();
-    std::io::Read::read_to_string(&mut stderr, &mut rest).unwrap();
-    assert!(emulator.wait().unwrap().success(), "{rest}");
+    emulator.signal(nix::sys::signal::Signal::SIGTERM);
+    let rest = stderr.rest().join("\n");
+    assert_eq!(emulator.wait(), Some(0), "{rest}");
     assert!(rest.contains(" 1 from strangers dropped"), "{rest}");
     stranger.set_nonblocking(true).unwrap();
     assert!(

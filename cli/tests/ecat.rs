@@ -8,14 +8,12 @@
     clippy::indexing_slicing
 )]
 
-use std::io::{BufRead, BufReader};
+mod common;
+
 use std::process::{Command, Stdio};
 
+use common::{Running, tandem};
 use tandem_test_support::netns::{serial, veth_or_loud};
-
-fn tandem() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_tandem"))
-}
 
 /// Runs `work` on the master end of a veth pair whose other end, in a namespace, has
 /// `tandem ecat emulate ARGS` answering; `None` (the test skips) where the machine forbids
@@ -23,35 +21,32 @@ fn tandem() -> Command {
 fn with_emulator<T>(name: &str, args: &[&str], work: impl FnOnce(&str) -> T) -> Option<T> {
     let _one_at_a_time = serial();
     let ns = veth_or_loud(name)?;
-    let mut emulator = Command::new("ip")
-        .args([
-            "netns",
-            "exec",
-            ns.namespace(),
-            env!("CARGO_BIN_EXE_tandem"),
-        ])
-        .args([
-            "ecat",
-            "emulate",
-            "--iface",
-            ns.device_iface(),
-            "--for",
-            "60",
-        ])
-        .args(args)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    // The emulator says so once its socket is open.
-    let mut line = String::new();
-    BufReader::new(emulator.stderr.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
+    let mut emulator = Running::spawn(
+        Command::new("ip")
+            .args([
+                "netns",
+                "exec",
+                ns.namespace(),
+                env!("CARGO_BIN_EXE_tandem"),
+            ])
+            .args([
+                "ecat",
+                "emulate",
+                "--iface",
+                ns.device_iface(),
+                "--for",
+                "60",
+            ])
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped()),
+    );
+    // The emulator says so once its socket is open; its stderr stays read while it runs.
+    let mut stderr = emulator.stderr();
+    let line = stderr.next_line().expect("the emulator's first line");
     assert!(line.contains("emulated CiA 402 CSV drives"), "{line}");
     let result = work(ns.master_iface());
-    let _ = emulator.kill();
-    let _ = emulator.wait();
+    drop(emulator);
     Some(result)
 }
 

@@ -69,7 +69,10 @@ fn deadline_loop(seconds: u64, mut work: impl FnMut()) -> (Vec<Duration>, Vec<Du
 }
 
 fn main() {
-    let quick = std::env::args().any(|a| a == "--test" || a == "--list");
+    // `cargo bench` passes `--bench`; `cargo test --benches` passes nothing to a harness-less
+    // target: anything but a benchmark run is a short smoke run.
+    let quick = !std::env::args().any(|a| a == "--bench")
+        || std::env::args().any(|a| a == "--test" || a == "--list");
     let seconds: u64 = std::env::var("ECAT_JITTER_SECONDS")
         .ok()
         .and_then(|s| s.parse().ok())

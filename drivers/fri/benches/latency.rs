@@ -30,7 +30,10 @@ const CYCLE: Duration = Duration::from_millis(1);
 
 fn main() {
     // `cargo test --benches` runs benchmarks with `--bench`-less arguments: keep that short.
-    let quick = std::env::args().any(|a| a == "--test" || a == "--list");
+    // `cargo bench` passes `--bench`; `cargo test --benches` passes nothing to a harness-less
+    // target: anything but a benchmark run is a short smoke run.
+    let quick = !std::env::args().any(|a| a == "--bench")
+        || std::env::args().any(|a| a == "--test" || a == "--list");
     let seconds: u64 = std::env::var("FRI_LATENCY_SECONDS")
         .ok()
         .and_then(|s| s.parse().ok())

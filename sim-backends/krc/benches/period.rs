@@ -130,7 +130,10 @@ fn pct(part: u64, whole: u64) -> f64 {
 }
 
 fn main() {
-    let quick = std::env::args().any(|a| a == "--test" || a == "--list");
+    // `cargo bench` passes `--bench`; `cargo test --benches` passes nothing to a harness-less
+    // target: anything but a benchmark run is a short smoke run.
+    let quick = !std::env::args().any(|a| a == "--bench")
+        || std::env::args().any(|a| a == "--test" || a == "--list");
     let seconds: u64 = std::env::var("KRC_PERIOD_SECONDS")
         .ok()
         .and_then(|s| s.parse().ok())
