@@ -211,6 +211,38 @@ pub fn positive_at_most(
     at_most(key, value, max, unit, what)
 }
 
+/// An omni base's wheel geometry: evenly spaced wheels at `wheel_distance` with `wheel_radius`
+/// (m, each > 0 and within the [`bounds`]) when `wheels` is empty, else each explicit wheel
+/// ([`wheels`]).
+///
+/// # Errors
+/// The first [`InvalidConfig`], naming its key.
+pub fn wheel_geometry(
+    wheel_distance: f64,
+    wheel_radius: f64,
+    explicit: &[crate::wheels::Wheel],
+) -> Result<(), InvalidConfig> {
+    const BASE: &str = "an omni base";
+    if explicit.is_empty() {
+        positive_at_most(
+            "wheel_distance",
+            wheel_distance,
+            bounds::WHEEL_DISTANCE,
+            "m",
+            BASE,
+        )?;
+        positive_at_most(
+            "wheel_radius",
+            wheel_radius,
+            bounds::WHEEL_RADIUS,
+            "m",
+            BASE,
+        )
+    } else {
+        wheels("wheels", explicit)
+    }
+}
+
 /// The speed and acceleration limits of an omni base, and its quick-stop deceleration (m/s^2),
 /// each finite, > 0 and within the [`bounds`] of a mobile base; the keys are the rig file's
 /// (`max_linear_speed`, `max_angular_speed`, `max_linear_acceleration`,

@@ -32,6 +32,20 @@ pub fn wait_until(deadline: Instant) {
     }
 }
 
+/// How many seconds a wall-clock benchmark measures: `var` from the environment when it parses,
+/// else `full` under `cargo bench` (which passes `--bench`) and 1 s otherwise (`cargo test
+/// --benches` passes nothing to a harness-less target, `--test` or `--list` when asked): a
+/// short smoke run everywhere but a benchmark run.
+pub fn bench_seconds(var: &str, full: u64) -> u64 {
+    let args: Vec<String> = std::env::args().collect();
+    let quick =
+        !args.iter().any(|a| a == "--bench") || args.iter().any(|a| a == "--test" || a == "--list");
+    std::env::var(var)
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(if quick { 1 } else { full })
+}
+
 /// The spacing of a periodic output: the intervals between successive arrivals, summarised.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Periods {

@@ -150,25 +150,7 @@ impl DriveTrainSpec<'_> {
     /// The first [`InvalidConfig`], naming its key.
     pub fn check_bounds(&self) -> Result<(), InvalidConfig> {
         use tandem_hal::config::{bounds as b, positive_at_most as pos};
-        const BASE: &str = "an omni base";
-        if self.wheels.is_empty() {
-            pos(
-                "wheel_distance",
-                self.wheel_distance,
-                b::WHEEL_DISTANCE,
-                "m",
-                BASE,
-            )?;
-            pos(
-                "wheel_radius",
-                self.wheel_radius,
-                b::WHEEL_RADIUS,
-                "m",
-                BASE,
-            )?;
-        } else {
-            tandem_hal::config::wheels("wheels", self.wheels)?;
-        }
+        tandem_hal::config::wheel_geometry(self.wheel_distance, self.wheel_radius, self.wheels)?;
         pos(
             "encoder_counts_per_rev",
             self.encoder_counts_per_rev,

@@ -36,14 +36,7 @@ use tandem_test_support::timing::{Periods, bare_deadline_loop};
 const CYCLE: Duration = Duration::from_millis(1);
 
 fn main() {
-    // `cargo bench` passes `--bench`; `cargo test --benches` passes nothing to a harness-less
-    // target: anything but a benchmark run is a short smoke run.
-    let quick = !std::env::args().any(|a| a == "--bench")
-        || std::env::args().any(|a| a == "--test" || a == "--list");
-    let seconds: u64 = std::env::var("ECAT_PERIOD_SECONDS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(if quick { 1 } else { 20 });
+    let seconds = tandem_test_support::timing::bench_seconds("ECAT_PERIOD_SECONDS", 20);
     let ns = match VethNamespace::create("ecat-per") {
         Ok(ns) => ns,
         Err(e) => {

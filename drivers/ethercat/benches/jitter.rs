@@ -69,14 +69,7 @@ fn deadline_loop(seconds: u64, mut work: impl FnMut()) -> (Vec<Duration>, Vec<Du
 }
 
 fn main() {
-    // `cargo bench` passes `--bench`; `cargo test --benches` passes nothing to a harness-less
-    // target: anything but a benchmark run is a short smoke run.
-    let quick = !std::env::args().any(|a| a == "--bench")
-        || std::env::args().any(|a| a == "--test" || a == "--list");
-    let seconds: u64 = std::env::var("ECAT_JITTER_SECONDS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(if quick { 1 } else { 60 });
+    let seconds = tandem_test_support::timing::bench_seconds("ECAT_JITTER_SECONDS", 60);
     let ns = match VethNamespace::create("ecat-jit") {
         Ok(ns) => ns,
         Err(e) => {

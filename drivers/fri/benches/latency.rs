@@ -29,15 +29,7 @@ use tandem_test_support::timing::{percentile, us, wait_until};
 const CYCLE: Duration = Duration::from_millis(1);
 
 fn main() {
-    // `cargo test --benches` runs benchmarks with `--bench`-less arguments: keep that short.
-    // `cargo bench` passes `--bench`; `cargo test --benches` passes nothing to a harness-less
-    // target: anything but a benchmark run is a short smoke run.
-    let quick = !std::env::args().any(|a| a == "--bench")
-        || std::env::args().any(|a| a == "--test" || a == "--list");
-    let seconds: u64 = std::env::var("FRI_LATENCY_SECONDS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(if quick { 1 } else { 60 });
+    let seconds = tandem_test_support::timing::bench_seconds("FRI_LATENCY_SECONDS", 60);
     let localhost = IpAddr::V4(Ipv4Addr::LOCALHOST);
     let krc = UdpSocket::bind((localhost, 0)).unwrap();
     let mut config = FriRemoteConfig::for_krc(localhost);

@@ -105,15 +105,7 @@ fn arrivals(demo: &str, total: Duration) -> (Vec<Instant>, String) {
 }
 
 fn main() {
-    // Only `cargo bench` passes `--bench`; `cargo test --benches` passes nothing (or `--test`
-    // or `--list` when asked): keep those a short smoke run.
-    let args: Vec<String> = std::env::args().collect();
-    let quick =
-        !args.iter().any(|a| a == "--bench") || args.iter().any(|a| a == "--test" || a == "--list");
-    let seconds: u64 = std::env::var("ARDRONE_RATE_SECONDS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(if quick { 1 } else { 10 });
+    let seconds = tandem_test_support::timing::bench_seconds("ARDRONE_RATE_SECONDS", 10);
     let total = Duration::from_secs(seconds);
     println!(
         "AR.Drone emulator navdata on loopback, {seconds} s per mode, emulator on its own thread"

@@ -130,14 +130,7 @@ fn pct(part: u64, whole: u64) -> f64 {
 }
 
 fn main() {
-    // `cargo bench` passes `--bench`; `cargo test --benches` passes nothing to a harness-less
-    // target: anything but a benchmark run is a short smoke run.
-    let quick = !std::env::args().any(|a| a == "--bench")
-        || std::env::args().any(|a| a == "--test" || a == "--list");
-    let seconds: u64 = std::env::var("KRC_PERIOD_SECONDS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(if quick { 1 } else { 20 });
+    let seconds = tandem_test_support::timing::bench_seconds("KRC_PERIOD_SECONDS", 20);
     let total = Duration::from_secs(seconds);
     println!("emulated KRC measurement period on the wall clock, {seconds} s per row");
     for ms in [1u64, 2] {

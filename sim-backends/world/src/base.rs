@@ -110,24 +110,7 @@ impl SimBaseConfig {
             "s",
             "a drive's enable",
         )?;
-        if self.wheels.is_empty() {
-            pos(
-                "wheel_distance",
-                self.wheel_distance,
-                b::WHEEL_DISTANCE,
-                "m",
-                BASE,
-            )?;
-            pos(
-                "wheel_radius",
-                self.wheel_radius,
-                b::WHEEL_RADIUS,
-                "m",
-                BASE,
-            )?;
-        } else {
-            tandem_hal::config::wheels("wheels", &self.wheels)?;
-        }
+        tandem_hal::config::wheel_geometry(self.wheel_distance, self.wheel_radius, &self.wheels)?;
         let [x, y, theta] = self.initial_pose;
         each_within(
             "initial_pose",
